@@ -1,0 +1,5 @@
+import sys
+
+from fieldrig.cli import main
+
+sys.exit(main())
