@@ -1,0 +1,40 @@
+"""``fieldrig bench``: one module per section, each comparing fieldrig with its peers.
+
+A section module defines ``NAME`` and ``run(quick: bool) -> list[BenchResult]``.
+Each result is a rate in M events/s (or another unit) measured in this run, with the
+peer it is compared against, so the ratio is always from the same machine and run.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+
+@dataclass
+class BenchResult:
+    section: str
+    name: str
+    value: float
+    unit: str = "M events/s"
+    baseline: str | None = None
+    """Name of the result (same section) this one is compared with."""
+    target: float | None = None
+    """The issue's target for this measurement, if it has one."""
+    note: str = ""
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def best_of(fn: Callable[[], object], repeat: int = 5) -> float:
+    """Median wall time in seconds of ``repeat`` calls (after one warm-up call)."""
+    fn()
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    times.sort()
+    return times[len(times) // 2]

@@ -1,0 +1,57 @@
+"""fieldrig bench: measure whether this machine keeps up, against the peer libraries."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import pkgutil
+
+NAME = "bench"
+HELP = "Benchmark decode, recording, analysis and the live path against peers (M events/s, ratios)."
+
+
+def _sections() -> dict[str, object]:
+    from fieldrig import bench
+
+    modules = {}
+    for info in sorted(pkgutil.iter_modules(bench.__path__), key=lambda m: m.name):
+        module = importlib.import_module(f"fieldrig.bench.{info.name}")
+        modules[module.NAME] = module
+    return modules
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--only", action="append", metavar="SECTION",
+                        help="run only this section (repeatable); default: all")
+    parser.add_argument("--quick", action="store_true", help="smaller inputs, fewer repeats")
+    parser.add_argument("--json", metavar="OUT.json", help="also write the results as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from fieldrig.errors import FieldrigError
+
+    sections = _sections()
+    chosen = args.only or list(sections)
+    unknown = sorted(set(chosen) - set(sections))
+    if unknown:
+        raise FieldrigError(f"unknown section(s) {unknown}; choose from {sorted(sections)}")
+    results = []
+    for name in chosen:
+        print(f"== {name}", flush=True)
+        section_results = sections[name].run(quick=args.quick)
+        by_name = {r.name: r for r in section_results}
+        for r in section_results:
+            line = f"  {r.name:<44} {r.value:10.2f} {r.unit}"
+            if r.baseline and r.baseline in by_name and by_name[r.baseline].value:
+                line += f"   x{r.value / by_name[r.baseline].value:.2f} vs {r.baseline}"
+            if r.target is not None:
+                line += f"   (target {r.target:g}: {'met' if r.value >= r.target else 'NOT met'})"
+            if r.note:
+                line += f"   {r.note}"
+            print(line, flush=True)
+        results.extend(section_results)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump([r.to_dict() for r in results], f, indent=2)
+    return 0
