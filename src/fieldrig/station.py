@@ -131,14 +131,13 @@ class Controller(_Strict):
     """pyserial URL or device: /dev/ttyACM0, socket://127.0.0.1:7001, loop://, sim://"""
     pulse_period_us: int = Field(default=1000, gt=0)
     pulse_width_us: int = Field(default=100, gt=0)
-    marker_every: int = Field(default=1000, gt=1)
-    """Every N-th pulse is widened so that pulses can be numbered across cameras."""
+    """Width of a 0 bit; a 1 bit is twice as wide (fieldrig.pulsebox.train)."""
 
     @model_validator(mode="after")
     def _width_fits(self) -> Controller:
-        if self.pulse_width_us * 3 >= self.pulse_period_us:
-            raise ValueError("pulse_width_us must be under a third of pulse_period_us "
-                             "(the marker pulse is twice as wide)")
+        if self.pulse_width_us * 4 > self.pulse_period_us:
+            raise ValueError("pulse_width_us must be at most a quarter of pulse_period_us "
+                             "(a 1 bit is twice as wide and needs a gap after it)")
         return self
 
 
