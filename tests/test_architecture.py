@@ -1,0 +1,57 @@
+"""Layering and lint are part of the build.
+
+The core (src/fieldrig, except the commands and bench that compose parts) imports
+no simulator, no driver and no vendor SDK (docs/adr/0001-layout-and-layers.md).
+An AST walk rather than import-linter: fieldrig.sim and fieldrig.drivers live in
+other folders through package-dir, which import-linter's graph cannot follow.
+"""
+
+import ast
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+CORE = REPO / "src" / "fieldrig"
+COMPOSERS = {"commands", "bench", "cli.py", "__main__.py"}
+FORBIDDEN = ("fieldrig.sim", "fieldrig.drivers", "fieldrig.commands", "fieldrig.cli",
+             "fieldrig.bench", "metavision", "neuromorphic_drivers", "dv_processing")
+
+
+def _imports(path: Path) -> list[tuple[int, str]]:
+    package = ".".join(path.relative_to(REPO / "src").with_suffix("").parts[:-1])
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, alias.name) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parent = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*parent, base]) if base else ".".join(parent)
+            found += [(node.lineno, base)]
+            found += [(node.lineno, f"{base}.{alias.name}") for alias in node.names]
+    return found
+
+
+def test_core_imports_no_sim_driver_or_vendor_sdk():
+    offences = []
+    for path in sorted(CORE.rglob("*.py")):
+        if path.relative_to(CORE).parts[0] in COMPOSERS:
+            continue
+        for line, name in _imports(path):
+            if any(name == f or name.startswith(f + ".") for f in FORBIDDEN):
+                offences.append(f"{path.relative_to(REPO)}:{line} imports {name}")
+    assert not offences, "\n".join(offences)
+
+
+def test_ruff_clean():
+    ruff = Path(sys.executable).parent / "ruff"
+    ruff = str(ruff) if ruff.exists() else shutil.which("ruff")
+    if not ruff:
+        pytest.skip("ruff is not installed (it comes with the [dev] extra)")
+    result = subprocess.run([ruff, "check", "--quiet", "."], cwd=REPO, capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr
