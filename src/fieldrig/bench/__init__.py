@@ -22,7 +22,15 @@ class BenchResult:
     """Name of the result (same section) this one is compared with."""
     target: float | None = None
     """The issue's target for this measurement, if it has one."""
+    lower_is_better: bool = False
+    """True for times and latencies: the target is a ceiling, not a floor."""
     note: str = ""
+
+    @property
+    def meets_target(self) -> bool | None:
+        if self.target is None:
+            return None
+        return self.value <= self.target if self.lower_is_better else self.value >= self.target
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -43,10 +43,13 @@ def run(args: argparse.Namespace) -> int:
         by_name = {r.name: r for r in section_results}
         for r in section_results:
             line = f"  {r.name:<44} {r.value:10.2f} {r.unit}"
-            if r.baseline and r.baseline in by_name and by_name[r.baseline].value:
-                line += f"   x{r.value / by_name[r.baseline].value:.2f} vs {r.baseline}"
-            if r.target is not None:
-                line += f"   (target {r.target:g}: {'met' if r.value >= r.target else 'NOT met'})"
+            baseline = by_name.get(r.baseline) if r.baseline else None
+            if baseline is not None and baseline.value:
+                line += f"   x{r.value / baseline.value:.2f} vs {r.baseline}"
+            if r.meets_target is not None:
+                bound = "<=" if r.lower_is_better else ">="
+                verdict = "met" if r.meets_target else "NOT met"
+                line += f"   (target {bound} {r.target:g}: {verdict})"
             if r.note:
                 line += f"   {r.note}"
             print(line, flush=True)
