@@ -1,1 +1,37 @@
-"""See docs/ARCHITECTURE.md."""
+"""Prophesee .raw file I/O: header, EVT3/EVT2 decoding, EVT3 encoding (docs/formats.md)."""
+
+from fieldrig.formats.decode import (
+    DEFAULT_TIME_TOLERANCE_US,
+    ERC_COUNTER_DTYPE,
+    Evt2Decoder,
+    Evt3Decoder,
+    RawDecodeError,
+)
+from fieldrig.formats.raw import (
+    RawChunks,
+    RawHeader,
+    RawRecording,
+    decoder_for,
+    format_header,
+    iter_raw,
+    parse_header_lines,
+    read_header,
+    read_raw,
+)
+
+__all__ = [
+    "DEFAULT_TIME_TOLERANCE_US",
+    "ERC_COUNTER_DTYPE",
+    "Evt2Decoder",
+    "Evt3Decoder",
+    "RawChunks",
+    "RawDecodeError",
+    "RawHeader",
+    "RawRecording",
+    "decoder_for",
+    "format_header",
+    "iter_raw",
+    "parse_header_lines",
+    "read_header",
+    "read_raw",
+]
