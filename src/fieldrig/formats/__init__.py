@@ -7,6 +7,7 @@ from fieldrig.formats.decode import (
     Evt3Decoder,
     RawDecodeError,
 )
+from fieldrig.formats.encode import Evt3Encoder, write_evt3
 from fieldrig.formats.raw import (
     RawChunks,
     RawHeader,
@@ -24,6 +25,7 @@ __all__ = [
     "ERC_COUNTER_DTYPE",
     "Evt2Decoder",
     "Evt3Decoder",
+    "Evt3Encoder",
     "RawChunks",
     "RawDecodeError",
     "RawHeader",
@@ -34,4 +36,5 @@ __all__ = [
     "parse_header_lines",
     "read_header",
     "read_raw",
+    "write_evt3",
 ]
