@@ -1,0 +1,143 @@
+"""Simulated cameras: the simulated rig (fieldrig.sim) paced in real time or faster.
+
+Station options (``[camera.options]``): ``speed`` (1 = real time; tests run faster)
+and ``device.packet_us`` (master-time span of one packet, default 1000 us).
+All sim cameras of a station share one :class:`SimSession`: one simulated rig and
+one pace clock, so that they see the same master time and the same blast. The
+simulated pulse box detonates the charge through :meth:`SimSession.detonate`.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from fieldrig.drivers._pacing import PaceClock
+
+from fieldrig.events import Packet, PacketStatus
+from fieldrig.live.adapters import (
+    AdapterEnvironment,
+    CameraAdapter,
+    CameraError,
+    CameraLost,
+    CameraSettings,
+    StaticSync,
+    sync_mode_of,
+)
+from fieldrig.station import Camera, Station
+
+DEFAULT_PACKET_US = 1000
+_MAX_CATCH_UP_PACKETS = 20  # after a stall, catch up in packets of at most 20 x packet_us
+_SESSION_KEY = "sim"
+
+
+class SimSession:
+    """One simulated rig and its master clock, shared by the station's sim cameras."""
+
+    def __init__(self, rig: Any, clock: PaceClock) -> None:
+        self.rig = rig
+        self.clock = clock
+        self._lock = threading.Lock()
+        self.unplugged: set[str] = set()
+        """Cameras made to fail (fault injection for drills and tests)."""
+
+    def window(self, camera: str, t0_us: int, t1_us: int) -> tuple[Any, Any]:
+        with self._lock:
+            return self.rig.window(camera, t0_us, t1_us)
+
+    def detonate(self, t_master_us: int | None = None) -> int:
+        """Fire the charge at ``t_master_us`` (default: now); the master time used."""
+        t = self.clock.now_us() if t_master_us is None else int(t_master_us)
+        with self._lock:
+            self.rig.detonate(t)
+        return t
+
+
+def _default_rig(station: Station, seed: int) -> Any:
+    from fieldrig.sim import SimConfig, SimRig
+
+    return SimRig(station, SimConfig.model_validate(station.sim), seed=seed)
+
+
+def sim_session(environment: AdapterEnvironment, rig: Any | None = None) -> SimSession:
+    """The environment's shared session, created on first use (``rig`` overrides the simulator)."""
+    session = environment.shared.get(_SESSION_KEY)
+    if session is None:
+        if rig is None:
+            rig = _default_rig(environment.station, int(environment.station.sim.get("seed", 0)))
+        session = SimSession(rig, PaceClock(environment.speed))
+        environment.shared[_SESSION_KEY] = session
+    return session
+
+
+class _SimAcquire:
+    def __init__(self, camera: Camera, session: SimSession) -> None:
+        self.camera = camera
+        self.session = session
+        self.packet_us = DEFAULT_PACKET_US
+        self.running = False
+        self.opened = False
+
+    def open(self) -> None:
+        if self.camera.name in self.session.unplugged:
+            raise CameraError(f"camera {self.camera.name!r} (sim): not plugged in")
+        self.opened = True
+
+    def configure(self, settings: CameraSettings) -> None:
+        if settings.biases or settings.roi or settings.rate_limit_mev_s or settings.file:
+            raise CameraError(f"camera {self.camera.name!r} (sim): biases, roi, rate_limit_mev_s and "
+                              "file have no effect on the simulator; remove them from the station file")
+        unknown = sorted(set(settings.device) - {"packet_us"})
+        if unknown:
+            raise CameraError(f"camera {self.camera.name!r} (sim): unknown device option(s) {unknown}")
+        self.packet_us = int(settings.device.get("packet_us", DEFAULT_PACKET_US))
+        if self.packet_us <= 0:
+            raise CameraError(f"camera {self.camera.name!r} (sim): device.packet_us must be positive")
+
+    def start(self) -> None:
+        self.running = True
+
+    def stop(self) -> None:
+        self.running = False
+
+    def close(self) -> None:
+        self.running = False
+        self.opened = False
+
+
+class _SimData:
+    def __init__(self, acquire: _SimAcquire) -> None:
+        self.acquire = acquire
+        self._t_us: int | None = None
+
+    def read(self, timeout_s: float) -> Packet | None:
+        acquire = self.acquire
+        name = acquire.camera.name
+        session = acquire.session
+        if name in session.unplugged:
+            raise CameraLost(f"camera {name!r} (sim): device unplugged")
+        if not acquire.running:
+            raise CameraError(f"camera {name!r} (sim): read before start")
+        clock = session.clock
+        if self._t_us is None:
+            self._t_us = clock.now_us()
+        t0 = self._t_us
+        if not clock.wait_until(t0 + acquire.packet_us, timeout_s):
+            return None
+        # Behind the clock: produce the backlog in larger packets rather than falling further behind.
+        t1 = min(clock.now_us(), t0 + acquire.packet_us * _MAX_CATCH_UP_PACKETS)
+        t1 = t0 + (t1 - t0) // acquire.packet_us * acquire.packet_us
+        events, triggers = session.window(name, t0, t1)
+        self._t_us = t1
+        backlog_us = max(0, clock.now_us() - t1)
+        # Local span: the rig's events are in the camera's clock; the span is master time,
+        # close enough for the pipeline's ordering (it uses event times for everything else).
+        return Packet(name, events, triggers, t0, t1,
+                      PacketStatus(backlog=backlog_us * len(events) // max(1, t1 - t0)))
+
+
+def sim_camera(camera: Camera, environment: AdapterEnvironment) -> CameraAdapter:
+    """Factory of the ``sim`` driver (entry point ``fieldrig.cameras``)."""
+    session = sim_session(environment)
+    acquire = _SimAcquire(camera, session)
+    return CameraAdapter(camera, acquire, StaticSync(sync_mode_of(camera)), _SimData(acquire))

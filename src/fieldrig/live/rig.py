@@ -1,0 +1,379 @@
+"""The live rig: cameras, bus, recorder, live extractor, shot logic and monitor, composed.
+
+Built once by the daemon from the station file and the adapters the ``serve``
+command found. Its hot path runs in worker threads (one per camera, the
+recorder, the extractor); the HTTP loop only calls the cheap methods here
+(:meth:`status`, :meth:`arm`, :meth:`disarm`, ...), which take a lock briefly.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Protocol
+
+from pydantic import BaseModel, Field
+
+from fieldrig.errors import FieldrigError
+from fieldrig.events import EVENT_DTYPE
+from fieldrig.live.acquisition import CameraState, CameraWorker, ClockFollower, SharedTimebase
+from fieldrig.live.adapters import CameraAdapter, CameraError, sync_mode_of
+from fieldrig.live.bus import PacketBus
+from fieldrig.live.controller import ControllerError, ControllerStatus, ShotController
+from fieldrig.live.recorder import Recorder, ShotOutcome, WriterFactory, shot_writer
+from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow, TransitionRefused, shot_id_for
+from fieldrig.station import Camera, Station
+
+log = logging.getLogger(__name__)
+
+SYNC_TOLERANCE_US = 10.0
+"""Largest clock-fit RMS residual accepted at arming (the paper's sync accuracy)."""
+
+
+class ArmRefused(FieldrigError):
+    """Arming is not possible now; ``reasons`` lists every reason found."""
+
+    def __init__(self, reasons: list[str]) -> None:
+        super().__init__("; ".join(reasons))
+        self.reasons = reasons
+
+
+class RigSettings(BaseModel):
+    """Tuning of the live rig (from the daemon's settings)."""
+
+    shots_dir: Path = Path("shots")
+    recorder_queue_events: int = Field(default=200_000_000 // EVENT_DTYPE.itemsize, gt=0)
+    """Bound of the recorder's queue (default: 200 MB of events)."""
+    live_queue_events: int = Field(default=4_000_000, gt=0)
+    flush_interval_s: float = Field(default=1.0, gt=0)
+    ring_margin_ms: float = Field(default=200.0, ge=0)
+    min_free_bytes: int = Field(default=256 * 1024 * 1024, ge=0)
+    """Disk space kept free beyond the shot's estimated size."""
+    assumed_rate_ev_s: float = Field(default=20e6, gt=0)
+    """Per-camera rate assumed for the disk estimate when the measured rate is lower."""
+
+
+class SyncReport(BaseModel):
+    ok: bool
+    method: str
+    at: str
+    cameras: dict[str, dict[str, Any]]
+    detail: str = ""
+
+
+SyncCheck = Callable[["LiveRig"], SyncReport]
+"""A sync check over the running rig (the LED check of fieldrig.sync, or the clock check)."""
+
+Analyzer = Callable[[Path], dict[str, Any]]
+"""The offline measurement of a closed shot file (measure's analysis)."""
+
+
+class ClockFactory(Protocol):
+    def __call__(self, camera: Camera, station: Station) -> ClockFollower: ...
+
+
+def clock_check(rig: LiveRig) -> SyncReport:
+    """Every camera's clock is locked to the master with a residual within tolerance."""
+    cameras: dict[str, dict[str, Any]] = {}
+    for name, worker in rig.workers.items():
+        model = worker.clock.model
+        residual = model.residual_rms_us
+        ok = worker.clock.locked and (residual is None or residual <= SYNC_TOLERANCE_US)
+        cameras[name] = {"ok": ok, "method": model.method, "residual_rms_us": residual,
+                         "edges_used": model.edges_used, "locked": worker.clock.locked}
+    ok = all(c["ok"] for c in cameras.values())
+    bad = [n for n, c in cameras.items() if not c["ok"]]
+    return SyncReport(ok=ok, method="clock-fit", at=_now(), cameras=cameras,
+                      detail="" if ok else f"clock not locked within {SYNC_TOLERANCE_US:g} us: {bad}")
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
+
+
+def default_clock_factory(camera: Camera, station: Station) -> ClockFollower:
+    """Shared timebase for the master and cable-synced cameras, else fieldrig.sync's tracker."""
+    mode = sync_mode_of(camera)
+    if mode != "pulse":
+        return SharedTimebase(mode)
+    from fieldrig.sync import ClockTracker
+
+    return ClockTracker(station.controller)
+
+
+class LiveRig:
+    """The running rig. ``start()`` opens every camera; ``stop()`` closes everything."""
+
+    def __init__(self, station: Station, adapters: dict[str, CameraAdapter],
+                 controller: ShotController, writer_factory: WriterFactory = shot_writer,
+                 settings: RigSettings | None = None,
+                 clock_factory: ClockFactory = default_clock_factory,
+                 sync_check: SyncCheck = clock_check,
+                 analyzer: Analyzer | None = None,
+                 extractor_factory: Callable[[LiveRig], Any] | None = None) -> None:
+        self.station = station
+        self.settings = settings or RigSettings()
+        self.settings.shots_dir.mkdir(parents=True, exist_ok=True)
+        self.controller = controller
+        self.bus = PacketBus()
+        self.machine = ShotMachine(self.settings.shots_dir / "audit.jsonl")
+        self.sync_check_fn = sync_check
+        self.analyzer = analyzer
+        self.last_sync: SyncReport | None = None
+        self.started_at = time.time()
+        self.workers = {name: CameraWorker(adapter, self.bus, clock_factory(adapter.camera, station),
+                                           self._camera_state)
+                        for name, adapter in adapters.items()}
+        self.open_errors: dict[str, str] = {}
+        self.shots_finalized = 0
+        self.faults: list[str] = []
+        self._armed_at = 0.0
+        self._stop = threading.Event()
+        self._finalizers: list[threading.Thread] = []
+        self.recorder = Recorder(
+            self.bus.subscribe("recorder", self.settings.recorder_queue_events, lossless=True),
+            self.machine, station, self.settings.shots_dir, writer_factory,
+            clocks=lambda: {n: w.clock.model for n, w in self.workers.items()},
+            live_cameras=self.streaming_cameras, on_closed=self._on_shot_closed,
+            flush_interval_s=self.settings.flush_interval_s,
+            ring_margin_ms=self.settings.ring_margin_ms)
+        self.extractor = extractor_factory(self) if extractor_factory else None
+        self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
+        controller.set_fire_listener(self._on_fire)
+
+    # --- life cycle -----------------------------------------------------------------
+    def start(self) -> None:
+        for name, worker in self.workers.items():
+            try:
+                worker.open()
+            except CameraError as error:
+                self.open_errors[name] = str(error)
+                worker.stats.state = CameraState.LOST
+                worker.stats.error = str(error)
+                log.error("%s", error)
+                continue
+            worker.start()
+        self.recorder.start()
+        if self.extractor is not None:
+            self.extractor.start()
+        self._supervisor.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        for worker in self.workers.values():
+            worker.stop()
+        self.recorder.stop()
+        if self.extractor is not None:
+            self.extractor.stop()
+        self.bus.close()
+        for thread in self._finalizers:
+            thread.join(30.0)
+        self.controller.close()
+
+    def streaming_cameras(self) -> set[str]:
+        return {n for n, w in self.workers.items() if w.stats.state == CameraState.STREAMING}
+
+    def _camera_state(self, camera: str, state: CameraState, error: str | None) -> None:
+        if state == CameraState.LOST:
+            self.faults.append(error or f"camera {camera!r} lost")
+            with self.machine.lock:
+                shot, current = self.machine.shot_id, self.machine.state
+            if current != ShotState.IDLE:
+                log.error("shot %s: camera %r lost while %s; the other cameras keep recording",
+                          shot, camera, current.value)
+
+    # --- control ------------------------------------------------------------------
+    def arm_problems(self, window: ShotWindow) -> list[str]:
+        """Every reason arming would be refused now (empty when it is possible)."""
+        problems = []
+        for name, worker in self.workers.items():
+            if worker.stats.state != CameraState.STREAMING:
+                problems.append(f"camera {name!r} is {worker.stats.state.value}"
+                                + (f": {worker.stats.error}" if worker.stats.error else ""))
+        status = self.controller.status()
+        if not status.connected:
+            problems.append(f"pulse controller not connected: {status.detail}")
+        report = self.sync_check_fn(self)
+        self.last_sync = report
+        if not report.ok:
+            problems.append(f"sync check failed: {report.detail}")
+        need = self.shot_bytes_estimate(window)
+        free = shutil.disk_usage(self.settings.shots_dir).free
+        if free < need + self.settings.min_free_bytes:
+            problems.append(f"disk at {self.settings.shots_dir} has {free / 1e6:.0f} MB free; the shot "
+                            f"needs about {need / 1e6:.0f} MB plus {self.settings.min_free_bytes / 1e6:.0f} MB reserve")
+        return problems
+
+    def shot_bytes_estimate(self, window: ShotWindow) -> int:
+        seconds = (window.pre_trigger_ms + window.post_trigger_ms) / 1000
+        rate = sum(max(w.stats.rate_ev_s, self.settings.assumed_rate_ev_s) for w in self.workers.values())
+        return int(rate * seconds * EVENT_DTYPE.itemsize * 1.2)
+
+    def arm(self, window: ShotWindow, actor: str) -> str:
+        """Arm a new shot; its id. Raises ArmRefused with every reason, or TransitionRefused."""
+        with self.machine.lock:
+            if self.machine.state != ShotState.IDLE:
+                raise TransitionRefused(f"shot {self.machine.shot_id} is {self.machine.state.value}; "
+                                        "disarm it first")
+        problems = self.arm_problems(window)
+        if problems:
+            raise ArmRefused(problems)
+        shot_id = shot_id_for(window.label)
+        while (self.settings.shots_dir / f"{shot_id}.h5").exists() or \
+                (self.settings.shots_dir / f"{shot_id}.json").exists():
+            shot_id += "x"  # two arms within one second
+        try:
+            self.controller.arm()
+        except ControllerError as error:
+            raise ArmRefused([str(error)]) from None
+        self._armed_at = time.monotonic()
+        self.machine.begin(shot_id, window, actor, f"armed: {window.label or 'no label'}")
+        return shot_id
+
+    def disarm(self, actor: str, reason: str = "disarm requested") -> bool:
+        """Back to idle, keeping whatever was already recorded; False when already idle."""
+        try:
+            self.machine.transition(ShotState.IDLE, actor, reason,
+                                    expect={ShotState.ARMED, ShotState.TRIGGERED, ShotState.RECORDING})
+        except TransitionRefused:
+            return False
+        try:
+            self.controller.disarm()
+        except ControllerError as error:
+            log.error("disarm: %s", error)
+        return True
+
+    def fire(self, actor: str) -> None:
+        """Ask a simulated controller to fire (the real one fires from its own switch)."""
+        with self.machine.lock:
+            if self.machine.state != ShotState.ARMED:
+                raise TransitionRefused(f"shot is {self.machine.state.value}, not armed")
+        log.info("fire requested by %s", actor)
+        self.controller.fire()
+
+    def sync_check(self) -> SyncReport:
+        self.last_sync = self.sync_check_fn(self)
+        return self.last_sync
+
+    def _on_fire(self, t_master_us: int) -> None:
+        with self.machine.lock:
+            if self.machine.state != ShotState.ARMED:
+                log.warning("fire pulse at %d us while %s: ignored", t_master_us, self.machine.state.value)
+                return
+            self.machine.fire_time_us = int(t_master_us)
+            self.machine.transition(ShotState.TRIGGERED, "controller", f"fire pulse at {t_master_us} us")
+
+    # --- supervision ----------------------------------------------------------------
+    def _supervise(self) -> None:
+        was_connected = True
+        while not self._stop.wait(0.1):
+            with self.machine.lock:
+                state, window = self.machine.state, self.machine.window
+            if state == ShotState.ARMED and window is not None and \
+                    time.monotonic() - self._armed_at > window.timeout_s:
+                self.disarm("timer", f"auto-disarm: no fire pulse within {window.timeout_s:g} s")
+            status = self.controller.status()
+            if was_connected and not status.connected:
+                fault = f"pulse controller lost: {status.detail}"
+                self.faults.append(fault)
+                self.machine.last_fault = fault
+                log.error("%s", fault)
+                if state == ShotState.ARMED:
+                    self.disarm("system", f"fault: {fault}")
+            was_connected = status.connected
+
+    # --- shots ----------------------------------------------------------------------
+    def _on_shot_closed(self, outcome: ShotOutcome) -> None:
+        thread = threading.Thread(target=self._finalize, args=(outcome,),
+                                  name=f"finalize-{outcome.shot_id}", daemon=True)
+        self._finalizers = [t for t in self._finalizers if t.is_alive()] + [thread]
+        thread.start()
+
+    def _finalize(self, outcome: ShotOutcome) -> None:
+        summary: dict[str, Any] = {
+            "shot_id": outcome.shot_id, "label": outcome.window.label,
+            "file": outcome.path.name, "fire_time_us": outcome.fire_time_us,
+            "window": outcome.window.model_dump(), "ended_by": outcome.ended_by,
+            "fault": outcome.fault, "closed_at": _now(),
+            "cameras": {name: {"events": outcome.events.get(name, 0),
+                               "triggers": outcome.triggers.get(name, 0),
+                               "recorder_dropped": outcome.dropped.get(name, 0),
+                               "state": self.workers[name].stats.state.value,
+                               "error": self.workers[name].stats.error,
+                               "clock": self.workers[name].clock.model.model_dump()}
+                        for name in self.workers},
+            "audit": [t.model_dump(mode="json") for t in self.machine.recent(outcome.shot_id)],
+        }
+        if self.extractor is not None:
+            summary["live"] = self.extractor.shot_summary()
+        if self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None:
+            try:
+                offline = self.analyzer(outcome.path)
+                summary["offline"] = offline
+                if self.extractor is not None:
+                    summary["live_vs_offline"] = self.extractor.compare(offline)
+            except Exception as error:  # the file stays; the summary says why there is no analysis
+                log.exception("shot %s: offline analysis failed", outcome.shot_id)
+                summary["offline_error"] = f"{type(error).__name__}: {error}"
+        path = self.settings.shots_dir / f"{outcome.shot_id}.json"
+        try:
+            path.write_text(json.dumps(summary, indent=2, default=str))
+        except OSError as error:
+            log.error("shot %s: cannot write summary %s: %s", outcome.shot_id, path, error)
+        self.shots_finalized += 1
+        with self.machine.lock:
+            if self.machine.state == ShotState.FINALIZING and self.machine.shot_id == outcome.shot_id:
+                self.machine.transition(ShotState.IDLE, "recorder", "shot file closed, summary written")
+
+    def shots(self) -> list[dict[str, Any]]:
+        out = []
+        for path in sorted(self.settings.shots_dir.glob("*.json"), reverse=True):
+            try:
+                summary = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue
+            out.append(summary)
+        return out
+
+    def shot_summary(self, shot_id: str) -> dict[str, Any] | None:
+        path = self.settings.shots_dir / f"{shot_id}.json"
+        if "/" in shot_id or not path.exists():
+            return None
+        return json.loads(path.read_text())
+
+    def shot_file(self, shot_id: str) -> Path | None:
+        path = self.settings.shots_dir / f"{shot_id}.h5"
+        return path if "/" not in shot_id and path.exists() else None
+
+    # --- monitor ----------------------------------------------------------------------
+    def status(self) -> dict[str, Any]:
+        with self.machine.lock:
+            shot = {"state": self.machine.state.value, "shot_id": self.machine.shot_id,
+                    "fire_time_us": self.machine.fire_time_us,
+                    "window": self.machine.window.model_dump() if self.machine.window else None,
+                    "last_fault": self.machine.last_fault}
+        cameras = {}
+        for name, worker in self.workers.items():
+            stats = asdict(worker.stats)
+            stats["state"] = worker.stats.state.value
+            stats["clock"] = worker.clock.model.model_dump() if worker.clock else None
+            cameras[name] = stats
+        controller: ControllerStatus = self.controller.status()
+        return {
+            "station": self.station.name, "uptime_s": time.time() - self.started_at,
+            "shot": shot, "cameras": cameras, "controller": controller.model_dump(),
+            "bus": [asdict(s) for s in self.bus.stats()],
+            "recorder": {"flushes": self.recorder.flushes,
+                         "ring_events": self.recorder.ring.events if self.recorder.ring else 0},
+            "live": self.extractor.stats() if self.extractor is not None else None,
+            "sync": self.last_sync.model_dump() if self.last_sync else None,
+            "shots_finalized": self.shots_finalized, "faults": self.faults[-20:],
+        }
+

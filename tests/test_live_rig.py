@@ -1,0 +1,137 @@
+"""The live rig over the real sim adapter (rig double behind it), faster than real time."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from fieldrig.drivers.sim import sim_camera, sim_session
+
+from fieldrig.live.acquisition import CameraState, SharedTimebase
+from fieldrig.live.adapters import AdapterEnvironment, build_adapters
+from fieldrig.live.rig import ArmRefused, LiveRig, RigSettings
+from fieldrig.live.shot import ShotState, ShotWindow
+
+from ._live_doubles import FakeController, MemoryWriter, UniformRig
+
+SPEED = 10.0
+
+
+def wait_for(predicate, timeout_s=10.0, what="condition"):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.01)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.fixture
+def rig(station, tmp_path):
+    env = AdapterEnvironment(station, speed=SPEED)
+    session = sim_session(env, rig=UniformRig(station))
+    adapters = build_adapters(station, env, {"sim": sim_camera})
+    controller = FakeController(session.clock.now_us)
+    MemoryWriter.instances.clear()
+    live = LiveRig(station, adapters, controller, MemoryWriter,
+                   RigSettings(shots_dir=tmp_path, flush_interval_s=0.05, min_free_bytes=0,
+                               assumed_rate_ev_s=1.0),
+                   clock_factory=lambda camera, station: SharedTimebase())
+    live.session = session
+    live.start()
+    wait_for(lambda: all(w.stats.packets > 3 for w in live.workers.values()), what="packets")
+    yield live
+    live.stop()
+
+
+def test_arm_fire_records_pre_and_post_window(rig):
+    window = ShotWindow(label="t", pre_trigger_ms=20, post_trigger_ms=50)
+    shot_id = rig.arm(window, "alice")
+    assert rig.machine.state == ShotState.ARMED
+    time.sleep(0.05)  # 0.5 s of sim time fills the ring
+    rig.fire("alice")
+    wait_for(lambda: rig.machine.state == ShotState.IDLE and rig.shots_finalized == 1, what="shot end")
+    writer = MemoryWriter.instances[-1]
+    fire = writer.fire_time_us
+    assert writer.closed and writer.shot_id == shot_id
+    for camera in ("left", "middle", "right"):
+        t = writer.camera_events(camera)["t"]
+        assert np.all(np.diff(t) >= 0)
+        # The rig double emits one event per 10 us: the file holds the whole window, no gap.
+        assert t[0] - (fire - 20_000) < 20 and (fire + 50_000) - t[-1] <= 20
+        assert len(t) == pytest.approx(7000, abs=3)
+    summary = rig.shot_summary(shot_id)
+    assert summary["ended_by"] == "window complete" and summary["fault"] is None
+    assert [a["to_state"] for a in summary["audit"]][:4] == ["armed", "triggered", "recording",
+                                                             "finalizing"]
+    assert writer.flushes >= 1 or summary["cameras"]["middle"]["events"] > 0
+
+
+def test_auto_disarm_after_timeout(rig):
+    rig.arm(ShotWindow(timeout_s=0.2), "alice")
+    wait_for(lambda: rig.machine.state == ShotState.IDLE, what="auto-disarm")
+    last = rig.machine.recent()[-1]
+    assert last.actor == "timer" and "auto-disarm" in last.reason
+
+
+def test_arm_refused_lists_every_reason(rig):
+    rig.controller.connected = False
+    rig.settings.min_free_bytes = 1 << 62
+    with pytest.raises(ArmRefused) as refused:
+        rig.arm(ShotWindow(), "alice")
+    text = str(refused.value)
+    assert "pulse controller not connected" in text and "disk at" in text
+    assert rig.machine.state == ShotState.IDLE
+
+
+def test_camera_unplugged_mid_shot_others_keep_recording(rig):
+    rig.arm(ShotWindow(post_trigger_ms=100), "alice")
+    time.sleep(0.03)
+    rig.fire("alice")
+    wait_for(lambda: rig.machine.state == ShotState.RECORDING, what="recording")
+    rig.session.unplugged.add("right")
+    wait_for(lambda: rig.shots_finalized == 1, what="shot end")
+    summary = rig.shots()[0]
+    assert summary["cameras"]["right"]["state"] == CameraState.LOST.value
+    assert "unplugged" in summary["cameras"]["right"]["error"]
+    writer = MemoryWriter.instances[-1]
+    fire = writer.fire_time_us
+    for camera in ("left", "middle"):
+        assert writer.camera_events(camera)["t"][-1] > fire + 99_000
+    assert any("right" in f for f in rig.status()["faults"])
+
+
+def test_disk_full_ends_the_shot_in_a_visible_fault(rig):
+    rig.arm(ShotWindow(post_trigger_ms=200), "alice")
+    time.sleep(0.03)
+    rig.fire("alice")
+    wait_for(lambda: MemoryWriter.instances and rig.machine.state == ShotState.RECORDING)
+    MemoryWriter.instances[-1].fail_after_events = 0
+    wait_for(lambda: rig.shots_finalized == 1, what="fault summary")
+    assert rig.machine.state == ShotState.IDLE
+    assert "No space left" in rig.machine.last_fault
+    summary = rig.shots()[0]
+    assert summary["ended_by"] == "fault" and "No space left" in summary["fault"]
+    assert MemoryWriter.instances[-1].closed
+
+
+def test_controller_lost_while_armed_disarms_with_the_reason(rig):
+    rig.arm(ShotWindow(), "alice")
+    rig.controller.connected = False
+    wait_for(lambda: rig.machine.state == ShotState.IDLE, what="disarm on controller loss")
+    assert "pulse controller lost" in rig.machine.recent()[-1].reason
+    assert "line gone" in rig.status()["shot"]["last_fault"]
+
+
+def test_disarm_while_recording_keeps_what_was_recorded(rig):
+    rig.arm(ShotWindow(post_trigger_ms=5000), "alice")
+    time.sleep(0.03)
+    rig.fire("alice")
+    wait_for(lambda: rig.machine.state == ShotState.RECORDING)
+    time.sleep(0.05)
+    assert rig.disarm("bob")
+    wait_for(lambda: rig.shots_finalized == 1)
+    summary = rig.shots()[0]
+    assert summary["ended_by"] == "disarmed" and summary["cameras"]["left"]["events"] > 0
+    assert MemoryWriter.instances[-1].closed
