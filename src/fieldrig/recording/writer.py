@@ -1,0 +1,401 @@
+"""ShotWriter: one SWMR HDF5 file per shot, written in whole chunks.
+
+The file is in SWMR mode from the moment it exists, so a reader with plain h5py
+(``swmr=True``) sees every flush and a killed writer leaves a file holding
+everything flushed before the kill. An SWMR writer cannot create objects or add
+attributes, so every group and dataset is made up front; values that change during
+the shot (fire time, clock models, counters) live in small ``state`` datasets
+rewritten on each flush, and are mirrored into attributes at close.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import logging
+import threading
+import time
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import h5py
+import numpy as np
+
+from fieldrig import __version__
+from fieldrig.clock import ClockModel
+from fieldrig.events import EVENT_DTYPE, TRIGGER_DTYPE, as_events
+from fieldrig.recording import _kernels
+from fieldrig.recording.layout import (
+    CAMERA_STATE_DTYPE,
+    CAMERAS_GROUP,
+    CLOCK_JSON_BYTES,
+    DEFAULT_CHUNK_EVENTS,
+    DEFAULT_COMPRESSION,
+    DEFAULT_INDEX_STEP_US,
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    INDEX_CHUNK,
+    INDEX_DTYPE,
+    NO_FIRE_TIME,
+    SHOT_STATE_DTYPE,
+    STATE_DATASET,
+    TRIGGER_CHUNK,
+    TRUTH_GROUP,
+    WRITE_BATCH_CHUNKS,
+    RecordingError,
+    filter_options,
+)
+from fieldrig.recording.tree import write_tree
+from fieldrig.station import Station
+
+log = logging.getLogger(__name__)
+
+
+def _clock_json(camera: str, clock: ClockModel) -> bytes:
+    text = clock.model_dump_json().encode()
+    if len(text) > CLOCK_JSON_BYTES:
+        raise RecordingError(f"camera {camera!r}: clock model JSON is {len(text)} bytes, "
+                             f"more than the {CLOCK_JSON_BYTES} the file reserves")
+    return text
+
+
+def _raw(events: np.ndarray) -> np.ndarray:
+    """The same memory as opaque records: numpy copies these 30x faster than structs."""
+    return events.view(np.dtype((np.void, EVENT_DTYPE.itemsize)))
+
+
+class _CameraStream:
+    """One camera's datasets and the buffer that turns appends into whole chunks."""
+
+    def __init__(self, group: h5py.Group, chunk_events: int, index_step_us: int,
+                 filters: dict[str, Any]) -> None:
+        self.name = group.name.rsplit("/", 1)[-1]
+        self.events = group.create_dataset(
+            "events", shape=(0,), maxshape=(None,), chunks=(chunk_events,), dtype=EVENT_DTYPE,
+            **filters)
+        self.triggers = group.create_dataset(
+            "triggers", shape=(0,), maxshape=(None,), chunks=(TRIGGER_CHUNK,), dtype=TRIGGER_DTYPE)
+        self.index = group.create_dataset(
+            "index", shape=(0,), maxshape=(None,), chunks=(INDEX_CHUNK,), dtype=INDEX_DTYPE)
+        self.index.attrs["step_us"] = index_step_us
+        self.state = group.create_dataset("state", shape=(1,), dtype=CAMERA_STATE_DTYPE)
+        self.chunk = chunk_events
+        self.batch = chunk_events * WRITE_BATCH_CHUNKS
+        self.step = index_step_us
+        self.buffer = np.empty(self.batch, EVENT_DTYPE)
+        self.buffer_raw = _raw(self.buffer)
+        self.buffered = 0
+        self.stored = 0
+        """Events in whole batches already in the dataset; the buffer continues from here."""
+        self.last_t = np.iinfo(np.int64).min
+        self.last_trigger_t = np.iinfo(np.int64).min
+        self.next_bin: int | None = None
+        """Start of the next index row to emit; None until the first event."""
+        self.pending_index: list[np.ndarray] = []
+        self.index_rows = 0
+        self.pending_triggers: list[np.ndarray] = []
+        self.trigger_rows = 0
+        self.received = 0
+        self.dropped = 0
+        self.clock = ClockModel()
+
+    # -- appends ---------------------------------------------------------------------
+    def check_order(self, events: np.ndarray, triggers: np.ndarray | None) -> None:
+        t = events["t"]
+        bad = _kernels.first_out_of_order(t, self.last_t)
+        if bad >= 0:
+            before = int(t[bad - 1]) if bad else int(self.last_t)
+            raise RecordingError(
+                f"camera {self.name!r}: events out of time order: event {bad} of this append "
+                f"has t={int(t[bad])} us after t={before} us")
+        if triggers is not None and len(triggers):
+            bad = _kernels.first_out_of_order(triggers["t"], self.last_trigger_t)
+            if bad >= 0:
+                before = int(triggers["t"][bad - 1]) if bad else int(self.last_trigger_t)
+                raise RecordingError(
+                    f"camera {self.name!r}: trigger edges out of time order: edge {bad} has "
+                    f"t={int(triggers['t'][bad])} us after t={before} us")
+
+    def add_index_rows(self, t: np.ndarray) -> None:
+        """Index rows for every bin start up to the newest time: no later event can
+        precede them, because appends are in time order."""
+        if self.next_bin is None:
+            self.next_bin = int(t[0]) // self.step * self.step
+        newest = int(t[-1])
+        if newest < self.next_bin:
+            return
+        rows = (newest - self.next_bin) // self.step + 1
+        block = np.empty(rows, INDEX_DTYPE)
+        block["t"] = self.next_bin + self.step * np.arange(rows, dtype=np.int64)
+        offsets = np.empty(rows, np.int64)
+        _kernels.index_offsets(t, self.stored + self.buffered, self.next_bin, self.step, offsets)
+        block["offset"] = offsets
+        self.pending_index.append(block)
+        self.next_bin += rows * self.step
+
+    def append(self, events: np.ndarray, triggers: np.ndarray | None) -> None:
+        self.received += len(events)
+        if triggers is not None and len(triggers):
+            self.pending_triggers.append(np.array(triggers, TRIGGER_DTYPE))
+            self.last_trigger_t = int(triggers["t"][-1])
+        if not len(events):
+            return
+        self.add_index_rows(events["t"])
+        self.last_t = int(events["t"][-1])
+        taken = 0
+        if self.buffered:
+            taken = min(self.batch - self.buffered, len(events))
+            self.buffer_raw[self.buffered:self.buffered + taken] = _raw(events[:taken])
+            self.buffered += taken
+            if self.buffered == self.batch:
+                self.write_events(self.buffer)
+                self.buffered = 0
+        whole = (len(events) - taken) // self.batch * self.batch
+        if whole:
+            # Large appends go straight from the caller's array, whole batches at a time.
+            self.write_events(np.ascontiguousarray(events[taken:taken + whole]))
+            taken += whole
+        rest = len(events) - taken
+        if rest:
+            self.buffer_raw[:rest] = _raw(events[taken:])
+            self.buffered = rest
+
+    # -- writes ----------------------------------------------------------------------
+    def write_events(self, block: np.ndarray) -> None:
+        """Whole batches after ``stored``; the index rows they complete follow them."""
+        end = self.stored + len(block)
+        self.events.resize((end,))
+        self.events.write_direct(block, dest_sel=np.s_[self.stored:end])
+        self.stored = end
+        self.write_index()
+
+    def write_index(self) -> None:
+        if not self.pending_index:
+            return
+        block = np.concatenate(self.pending_index)
+        end = self.index_rows + len(block)
+        self.index.resize((end,))
+        self.index.write_direct(block, dest_sel=np.s_[self.index_rows:end])
+        self.index_rows = end
+        self.pending_index.clear()
+
+    def flush(self) -> None:
+        """Write the buffer: its whole chunks for good, its partial last chunk kept in the
+        buffer and rewritten once it fills; then pending trigger edges and the state."""
+        whole = self.buffered // self.chunk * self.chunk
+        if whole:
+            self.write_events(self.buffer[:whole])
+            rest = self.buffered - whole
+            self.buffer_raw[:rest] = self.buffer_raw[whole:self.buffered]
+            self.buffered = rest
+        if self.buffered:
+            end = self.stored + self.buffered
+            self.events.resize((end,))
+            self.events.write_direct(self.buffer[:self.buffered], dest_sel=np.s_[self.stored:end])
+        self.write_index()
+        if self.pending_triggers:
+            block = np.concatenate(self.pending_triggers)
+            end = self.trigger_rows + len(block)
+            self.triggers.resize((end,))
+            self.triggers.write_direct(block, dest_sel=np.s_[self.trigger_rows:end])
+            self.trigger_rows = end
+            self.pending_triggers.clear()
+        self.write_state()
+
+    def write_state(self) -> None:
+        state = np.zeros(1, CAMERA_STATE_DTYPE)
+        state["received"] = self.received
+        state["written"] = self.events.shape[0]
+        state["dropped"] = self.dropped
+        state["clock"] = _clock_json(self.name, self.clock)
+        self.state.write_direct(state)
+
+
+class ShotWriter:
+    """Writes one shot: every camera of ``station``, on the master timeline.
+
+    Use as a context manager, or call :meth:`close`. Thread-safe: the daemon may call
+    :meth:`flush` from a timer while another thread appends.
+
+    ``compression`` is a name from :data:`fieldrig.recording.layout.COMPRESSIONS`;
+    readers need ``import hdf5plugin`` for any filter but ``none`` and ``gzip-4``.
+    """
+
+    def __init__(self, path: str | Path, station: Station, shot_id: str, label: str = "",
+                 truth: dict[str, Any] | None = None, compression: str = DEFAULT_COMPRESSION,
+                 chunk_events: int = DEFAULT_CHUNK_EVENTS,
+                 index_step_us: int = DEFAULT_INDEX_STEP_US,
+                 clocks: dict[str, ClockModel] | None = None) -> None:
+        if chunk_events <= 0 or index_step_us <= 0:
+            raise RecordingError(f"{path}: chunk_events and index_step_us must be positive")
+        self.path = Path(path)
+        self.station = station
+        self._lock = threading.Lock()
+        self._fire_time_us: int | None = None
+        self._failed: str | None = None
+        self._closed = False
+        filters = filter_options(compression)
+        try:
+            # No chunk cache: whole chunks go straight to the filter (about 10 % faster).
+            self._file = h5py.File(self.path, "w", libver="latest", rdcc_nbytes=0)
+        except OSError as error:
+            raise RecordingError(f"{self.path}: cannot create shot file: {error}") from None
+        try:
+            self._create_layout(shot_id, label, truth, compression, chunk_events, index_step_us,
+                                filters)
+            for name, clock in (clocks or {}).items():
+                self._stream(name).clock = clock
+            self._file.swmr_mode = True
+            self._flush_locked()
+        except BaseException:
+            self._file.close()
+            raise
+
+    def _create_layout(self, shot_id: str, label: str, truth: dict[str, Any] | None,
+                       compression: str, chunk_events: int, index_step_us: int,
+                       filters: dict[str, Any]) -> None:
+        root = self._file
+        root.attrs.update({
+            "format": FORMAT_NAME,
+            "format_version": FORMAT_VERSION,
+            "shot_id": shot_id,
+            "label": label,
+            "station": json.dumps(self.station.to_toml_dict()),
+            "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "software": f"fieldrig {__version__}",
+            "compression": compression,
+            "complete": False,
+        })
+        self._state = root.create_dataset(STATE_DATASET, shape=(1,), dtype=SHOT_STATE_DTYPE)
+        cameras = root.create_group(CAMERAS_GROUP)
+        self._streams: dict[str, _CameraStream] = {}
+        for camera in self.station.camera:
+            group = cameras.create_group(camera.name)
+            group.attrs["camera"] = json.dumps(camera.model_dump(mode="json", exclude_none=True))
+            group.attrs["clock"] = ClockModel().model_dump_json()
+            self._streams[camera.name] = _CameraStream(group, chunk_events, index_step_us,
+                                                       filters)
+        if truth is not None:
+            write_tree(root.create_group(TRUTH_GROUP), truth)
+
+    # -- context manager -------------------------------------------------------------------
+    def __enter__(self) -> ShotWriter:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, error: BaseException | None,
+                 traceback: TracebackType | None) -> None:
+        self.close()
+
+    # -- public API --------------------------------------------------------------------
+    def _stream(self, camera: str) -> _CameraStream:
+        try:
+            return self._streams[camera]
+        except KeyError:
+            raise RecordingError(f"{self.path}: unknown camera {camera!r}; the station has "
+                                 f"{', '.join(self._streams)}") from None
+
+    def _usable(self) -> None:
+        if self._closed:
+            raise RecordingError(f"{self.path}: shot file is already closed")
+        if self._failed:
+            raise RecordingError(f"{self.path}: writer stopped after an earlier failure: "
+                                 f"{self._failed}")
+
+    def _fail(self, error: Exception, camera: str | None, doing: str) -> RecordingError:
+        where = f"camera {camera!r}: " if camera else ""
+        self._failed = f"{where}{doing} failed: {error}"
+        log.error("%s: %s", self.path, self._failed)
+        return RecordingError(f"{self.path}: {self._failed}; data flushed before this point "
+                              f"stays readable")
+
+    def append(self, camera: str, events: np.ndarray, triggers: np.ndarray | None = None) -> None:
+        """Add events (sorted, master timeline) and trigger edges of one camera.
+
+        Times must not go back within or across appends: a RecordingError names the
+        camera and the two times, and nothing of that append is stored.
+        """
+        with self._lock:
+            self._usable()
+            stream = self._stream(camera)
+            events = as_events(np.asarray(events))
+            if triggers is not None and triggers.dtype != TRIGGER_DTYPE:
+                raise RecordingError(f"camera {camera!r}: trigger edges have dtype "
+                                     f"{triggers.dtype}, expected {TRIGGER_DTYPE}")
+            stream.check_order(events, triggers)
+            try:
+                stream.append(events, triggers)
+            except (OSError, RuntimeError) as error:
+                raise self._fail(error, camera, "writing events") from error
+
+    def set_clock(self, camera: str, clock: ClockModel) -> None:
+        """The camera's local -> master clock model (stored on the next flush)."""
+        with self._lock:
+            self._usable()
+            _clock_json(camera, clock)
+            self._stream(camera).clock = clock
+
+    def set_fire_time(self, t_us: int) -> None:
+        """The fire pulse on the master timeline, in microseconds."""
+        with self._lock:
+            self._usable()
+            self._fire_time_us = int(t_us)
+
+    def count_dropped(self, camera: str, n: int) -> None:
+        """Record ``n`` more events of ``camera`` lost before they reached the recorder."""
+        with self._lock:
+            self._usable()
+            self._stream(camera).dropped += int(n)
+
+    def flush(self) -> None:
+        """Make everything appended so far durable and visible to SWMR readers."""
+        with self._lock:
+            self._usable()
+            self._flush_locked()
+
+    def _flush_locked(self, complete: bool = False) -> None:
+        camera = None
+        try:
+            for stream in self._streams.values():
+                camera = stream.name
+                stream.flush()
+            camera = None
+            state = np.zeros(1, SHOT_STATE_DTYPE)
+            state["fire_time_us"] = NO_FIRE_TIME if self._fire_time_us is None else self._fire_time_us
+            state["complete"] = complete
+            state["flushed_unix"] = time.time()
+            self._state.write_direct(state)
+            self._file.flush()
+        except (OSError, RuntimeError) as error:
+            raise self._fail(error, camera, "flush") from error
+
+    def close(self) -> None:
+        """Flush, close, then mirror the final values into attributes (see module doc)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            try:
+                if not self._failed:
+                    self._flush_locked(complete=True)
+            finally:
+                try:
+                    self._file.close()
+                except (OSError, RuntimeError) as error:
+                    raise RecordingError(f"{self.path}: closing the shot file failed: "
+                                         f"{error}") from error
+            if not self._failed:
+                self._write_final_attributes()
+
+    def _write_final_attributes(self) -> None:
+        try:
+            with h5py.File(self.path, "r+") as f:
+                if self._fire_time_us is not None:
+                    f.attrs["fire_time_us"] = self._fire_time_us
+                for name, stream in self._streams.items():
+                    f[CAMERAS_GROUP][name].attrs["clock"] = stream.clock.model_dump_json()
+                f.attrs["complete"] = True
+        except OSError as error:
+            # The state datasets already hold these values; readers use those.
+            raise RecordingError(f"{self.path}: shot data is complete, but writing the final "
+                                 f"attributes failed: {error}") from error
