@@ -1,0 +1,126 @@
+"""Polar encoding about the blast centre's image point B (Eq. 4) and the limb radius (Eq. 12-14).
+
+Everything that depends only on a pixel is computed once per camera into lookup
+tables: the distance d to B, the angle alpha, the sector, the radius r = zeta sin(theta)
+the front has when its limb passes the pixel, and whether that limb point (the
+tangent point N of the pixel's ray) lies above the ground. Events then cost one
+table lookup each.
+
+Angle convention: alpha = atan2(yb - y, x - xb) in [0, 360): counter-clockwise as
+seen in the image, 0 along image +x, 90 towards the top of the image. Eq. 4's
+arccos cannot tell up from down (NOTES.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fieldrig.measure.config import MeasureConfig
+from fieldrig.station import Camera, Station
+
+
+def limb_radius(xa: np.ndarray, ya: np.ndarray, xb: float, yb: float, xo: float, yo: float,
+                focal_px: float, zeta_m: float) -> np.ndarray:
+    """Eq. 12-14: the front radius (m) whose limb images at pixel A, for blast image point B."""
+    xa = np.asarray(xa, dtype=float)
+    ya = np.asarray(ya, dtype=float)
+    ca2 = (xo - xa) ** 2 + (yo - ya) ** 2 + focal_px**2
+    cb2 = (xo - xb) ** 2 + (yo - yb) ** 2 + focal_px**2
+    ab2 = (xa - xb) ** 2 + (ya - yb) ** 2
+    cos_theta = np.clip((ca2 + cb2 - ab2) / (2.0 * np.sqrt(ca2 * cb2)), -1.0, 1.0)
+    return zeta_m * np.sin(np.arccos(cos_theta))
+
+
+def wrap_deg(angle: np.ndarray | float) -> np.ndarray:
+    """Angle difference wrapped into [-180, 180)."""
+    return (np.asarray(angle, dtype=float) + 180.0) % 360.0 - 180.0
+
+
+@dataclass(frozen=True)
+class PolarMap:
+    """Per-pixel lookup tables of one camera for one blast centre and sector layout."""
+
+    camera: Camera
+    centre_px: tuple[float, float]
+    """B: the blast centre projected through the camera model."""
+    zeta_m: float
+    """|QC|: blast centre to optical centre."""
+    distance_px: np.ndarray
+    """d per pixel, (height, width) float64."""
+    alpha_deg: np.ndarray
+    """alpha per pixel, (height, width) float64, in [0, 360)."""
+    radius_m: np.ndarray
+    """Eq. 12-14 per pixel, (height, width) float64."""
+    visible: np.ndarray
+    """(height, width) bool: the pixel's tangent point lies above the ground."""
+    sector: np.ndarray
+    """(height, width) int16: sector index, -1 for none (between sectors or not visible)."""
+    sector_centres_deg: tuple[float, ...]
+    ground_z_m: float
+    blast_centre_m: tuple[float, float, float]
+
+    @classmethod
+    def build(cls, station: Station, camera: Camera, config: MeasureConfig) -> PolarMap:
+        centre = station.blast.center
+        ub, vb, _ = camera.project(centre)
+        xb, yb = float(ub), float(vb)
+        zeta = float(np.linalg.norm(centre - camera.position))
+        ys, xs = np.mgrid[0 : camera.height, 0 : camera.width].astype(float)
+        dx, dy = xs - xb, ys - yb
+        distance = np.hypot(dx, dy)
+        alpha = np.degrees(np.arctan2(-dy, dx)) % 360.0
+        xo, yo = camera.principal_px
+        radius = limb_radius(xs, ys, xb, yb, xo, yo, camera.focal_px, zeta)
+        tangent = tangent_points(camera, centre, xs, ys)
+        visible = tangent[..., 2] > station.blast.ground_z_m
+        centres = np.asarray(config.sector_centres_deg)
+        spacing = 360.0 / config.sector_count
+        nearest = np.rint(wrap_deg(alpha - config.first_sector_deg) / spacing).astype(int)
+        nearest %= config.sector_count
+        off = np.abs(wrap_deg(alpha - centres[nearest]))
+        sector = np.where((off <= config.sector_width_deg / 2) & visible & (distance >= 1.0),
+                          nearest, -1).astype(np.int16)
+        return cls(camera=camera, centre_px=(xb, yb), zeta_m=zeta, distance_px=distance,
+                   alpha_deg=alpha, radius_m=radius, visible=visible, sector=sector,
+                   sector_centres_deg=tuple(float(c) for c in centres),
+                   ground_z_m=station.blast.ground_z_m, blast_centre_m=tuple(centre.tolist()))
+
+    def along(self, sector: int, distance_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel coordinates of points at ``distance_px`` from B on a sector's centre line."""
+        a = np.radians(self.sector_centres_deg[sector])
+        d = np.asarray(distance_px, dtype=float)
+        return self.centre_px[0] + d * np.cos(a), self.centre_px[1] - d * np.sin(a)
+
+    def radius_along(self, sector: int, distance_px: np.ndarray) -> np.ndarray:
+        """Eq. 12-14 at image distance ``distance_px`` on the sector's centre line."""
+        x, y = self.along(sector, distance_px)
+        xo, yo = self.camera.principal_px
+        return limb_radius(x, y, *self.centre_px, xo, yo, self.camera.focal_px, self.zeta_m)
+
+    def visible_extent_px(self, sector: int, step_px: float = 1.0) -> float:
+        """How far from B (pixels) the sector's centre line stays in frame and above ground."""
+        d = np.arange(0.0, float(np.hypot(self.camera.width, self.camera.height)), step_px)
+        x, y = self.along(sector, d)
+        ok = self.camera.in_frame(x, y)
+        ok &= tangent_points(self.camera, np.asarray(self.blast_centre_m), x, y)[:, 2] > self.ground_z_m
+        bad = np.flatnonzero(~ok[1:])
+        return float(d[bad[0]]) if bad.size else float(d[-1])
+
+    def distance_at_radius(self, sector: int, radius_m: np.ndarray) -> np.ndarray:
+        """Image distance (pixels) at which the sector's centre line reaches ``radius_m``."""
+        d = np.arange(0.0, float(np.hypot(self.camera.width, self.camera.height)), 0.5)
+        r = self.radius_along(sector, d)
+        return np.interp(radius_m, r, d)  # r grows monotonically with d away from B
+
+
+def tangent_points(camera: Camera, centre_m: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Points N (..., 3) where each pixel's ray passes closest to the blast centre.
+
+    For a spherical front whose limb images at the pixel, N is the tangent point,
+    |N - Q| = r (Eq. 14, QN perpendicular to NC).
+    """
+    rays = camera.ray(u, v)
+    along = (rays @ (np.asarray(centre_m, float) - camera.position))[..., None]
+    return camera.position + rays * along
