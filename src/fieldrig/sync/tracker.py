@@ -1,0 +1,85 @@
+"""Clock sync while the cameras stream: the same fit as files, over a sliding window.
+
+:class:`ClockTracker` is fed each camera's trigger edges as packets arrive, keeps
+the last ``window_s`` seconds of them, and refits a camera's clock when enough new
+pulses came in (from either that camera or the master). Between refits the last
+model is used, so converting a packet's events costs one multiply-add per event.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from fieldrig.clock import ClockModel
+from fieldrig.events import TRIGGER_DTYPE, Packet
+from fieldrig.station import Station
+from fieldrig.sync.clock_fit import CameraClockFit, ClockFit, fit_clock_report
+
+
+class ClockTracker:
+    """Current local -> master clock model of every camera, from streamed trigger edges."""
+
+    def __init__(self, station: Station, *, window_s: float = 20.0, refit_pulses: int = 500) -> None:
+        self.station = station
+        self.window_us = int(window_s * 1e6)
+        self.refit_edges = 2 * refit_pulses
+        """A camera is refitted once this many new edges (two per pulse) arrived."""
+        self._edges = {cam.name: np.empty(0, TRIGGER_DTYPE) for cam in station.camera}
+        self._new_edges = dict.fromkeys(self._edges, 0)
+        self._fits: dict[str, CameraClockFit] = {}
+        self._lock = threading.Lock()
+
+    def feed(self, camera: str, triggers_local: np.ndarray) -> None:
+        """Add a packet's trigger edges (local clock) of ``camera``."""
+        if camera not in self._edges:
+            raise KeyError(f"camera {camera!r} is not in station {self.station.name!r}")
+        if len(triggers_local) == 0:
+            return
+        with self._lock:
+            edges = np.concatenate([self._edges[camera], triggers_local.astype(TRIGGER_DTYPE)])
+            edges = edges[edges["t"] >= edges["t"].max() - self.window_us]
+            self._edges[camera] = edges
+            self._new_edges[camera] += len(triggers_local)
+
+    def feed_packet(self, packet: Packet) -> None:
+        self.feed(packet.camera, packet.triggers)
+
+    def _refit_if_due(self) -> None:
+        master = self.station.master.name
+        due = [name for name, n in self._new_edges.items()
+               if name not in self._fits or n >= self.refit_edges or
+               self._new_edges[master] >= self.refit_edges]
+        if not due:
+            return
+        report = fit_clock_report(self.station, self._edges)
+        for name in due:
+            candidate = report.cameras[name]
+            previous = self._fits.get(name)
+            # A failed refit (a gap in the edges, a camera that lost its trigger cable)
+            # keeps the last good model but reports the failure.
+            if not candidate.ok and previous is not None and previous.model is not None:
+                candidate = candidate.model_copy(update={"model": previous.model})
+            self._fits[name] = candidate
+            self._new_edges[name] = 0
+        self._new_edges[master] = 0
+
+    def report(self) -> ClockFit:
+        """The latest fit of every camera (refitting those that are due)."""
+        with self._lock:
+            self._refit_if_due()
+            return ClockFit(master=self.station.master.name, cameras=dict(self._fits))
+
+    def model(self, camera: str) -> ClockModel | None:
+        """The camera's current clock model, or None until one could be fitted."""
+        return self.report().cameras[camera].model
+
+    def to_master(self, camera: str, events: np.ndarray) -> np.ndarray | None:
+        """A copy of ``events`` with times on the master timeline (None without a model)."""
+        model = self.model(camera)
+        if model is None:
+            return None
+        out = events.copy()
+        out["t"] = model.to_master(events["t"])
+        return out
