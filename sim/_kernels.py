@@ -1,0 +1,183 @@
+"""Numba kernels of the event-camera model: counter-based randomness and event bursts.
+
+Every random number is a hash of (key, counter), never a draw from a stream, so an
+event's existence and time depend only on its pixel (and slot or edge), not on
+which time window asked for it: windows concatenate exactly and a seed fixes all.
+The plain NumPy references these kernels are checked against live in
+tests/test_sim_kernels.py.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_UNIT = 1.0 / 9007199254740992.0  # 2^-53
+JITTER_CLIP = 4.0
+"""Jitter is a normal clipped at this many sigmas, so every burst has hard time bounds."""
+
+
+@numba.njit(cache=True, inline="always")
+def mix(z: np.uint64) -> np.uint64:
+    """SplitMix64 finaliser: a bijective, well-scrambled hash of one 64-bit word."""
+    z = (z ^ (z >> np.uint64(30))) * _M1
+    z = (z ^ (z >> np.uint64(27))) * _M2
+    return z ^ (z >> np.uint64(31))
+
+
+@numba.njit(cache=True, inline="always")
+def unit(key: np.uint64, counter: np.uint64) -> float:
+    """Uniform in (0, 1]: the counter-th number of the stream named by ``key``."""
+    h = mix(key + counter * GOLDEN)
+    return (float(h >> np.uint64(11)) + 1.0) * _UNIT
+
+
+@numba.njit(cache=True, inline="always")
+def clipped_normal(key: np.uint64, counter: np.uint64) -> float:
+    """Standard normal (Box-Muller on two uniforms), clipped at +-JITTER_CLIP."""
+    a = unit(key, counter)
+    b = unit(key, counter + np.uint64(1))
+    z = np.sqrt(-2.0 * np.log(a)) * np.cos(2.0 * np.pi * b)
+    return min(max(z, -JITTER_CLIP), JITTER_CLIP)
+
+
+@numba.njit(cache=True, inline="always")
+def poisson(mean: float, key: np.uint64) -> int:
+    """Poisson draw by inversion (means here are below ~50; exact up to rounding)."""
+    if mean <= 0.0:
+        return 0
+    u = unit(key, np.uint64(0))
+    p = np.exp(-mean)
+    cdf = p
+    k = 0
+    while u > cdf and k < 1000:
+        k += 1
+        p *= mean / k
+        cdf += p
+    return k
+
+
+@numba.njit(cache=True)
+def stream_keys(base, rows, n_cols):
+    """Independent stream keys for a grid (row r, column c) -> index r * n_cols + c.
+
+    Rows are edge or slot numbers, columns pixels; one row 0 for per-pixel streams.
+    """
+    out = np.empty(len(rows) * n_cols, np.uint64)
+    for r in range(len(rows)):
+        row_key = mix(base ^ mix(np.uint64(rows[r])))
+        for c in range(n_cols):
+            out[r * n_cols + c] = mix(row_key ^ mix(np.uint64(c) + GOLDEN))
+    return out
+
+
+@numba.njit(cache=True)
+def burst_events(x, y, on_start, on_width, n_on, off_start, off_width, n_off,
+                 jitter_us, keys, t_min, t0, t1):
+    """Events of per-pixel bursts whose (integer master) time falls in [t0, t1).
+
+    Burst ``i`` at pixel ``(x[i], y[i])``: ``n_on[i]`` ON events uniform over
+    ``[on_start, on_start + on_width)`` and ``n_off[i]`` OFF events over
+    ``[off_start, off_start + off_width)``, each delayed by a normal jitter of
+    ``jitter_us`` (clipped) but never before ``t_min`` (no event precedes its cause).
+    Event ``j`` of burst ``i`` uses counters 3j..3j+2 of stream ``keys[i]``. Output
+    order: burst by burst, ON events first.
+    """
+    margin = JITTER_CLIP * jitter_us + 1.0
+    total = 0
+    for i in range(len(x)):
+        lo = min(on_start[i], off_start[i]) - margin
+        hi = max(on_start[i] + on_width[i], off_start[i] + off_width[i]) + margin
+        if hi >= t0 and lo < t1:
+            total += n_on[i] + n_off[i]
+    ox = np.empty(total, np.uint16)
+    oy = np.empty(total, np.uint16)
+    op = np.empty(total, np.int16)
+    ot = np.empty(total, np.int64)
+    m = 0
+    for i in range(len(x)):
+        lo = min(on_start[i], off_start[i]) - margin
+        hi = max(on_start[i] + on_width[i], off_start[i] + off_width[i]) + margin
+        if hi < t0 or lo >= t1:
+            continue
+        key = keys[i]
+        for j in range(n_on[i] + n_off[i]):
+            c = np.uint64(3 * j)
+            u = unit(key, c)
+            jitter = jitter_us * clipped_normal(key, c + np.uint64(1))
+            if j < n_on[i]:
+                t = on_start[i] + u * on_width[i] + jitter
+                p = 1
+            else:
+                t = off_start[i] + u * off_width[i] + jitter
+                p = 0
+            ti = np.int64(np.floor(max(t, t_min)))
+            if ti >= t0 and ti < t1:
+                ox[m] = x[i]
+                oy[m] = y[i]
+                op[m] = p
+                ot[m] = ti
+                m += 1
+    return ox[:m], oy[:m], op[:m], ot[:m]
+
+
+@numba.njit(cache=True)
+def poisson_events(x, y, start, rate_per_us, keys, slot_us, t0, t1):
+    """Events of per-pixel Poisson processes, active from ``start[i]``, in [t0, t1).
+
+    Time is cut into slots ``[s * slot_us, (s + 1) * slot_us)`` of the master clock;
+    the count and times of pixel ``i`` in slot ``s`` come from the stream
+    ``mix(keys[i] ^ mix(s))``, so any window sees the same events. Polarity is ON or
+    OFF with equal odds. Output order: pixel by pixel, slot by slot.
+    """
+    s_first = np.int64(np.floor(t0 / slot_us))
+    s_last = np.int64(np.floor((t1 - 1) / slot_us))
+    total = 0
+    for i in range(len(x)):
+        for s in range(s_first, s_last + 1):
+            a = max(float(s * slot_us), start[i])
+            b = float((s + 1) * slot_us)
+            if b > a:
+                total += poisson(rate_per_us[i] * (b - a), mix(keys[i] ^ mix(np.uint64(s))))
+    ox = np.empty(total, np.uint16)
+    oy = np.empty(total, np.uint16)
+    op = np.empty(total, np.int16)
+    ot = np.empty(total, np.int64)
+    m = 0
+    for i in range(len(x)):
+        for s in range(s_first, s_last + 1):
+            a = max(float(s * slot_us), start[i])
+            b = float((s + 1) * slot_us)
+            if b <= a:
+                continue
+            key = mix(keys[i] ^ mix(np.uint64(s)))
+            n = poisson(rate_per_us[i] * (b - a), key)
+            for j in range(n):
+                c = np.uint64(2 * j + 1)
+                ti = np.int64(np.floor(a + unit(key, c) * (b - a)))
+                if ti >= t0 and ti < t1:
+                    ox[m] = x[i]
+                    oy[m] = y[i]
+                    op[m] = 1 if unit(key, c + np.uint64(1)) <= 0.5 else 0
+                    ot[m] = ti
+                    m += 1
+    return ox[:m], oy[:m], op[:m], ot[:m]
+
+
+@numba.njit(cache=True)
+def stable_time_order(t, t0, t1):
+    """Permutation sorting ``t`` (all in [t0, t1)) stably: a counting sort, O(n + t1 - t0)."""
+    counts = np.zeros(t1 - t0 + 1, np.int64)
+    for i in range(len(t)):
+        counts[t[i] - t0 + 1] += 1
+    for k in range(1, len(counts)):
+        counts[k] += counts[k - 1]
+    order = np.empty(len(t), np.int64)
+    for i in range(len(t)):
+        slot = t[i] - t0
+        order[counts[slot]] = i
+        counts[slot] += 1
+    return order

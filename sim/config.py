@@ -1,0 +1,134 @@
+"""Settings of the simulated rig: one pydantic model, defaults = the paper's experiment.
+
+Layered: these defaults, then the station file's ``[sim]`` table, then the command
+line (:func:`resolve_config`). Unknown keys are errors that name the key.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from fieldrig.errors import FieldrigError
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+
+
+class SimError(FieldrigError, ValueError):
+    """Simulator settings that cannot be used; the message names the key and its source."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class CameraClock(_Strict):
+    """A slave camera's true clock; unset parts are drawn from the seed."""
+
+    offset_us: float | None = None
+    """Master minus local time (us) at local time 0; drawn in [-max_offset_s, 0) s if unset."""
+    drift_ppm: float | None = None
+    """How much faster the master runs, ppm; drawn in +-max_drift_ppm if unset."""
+
+
+class Faults(_Strict):
+    """Fault injection for the sync and health checks."""
+
+    disconnected_trigger: list[str] = Field(default_factory=list)
+    """Cameras whose trigger input is unplugged: they record no pulse edges."""
+    missed_pulses: dict[str, Annotated[float, Field(ge=0, le=1)]] = Field(default_factory=dict)
+    """Camera -> fraction of pulses (both edges) it misses, chosen by the seed."""
+    trigger_residual_us: dict[str, float] = Field(default_factory=dict)
+    """Camera -> delay (us) of its trigger input relative to its events: a clock fitted
+    from the edges is off by this much, which only the LED check can reveal."""
+
+    def cameras(self) -> set[str]:
+        return set(self.disconnected_trigger) | set(self.missed_pulses) | set(self.trigger_residual_us)
+
+
+class SimConfig(_Strict):
+    """Everything the simulated rig needs beyond the station file."""
+
+    seed: int = Field(default=1, ge=0)
+    """Fixes every random choice: clocks, textures, every event."""
+    charge_kg: float | None = Field(default=None, gt=0)
+    """TNT equivalent; default: the station's blast.charge_kg, else 0.6 kg (the paper)."""
+    detonation_time_us: int | None = Field(default=None, ge=0)
+    """Master time of detonation; None leaves the rig unarmed until SimRig.detonate()
+    (simulate_shot then fires at DEFAULT_FIRE_US)."""
+    asymmetry: float = Field(default=0.0, ge=-0.3, le=0.3)
+    """Amplitude a of the direction-dependent speed factor 1 + a * Y(n); 0 = a sphere."""
+    asymmetry_order: Literal[1, 2] = 2
+    """Y(n): 1 -> n.axis (faster one way), 2 -> (3 (n.axis)^2 - 1) / 2 (faster along the axis)."""
+    asymmetry_axis: Vec3 = Field(default_factory=lambda: [1.0, 0.0, 0.0])
+    """Axis of the harmonic in the world frame (normalised)."""
+    band_px: float = Field(default=2.0, gt=0)
+    """Width of the bright band at the front, pixels: a pixel fires over the band's transit."""
+    front_events_per_pixel: float = Field(default=6.0, ge=0)
+    """Mean events a pixel emits as the front passes, at mid texture."""
+    on_fraction: float = Field(default=0.6, ge=0, le=1)
+    """Share of the front's events that are ON (the rest are OFF, after the band)."""
+    latency_jitter_us: float = Field(default=8.0, ge=0)
+    """Standard deviation of each event's latency (normal, clipped at 4 sigma)."""
+    texture_contrast: float = Field(default=0.8, ge=0, le=1)
+    """How much the background texture varies the response: gain in [1 - c, 1 + c]."""
+    texture_scale_px: float = Field(default=24.0, gt=0)
+    """Correlation length of the background texture, pixels."""
+    background_hz: float = Field(default=0.5, ge=0)
+    """Background activity per pixel (0.1-1 Hz on the paper's sensors)."""
+    hot_pixels: int = Field(default=20, ge=0)
+    """Number of hot pixels per camera (positions drawn from the seed)."""
+    hot_pixel_hz: float = Field(default=500.0, ge=0)
+    """Mean rate of a hot pixel; each draws its own in [0.5, 1.5] x this."""
+    flash: bool = True
+    """The firelight flash: most pixels fire ON then OFF within a few hundred us."""
+    flash_strength: float = Field(default=1.0, ge=0)
+    """Mean ON (and OFF) events per pixel in the flash, at mid texture."""
+    cloud: bool = True
+    """The detonation-products cloud: dense activity inside its projected disc."""
+    cloud_radius_m: float = Field(default=2.5, gt=0)
+    """Final radius of the products cloud (2-3 m for 600 g)."""
+    cloud_growth_ms: float = Field(default=3.0, gt=0)
+    """Time constant of the cloud's growth: r = r_max (1 - exp(-t / tau))."""
+    cloud_hz: float = Field(default=500.0, ge=0)
+    """Event rate per pixel inside the cloud's disc, at mid texture."""
+    led: bool = True
+    """The LED marker (needs a [led] table in the station)."""
+    led_blob_px: float = Field(default=1.5, gt=0)
+    """Radius of the LED's image blob, pixels."""
+    led_events_per_edge: float = Field(default=2.0, gt=0)
+    """Mean events per blob pixel at each LED edge."""
+    led_latency_us: float = Field(default=5.0, ge=0)
+    """Mean delay of the LED events after the drive edge."""
+    pulse_epoch_us: int = 0
+    """Master time of pulse 0 of the controller's train (the LED is driven in phase)."""
+    max_offset_s: float = Field(default=2.0, ge=0)
+    """Slave clock offsets are drawn in [-max_offset_s, 0) s (local clocks run ahead,
+    so local times stay positive)."""
+    max_drift_ppm: float = Field(default=50.0, ge=0)
+    """Slave clock drifts are drawn in +-max_drift_ppm."""
+    clocks: dict[str, CameraClock] = Field(default_factory=dict)
+    """Camera -> given clock parameters (the rest are drawn from the seed)."""
+    faults: Faults = Field(default_factory=Faults)
+    """Fault injection (none by default)."""
+
+
+def _describe(error: ValidationError) -> str:
+    parts = []
+    for e in error.errors():
+        where = ".".join(str(k) for k in e["loc"]) or "(top level)"
+        message = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
+        parts.append(f"sim.{where}: {message}")
+    return "; ".join(parts)
+
+
+def resolve_config(station_sim: dict[str, Any], overrides: dict[str, Any] | None = None,
+                   source: str = "station") -> SimConfig:
+    """Defaults <- the station's ``[sim]`` table <- ``overrides`` (None values ignored)."""
+    data = dict(station_sim)
+    data.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    try:
+        return SimConfig.model_validate(data)
+    except ValidationError as error:
+        raise SimError(f"{source}: {_describe(error)}") from None

@@ -1,0 +1,275 @@
+"""The event-camera model of one simulated camera, per pixel and vectorised.
+
+At construction every pixel gets what does not depend on time: the radius of the
+sphere its ray is tangent to (so when the front's limb crosses it), how strongly
+it responds (a smooth texture), its flash and cloud behaviour; hot pixels and the
+LED blob are placed. :meth:`SensorModel.events` then returns, for any master-time
+window, the events the sensor emits in it (master time, sorted), from kernels that
+draw every random number as a hash of the pixel, so windows concatenate exactly.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from fieldrig import physics
+from fieldrig.events import EVENT_DTYPE
+from fieldrig.station import Camera
+
+from . import _kernels
+from .config import SimConfig
+from .scene import Front, limb_geometry
+
+SLOT_US = 1000
+"""Slot of the Poisson sources (cloud, hot pixels, background), master us."""
+FLASH_RISE_US = 30.0
+"""Mean delay of a pixel's flash ON events after detonation (exponential)."""
+FLASH_ON_WIDTH_US = 40.0
+FLASH_OFF_START_US = (150.0, 300.0)
+"""A pixel's OFF events start uniformly in this range after detonation..."""
+FLASH_OFF_WIDTH_US = 100.0
+"""...and spread over this long."""
+LED_ON_WIDTH_US = 10.0
+"""Spread of one blob pixel's events after an LED edge (plus the latency jitter)."""
+
+# Tags that keep the random streams of different sources apart.
+_TEXTURE, _FRONT, _FLASH, _CLOUD, _HOT, _BACKGROUND, _LED = range(1, 8)
+
+
+def camera_key(seed: int, name: str) -> int:
+    """The integer that names one camera's random streams (stable under reordering)."""
+    return (seed << 32) ^ zlib.crc32(name.encode())
+
+
+@dataclass(frozen=True)
+class Bursts:
+    """Arguments of ``_kernels.burst_events``: one row per pixel burst."""
+
+    x: np.ndarray
+    y: np.ndarray
+    on_start: np.ndarray
+    on_width: np.ndarray
+    n_on: np.ndarray
+    off_start: np.ndarray
+    off_width: np.ndarray
+    n_off: np.ndarray
+    keys: np.ndarray
+
+    def select(self, keep: np.ndarray) -> Bursts:
+        return Bursts(*(getattr(self, f)[keep] for f in self.__dataclass_fields__))
+
+    def events(self, jitter_us: float, t_min: float, t0: int, t1: int) -> tuple[np.ndarray, ...]:
+        return _kernels.burst_events(self.x, self.y, self.on_start, self.on_width, self.n_on,
+                                     self.off_start, self.off_width, self.n_off,
+                                     float(jitter_us), self.keys, float(t_min),
+                                     np.int64(t0), np.int64(t1))
+
+
+@dataclass(frozen=True)
+class PoissonPixels:
+    """Arguments of ``_kernels.poisson_events``: one row per active pixel."""
+
+    x: np.ndarray
+    y: np.ndarray
+    start: np.ndarray
+    rate_per_us: np.ndarray
+    keys: np.ndarray
+
+    def events(self, t0: int, t1: int) -> tuple[np.ndarray, ...]:
+        return _kernels.poisson_events(self.x, self.y, self.start, self.rate_per_us, self.keys,
+                                       np.int64(SLOT_US), np.int64(t0), np.int64(t1))
+
+
+def _keys(base: int, n: int) -> np.ndarray:
+    return _kernels.stream_keys(np.uint64(base & 0xFFFFFFFFFFFFFFFF), np.zeros(1, np.int64), n)
+
+
+def texture(width: int, height: int, scale_px: float, rng: np.random.Generator) -> np.ndarray:
+    """Smooth random texture in [0, 1] (bicubic interpolation of coarse noise)."""
+    coarse = rng.random((int(np.ceil(height / scale_px)) + 4, int(np.ceil(width / scale_px)) + 4))
+    rows, cols = np.mgrid[0:height, 0:width].astype(float) / scale_px + 1.0
+    tex = ndimage.map_coordinates(coarse, [rows, cols], order=3, mode="nearest")
+    lo, hi = tex.min(), tex.max()
+    return (tex - lo) / (hi - lo) if hi > lo else np.full_like(tex, 0.5)
+
+
+class SensorModel:
+    """What one camera's pixels emit: the front, flash, cloud, hot pixels, background, LED."""
+
+    def __init__(self, camera: Camera, front: Front, config: SimConfig,
+                 led_position_m: np.ndarray | None, led_period_us: float) -> None:
+        self.camera = camera
+        self.config = config
+        self.front = front
+        self.key = camera_key(config.seed, camera.name)
+        w, h = camera.width, camera.height
+        rng = np.random.default_rng([config.seed, zlib.crc32(camera.name.encode()), _TEXTURE])
+        ys, xs = np.divmod(np.arange(w * h), w)
+        self._x_all = xs.astype(np.uint16)
+        self._y_all = ys.astype(np.uint16)
+        tex = texture(w, h, config.texture_scale_px, rng).ravel()
+        self.gain = 1.0 + config.texture_contrast * (2.0 * tex - 1.0)
+        """Per-pixel response, in [1 - c, 1 + c]."""
+        self.limb = limb_geometry(camera, front, xs.astype(float), ys.astype(float))
+        self._front = self._front_bursts(rng)
+        self._flash = self._flash_bursts(rng) if config.flash else None
+        self._cloud = self._cloud_pixels() if config.cloud else None
+        self._hot = self._hot_pixels(rng)
+        self.led_pixels, self._led_counts = self._led_blob(led_position_m)
+        self.led_period_us = led_period_us
+
+    # -- per-pixel set-up ------------------------------------------------------
+    def front_arrival_us(self) -> np.ndarray:
+        """Per pixel (height, width): time after detonation the limb crosses it (inf: never)."""
+        out = np.full(self.camera.width * self.camera.height, np.inf)
+        out[self._front_pixel] = self._front.on_start
+        return out.reshape(self.camera.height, self.camera.width)
+
+    def _front_bursts(self, rng: np.random.Generator) -> Bursts:
+        cfg, front, limb = self.config, self.front, self.limb
+        w, h = self.camera.width, self.camera.height
+        symmetric = limb.symmetric_radius
+        fires = limb.visible(front.ground_z_m) & (symmetric < front.max_radius())
+        idx = np.flatnonzero(fires)
+        arrival = front.arrival_us(symmetric[idx])
+        # The band's transit: band_px over the limb's image speed, from the gradient of
+        # the tangent radius (m/px) and the front's speed in that direction (m/s).
+        gy, gx = np.gradient(limb.tangent_radius.reshape(h, w))
+        metres_per_px = np.hypot(gx, gy).ravel()[idx]
+        speed = physics.empirical_velocity(np.maximum(symmetric[idx], 1e-3), front.charge_kg)
+        speed = speed * limb.factor[idx]
+        transit = cfg.band_px * metres_per_px / speed * 1e6
+        n_total = rng.poisson(cfg.front_events_per_pixel * self.gain[idx])
+        n_on = rng.binomial(n_total, cfg.on_fraction)
+        self._front_pixel = idx
+        return Bursts(self._x_all[idx], self._y_all[idx], arrival, transit,
+                      n_on.astype(np.int32), arrival + transit, transit,
+                      (n_total - n_on).astype(np.int32), _keys(self.key ^ _FRONT, len(idx)))
+
+    def _flash_bursts(self, rng: np.random.Generator) -> Bursts:
+        n = self.camera.width * self.camera.height
+        mean = self.config.flash_strength * self.gain
+        n_on = rng.poisson(mean).astype(np.int32)
+        n_off = rng.poisson(mean).astype(np.int32)
+        on_start = rng.exponential(FLASH_RISE_US, n)
+        off_start = rng.uniform(*FLASH_OFF_START_US, n)
+        bursts = Bursts(self._x_all, self._y_all, on_start, np.full(n, FLASH_ON_WIDTH_US), n_on,
+                        off_start, np.full(n, FLASH_OFF_WIDTH_US), n_off,
+                        _keys(self.key ^ _FLASH, n))
+        return bursts.select((n_on + n_off) > 0)
+
+    def _cloud_pixels(self) -> PoissonPixels:
+        cfg, limb = self.config, self.limb
+        r_max = cfg.cloud_radius_m
+        inside = limb.visible(self.front.ground_z_m) & (limb.tangent_radius < r_max)
+        idx = np.flatnonzero(inside)
+        # r(t) = r_max (1 - exp(-t / tau)) reaches the pixel's tangent radius at:
+        enter = -cfg.cloud_growth_ms * 1e3 * np.log1p(-limb.tangent_radius[idx] / r_max)
+        rate = cfg.cloud_hz * 1e-6 * self.gain[idx]
+        return PoissonPixels(self._x_all[idx], self._y_all[idx], enter, rate,
+                             _keys(self.key ^ _CLOUD, len(idx)))
+
+    def _hot_pixels(self, rng: np.random.Generator) -> PoissonPixels:
+        n_pixels = self.camera.width * self.camera.height
+        count = min(self.config.hot_pixels, n_pixels)
+        idx = np.sort(rng.choice(n_pixels, count, replace=False))
+        rate = self.config.hot_pixel_hz * 1e-6 * rng.uniform(0.5, 1.5, count)
+        return PoissonPixels(self._x_all[idx], self._y_all[idx], np.full(count, -np.inf), rate,
+                             _keys(self.key ^ _HOT, count))
+
+    def _led_blob(self, led_position_m: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Blob pixels (n, 2) as (x, y) and events per edge (brighter in the middle)."""
+        none = np.zeros((0, 2), np.uint16), np.zeros(0, np.int32)
+        if led_position_m is None or not self.config.led:
+            return none
+        u, v, z = self.camera.project(led_position_m)
+        if z <= 0:
+            return none
+        r = self.config.led_blob_px
+        span = np.arange(-int(np.ceil(r)) - 1, int(np.ceil(r)) + 2)
+        px = np.round(u) + span[None, :]
+        py = np.round(v) + span[:, None]
+        px, py = np.broadcast_arrays(px, py)
+        dist2 = (px - u) ** 2 + (py - v) ** 2
+        keep = (dist2 <= r * r) & self.camera.in_frame(px, py)
+        weight = np.exp(-dist2[keep] / (r * r))
+        counts = np.maximum(1, np.rint(self.config.led_events_per_edge * 2 * weight)).astype(np.int32)
+        return np.stack([px[keep], py[keep]], axis=1).astype(np.uint16), counts
+
+    # -- windows -----------------------------------------------------------------
+    def events(self, t0: int, t1: int, detonation_us: int | None, led_epoch_us: float) -> np.ndarray:
+        """Every event with master time in ``[t0, t1)``, sorted by time (stable)."""
+        parts: list[tuple[np.ndarray, ...]] = []
+        jitter = self.config.latency_jitter_us
+        if detonation_us is not None and t1 > detonation_us:
+            rel0, rel1 = t0 - detonation_us, t1 - detonation_us
+            # Relative to detonation (an integer), so floor(det + t) = det + floor(t)
+            sources = [self._flash.events(jitter, 0.0, rel0, rel1) if self._flash else None,
+                       self._front.events(jitter, 0.0, rel0, rel1),
+                       self._cloud.events(rel0, rel1) if self._cloud else None]
+            for part in sources:
+                if part is not None:
+                    parts.append((*part[:3], part[3] + detonation_us))
+        parts.append(self._led_events(t0, t1, led_epoch_us))
+        parts.append(self._hot.events(t0, t1))
+        parts.append(self._background(t0, t1))
+        columns = [np.concatenate(column) for column in zip(*parts, strict=True)]
+        t = columns[3]
+        if t1 - t0 <= 8 * len(t) + (1 << 20):
+            order = _kernels.stable_time_order(t, np.int64(t0), np.int64(t1))
+        else:  # a long, sparse window: the counting table would dwarf the events
+            order = np.argsort(t, kind="stable")
+        out = np.empty(len(t), EVENT_DTYPE)
+        for name, column in zip(EVENT_DTYPE.names, columns, strict=True):
+            out[name] = column[order]
+        return out
+
+    def _led_events(self, t0: int, t1: int, epoch_us: float) -> tuple[np.ndarray, ...]:
+        n_pix = len(self._led_counts)
+        if n_pix == 0:
+            return _NO_EVENTS
+        period = self.led_period_us
+        margin = self.config.led_latency_us + LED_ON_WIDTH_US + 5 * self.config.latency_jitter_us
+        # Edge e: rising for even e at epoch + (e/2) period, falling half a period later.
+        e0 = int(np.floor((t0 - margin - epoch_us) / (period / 2)))
+        e1 = int(np.ceil((t1 - epoch_us) / (period / 2))) + 1
+        edges = np.arange(e0, e1, dtype=np.int64)
+        base = epoch_us + edges * (period / 2) + self.config.led_latency_us
+        rising = (edges % 2 == 0)[:, None]
+        counts = np.broadcast_to(self._led_counts[None, :], (len(edges), n_pix))
+        zero = np.zeros_like(counts)
+        start = np.repeat(base, n_pix)
+        width = np.full(start.shape, LED_ON_WIDTH_US)
+        keys = _kernels.stream_keys(np.uint64(self.key ^ _LED), edges, n_pix)
+        bursts = Bursts(np.tile(self.led_pixels[:, 0], len(edges)),
+                        np.tile(self.led_pixels[:, 1], len(edges)),
+                        start, width, np.where(rising, counts, zero).ravel().astype(np.int32),
+                        start, width, np.where(rising, zero, counts).ravel().astype(np.int32), keys)
+        return bursts.events(self.config.latency_jitter_us, -np.inf, t0, t1)
+
+    def _background(self, t0: int, t1: int) -> tuple[np.ndarray, ...]:
+        """Uniform background activity, drawn slot by slot from the slot's own stream."""
+        n_pixels = self.camera.width * self.camera.height
+        mean = self.config.background_hz * 1e-6 * SLOT_US * n_pixels
+        xs, ys, ps, ts = [], [], [], []
+        for s in range(t0 // SLOT_US, (t1 - 1) // SLOT_US + 1):
+            rng = np.random.default_rng([self.config.seed, zlib.crc32(self.camera.name.encode()),
+                                         _BACKGROUND, s + (1 << 62)])
+            n = rng.poisson(mean)
+            pixel = rng.integers(0, n_pixels, n)
+            t = s * SLOT_US + rng.integers(0, SLOT_US, n)
+            p = rng.integers(0, 2, n)
+            keep = (t >= t0) & (t < t1)
+            xs.append(self._x_all[pixel[keep]])
+            ys.append(self._y_all[pixel[keep]])
+            ps.append(p[keep].astype(np.int16))
+            ts.append(t[keep].astype(np.int64))
+        return (np.concatenate(xs), np.concatenate(ys), np.concatenate(ps), np.concatenate(ts))
+
+
+_NO_EVENTS = (np.zeros(0, np.uint16), np.zeros(0, np.uint16), np.zeros(0, np.int16),
+              np.zeros(0, np.int64))

@@ -1,0 +1,62 @@
+"""A whole simulated shot in memory: every camera's local events and edges, and the truth."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from fieldrig.station import Station
+
+from .config import SimConfig, SimError
+from .rig import SimRig
+from .truth import ShotTruth
+
+DEFAULT_FIRE_US = 1_000_000
+"""Master time of detonation when the config leaves it unset (1 s after the master starts)."""
+DEFAULT_PRE_TRIGGER_MS = 2.0
+
+
+@dataclass(frozen=True)
+class SimulatedShot:
+    """What each camera recorded (LOCAL clocks) over the shot's master window, and the truth."""
+
+    station: Station
+    config: SimConfig
+    events: dict[str, np.ndarray]
+    """Camera -> EVENT_DTYPE events, local time, sorted."""
+    triggers: dict[str, np.ndarray]
+    """Camera -> TRIGGER_DTYPE pulse edges, local time, sorted."""
+    truth: ShotTruth
+    t0_us: int
+    """Master time the shot window starts (inclusive)."""
+    t1_us: int
+    """Master time it ends (exclusive)."""
+
+    @property
+    def event_count(self) -> int:
+        return sum(len(e) for e in self.events.values())
+
+
+def simulate_shot(station: Station, config: SimConfig | None = None, duration_ms: float = 40.0,
+                  pre_trigger_ms: float = DEFAULT_PRE_TRIGGER_MS,
+                  progress: Callable[[str], None] | None = None) -> SimulatedShot:
+    """Simulate a shot: ``duration_ms`` of master time, ``pre_trigger_ms`` of it before
+    detonation. ``progress(camera)`` is called after each camera is done."""
+    if duration_ms <= 0 or pre_trigger_ms < 0 or pre_trigger_ms >= duration_ms:
+        raise SimError(f"need 0 <= pre_trigger_ms < duration_ms, got pre_trigger_ms="
+                       f"{pre_trigger_ms}, duration_ms={duration_ms}")
+    rig = SimRig(station, config)
+    if rig.detonation_time_us is None:
+        rig.detonate(DEFAULT_FIRE_US)
+    fire = rig.detonation_time_us
+    t0 = fire - round(pre_trigger_ms * 1000)
+    t1 = t0 + round(duration_ms * 1000)
+    events, triggers = {}, {}
+    for camera in station.cameras:
+        events[camera], triggers[camera] = rig.window(camera, t0, t1)
+        if progress is not None:
+            progress(camera)
+    return SimulatedShot(station=station, config=rig.config, events=events, triggers=triggers,
+                         truth=rig.truth, t0_us=t0, t1_us=t1)
