@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numba.cpython.unsafe.numbers import trailing_zeros
 
 # Error codes returned by the kernels (0 means none).
 ERROR_UNKNOWN_WORD = 1
@@ -62,19 +63,8 @@ ERC_IN_COUNT = 0x014
 ERC_OUT_COUNT = 0x016
 
 
-def _vector_tables() -> tuple[np.ndarray, np.ndarray]:
-    """For each 12-bit validity mask: how many bits are set, and their positions."""
-    masks = np.arange(4096)
-    bits = (masks[:, None] >> np.arange(12)) & 1
-    counts = bits.sum(axis=1).astype(np.int64)
-    offsets = np.zeros((4096, 12), np.int64)
-    for mask in range(4096):
-        positions = np.flatnonzero(bits[mask])
-        offsets[mask, : len(positions)] = positions
-    return counts, offsets
-
-
-VECT_COUNTS, VECT_OFFSETS = _vector_tables()
+VECT_COUNTS = ((np.arange(4096)[:, None] >> np.arange(12)) & 1).sum(axis=1).astype(np.uint8)
+"""Bits set in each 12-bit vector validity mask."""
 
 
 @njit(cache=True)
@@ -101,7 +91,7 @@ def evt3_bounds(words, counts):
 
 @njit(cache=True)
 def evt3_decode(words, state, stats, width, height, tolerance, strict,
-                counts, offsets, events, triggers, counters):
+                counts, events, triggers, counters):
     """Decode EVT3 words into ``events``, ``triggers`` and ``counters``.
 
     Returns (n_events, n_triggers, n_counters, stop, error): ``stop`` is the index
@@ -152,18 +142,21 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
                 mask = w & 0xFF
                 span = 8
             if mask != 0:
-                if row_ok and base_x + span <= width:
-                    count = counts[mask]
-                    for k in range(count):
-                        e = events[ne + k]
-                        e.x = base_x + offsets[mask, k]
+                if row_ok and base_x + span <= width:  # the usual case, no bound check per event
+                    bits = np.uint32(mask)
+                    while bits:
+                        e = events[ne]
+                        e.x = base_x + trailing_zeros(bits)
                         e.y = y
                         e.p = vect_polarity
                         e.t = now
-                    ne += count
+                        ne += 1
+                        bits &= bits - np.uint32(1)
                 elif row_ok:
-                    for k in range(counts[mask]):
-                        x = base_x + offsets[mask, k]
+                    bits = np.uint32(mask)
+                    while bits:
+                        x = base_x + trailing_zeros(bits)
+                        bits &= bits - np.uint32(1)
                         if x < width:
                             e = events[ne]
                             e.x = x

@@ -178,7 +178,7 @@ class Evt3Decoder(_StreamDecoder):
         width, height = self._bounds
         n_events, n_triggers, n_counters, stop, error = k.evt3_decode(
             words, self._state, self._stats, width, height, self.time_tolerance_us, self.strict,
-            k.VECT_COUNTS, k.VECT_OFFSETS, events, triggers, counters)
+            k.VECT_COUNTS, events, triggers, counters)
         if error:
             self._raise(error, words, stop, data_start)
         if n_counters:
