@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from functools import cached_property
 from typing import Any
 
@@ -12,6 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from fieldrig.clock import ClockModel
 from fieldrig.station import Station, parse_station
 
+from .config import SimError
 from .scene import Front, limb_radius
 
 TRUTH_FORMAT = "fieldrig.sim.truth/1"
@@ -90,26 +90,15 @@ class ShotTruth(BaseModel):
         return float(u), float(v)
 
     def to_hdf5_dict(self) -> dict[str, Any]:
-        """Attributes for the shot file's truth group: a few readable scalars plus the
-        whole record as JSON (``json``), which :meth:`from_hdf5_dict` reads back."""
-        flat: dict[str, Any] = {
-            "format": TRUTH_FORMAT,
-            "json": self.model_dump_json(),
-            "seed": self.seed,
-            "charge_kg": self.charge_kg,
-            "center_m": np.asarray(self.center_m, float),
-            "asymmetry": self.asymmetry,
-            "pulse_period_us": self.pulse_period_us,
-            "pulse_epoch_us": self.pulse_epoch_us,
-        }
-        if self.detonation_time_us is not None:
-            flat["detonation_time_us"] = self.detonation_time_us
-        for name, clock in self.clocks.items():
-            flat[f"clock.{name}"] = json.dumps(clock.model_dump(mode="json"))
-        return flat
+        """The truth as a nested dict for the shot file's truth group
+        (fieldrig.recording's write_tree); :meth:`from_hdf5_dict` reads it back."""
+        return {"format": TRUTH_FORMAT, **self.model_dump(mode="json")}
 
     @classmethod
-    def from_hdf5_dict(cls, attrs: Any) -> ShotTruth:
-        """Read back what :meth:`to_hdf5_dict` wrote (any mapping, e.g. h5py attrs)."""
-        text = attrs["json"]
-        return cls.model_validate_json(text.decode() if isinstance(text, bytes) else str(text))
+    def from_hdf5_dict(cls, tree: dict[str, Any]) -> ShotTruth:
+        """Read back what :meth:`to_hdf5_dict` gave (e.g. ``ShotReader(path).truth``)."""
+        data = dict(tree)
+        found = data.pop("format", None)
+        if found != TRUTH_FORMAT:
+            raise SimError(f"truth group has format {found!r}, expected {TRUTH_FORMAT!r}")
+        return cls.model_validate(data)
