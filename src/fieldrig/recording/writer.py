@@ -10,6 +10,7 @@ rewritten on each flush, and are mirrored into attributes at close.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import json
 import logging
@@ -58,6 +59,21 @@ def _clock_json(camera: str, clock: ClockModel) -> bytes:
         raise RecordingError(f"camera {camera!r}: clock model JSON is {len(text)} bytes, "
                              f"more than the {CLOCK_JSON_BYTES} the file reserves")
     return text
+
+
+def _write_rows(dataset: h5py.Dataset, block: np.ndarray, start: int) -> None:
+    """Write ``block`` at row ``start``, growing the dataset; on failure shrink it back,
+    so a failed write leaves no rows of fill values behind."""
+    old = dataset.shape[0]
+    end = start + len(block)
+    if end > old:
+        dataset.resize((end,))
+    try:
+        dataset.write_direct(block, dest_sel=np.s_[start:end])
+    except BaseException:
+        with contextlib.suppress(OSError, RuntimeError):  # the write's error is the one to report
+            dataset.resize((old,))
+        raise
 
 
 def _raw(events: np.ndarray) -> np.ndarray:
@@ -164,20 +180,16 @@ class _CameraStream:
     # -- writes ----------------------------------------------------------------------
     def write_events(self, block: np.ndarray) -> None:
         """Whole batches after ``stored``; the index rows they complete follow them."""
-        end = self.stored + len(block)
-        self.events.resize((end,))
-        self.events.write_direct(block, dest_sel=np.s_[self.stored:end])
-        self.stored = end
+        _write_rows(self.events, block, self.stored)
+        self.stored += len(block)
         self.write_index()
 
     def write_index(self) -> None:
         if not self.pending_index:
             return
         block = np.concatenate(self.pending_index)
-        end = self.index_rows + len(block)
-        self.index.resize((end,))
-        self.index.write_direct(block, dest_sel=np.s_[self.index_rows:end])
-        self.index_rows = end
+        _write_rows(self.index, block, self.index_rows)
+        self.index_rows += len(block)
         self.pending_index.clear()
 
     def flush(self) -> None:
@@ -190,16 +202,12 @@ class _CameraStream:
             self.buffer_raw[:rest] = self.buffer_raw[whole:self.buffered]
             self.buffered = rest
         if self.buffered:
-            end = self.stored + self.buffered
-            self.events.resize((end,))
-            self.events.write_direct(self.buffer[:self.buffered], dest_sel=np.s_[self.stored:end])
+            _write_rows(self.events, self.buffer[:self.buffered], self.stored)
         self.write_index()
         if self.pending_triggers:
             block = np.concatenate(self.pending_triggers)
-            end = self.trigger_rows + len(block)
-            self.triggers.resize((end,))
-            self.triggers.write_direct(block, dest_sel=np.s_[self.trigger_rows:end])
-            self.trigger_rows = end
+            _write_rows(self.triggers, block, self.trigger_rows)
+            self.trigger_rows += len(block)
             self.pending_triggers.clear()
         self.write_state()
 

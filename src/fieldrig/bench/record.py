@@ -1,0 +1,121 @@
+"""Bench section ``record``: ShotWriter's sustained rate per filter, and read rates.
+
+Every filter writes the same events through the real ShotWriter (buffering, order
+check, time index, SWMR), in packets as the bus delivers them. Two kinds of data:
+``front`` (an expanding ring of events, as a shock front gives) and ``random``
+(uniform pixels, the worst case for compression). docs/adr/0002 records the choice.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import h5py
+import hdf5plugin  # noqa: F401  (registers the filters for the plain h5py read)
+import numpy as np
+
+from fieldrig.bench import BenchResult, best_of
+from fieldrig.events import EVENT_DTYPE
+from fieldrig.recording import COMPRESSIONS, DEFAULT_COMPRESSION, ShotReader, ShotWriter
+from fieldrig.station import Blast, Camera, Station
+
+NAME = "record"
+PACKET_EVENTS = 10_000
+"""Events per append, like a camera packet at a few M events/s."""
+EVENTS_PER_US = 20
+"""Event density of the synthetic data: 20 M events/s per camera, a busy front."""
+TARGET_MEV_S = 50.0
+
+
+def synthetic_events(n: int, kind: str, seed: int = 0, t_start: int = 0) -> np.ndarray:
+    """``n`` time-sorted events: ``front`` (a ring growing from the image centre, pixels
+    clustered along it) or ``random`` (uniform over a 1280x720 sensor)."""
+    rng = np.random.default_rng(seed)
+    events = np.empty(n, EVENT_DTYPE)
+    t = np.sort(rng.integers(0, max(1, n // EVENTS_PER_US), n))
+    if kind == "front":
+        radius = 30.0 + t * (600.0 / max(1, t[-1])) + rng.normal(0.0, 2.0, n)
+        angle = rng.uniform(0.0, 2 * np.pi, n)
+        events["x"] = np.clip(640 + radius * np.cos(angle), 0, 1279)
+        events["y"] = np.clip(360 + radius * np.sin(angle), 0, 719)
+    elif kind == "random":
+        events["x"] = rng.integers(0, 1280, n)
+        events["y"] = rng.integers(0, 720, n)
+    else:
+        raise ValueError(f"unknown kind {kind!r}: front or random")
+    events["p"] = rng.integers(0, 2, n)
+    events["t"] = t + t_start
+    return events
+
+
+def one_camera_station(width: int = 1280, height: int = 720, name: str = "cam") -> Station:
+    """A station of one camera looking at a charge 10 m ahead (benches and converts)."""
+    camera = Camera(name=name, role="master", driver="replay", width=width, height=height,
+                    focal_px=float(width), principal_px=[width / 2, height / 2],
+                    position_m=[0.0, 0.0, 0.0],
+                    rotation=[[1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    return Station(name="single-camera", blast=Blast(center_m=[0.0, 0.0, 10.0]),
+                   camera=[camera])
+
+
+def _write(path: Path, station: Station, events: np.ndarray, compression: str) -> None:
+    with ShotWriter(path, station, "bench", compression=compression) as writer:
+        for start in range(0, len(events), PACKET_EVENTS):
+            writer.append("cam", events[start:start + PACKET_EVENTS])
+
+
+def run(quick: bool) -> list[BenchResult]:
+    n = 4_000_000 if quick else 10_000_000
+    repeat = 1 if quick else 3
+    station = one_camera_station()
+    results: list[BenchResult] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "shot.h5"
+        for kind in ("front", "random"):
+            events = synthetic_events(n, kind)
+            chosen = f"write {kind} {DEFAULT_COMPRESSION} (chosen)"
+            for compression in COMPRESSIONS:
+                # gzip writes about 4 M events/s: a quarter of the events is enough there.
+                events_used = events[: n // 4] if compression == "gzip-4" else events
+                seconds = best_of(lambda c=compression, e=events_used: _write(path, station, e, c),
+                                  repeat)
+                size = os.path.getsize(path)
+                is_chosen = compression == DEFAULT_COMPRESSION
+                results.append(BenchResult(
+                    NAME, chosen if is_chosen else f"write {kind} {compression}",
+                    len(events_used) / seconds / 1e6,
+                    baseline=None if is_chosen else chosen,
+                    target=TARGET_MEV_S if is_chosen else None,
+                    note=f"{size / len(events_used):.2f} bytes/event"))
+            results.extend(_read_results(path, station, events, kind, repeat))
+    return results
+
+
+def _read_results(path: Path, station: Station, events: np.ndarray, kind: str,
+                  repeat: int) -> list[BenchResult]:
+    _write(path, station, events, DEFAULT_COMPRESSION)
+    n = len(events)
+
+    def plain_read() -> None:
+        with h5py.File(path, "r", swmr=True) as f:
+            f["cameras/cam/events"][()]
+
+    results = [BenchResult(NAME, f"read {kind} plain h5py, whole dataset",
+                           n / best_of(plain_read, repeat) / 1e6)]
+    span = int(events["t"][-1] - events["t"][0])
+    rng = np.random.default_rng(1)
+    starts = events["t"][0] + rng.integers(0, max(1, span - 2000), 200)
+    with ShotReader(path) as reader:
+        got = 0
+        start_time = time.perf_counter()
+        for t0 in starts:
+            got += len(reader.events("cam", int(t0), int(t0) + 2000))
+        elapsed = time.perf_counter() - start_time
+    results.append(BenchResult(NAME, f"read {kind} 2 ms windows via index",
+                               elapsed / len(starts) * 1e3, unit="ms/window",
+                               lower_is_better=True,
+                               note=f"{got / len(starts):.0f} events/window"))
+    return results
