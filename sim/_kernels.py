@@ -181,3 +181,18 @@ def stable_time_order(t, t0, t1):
         order[counts[slot]] = i
         counts[slot] += 1
     return order
+
+
+@numba.njit(cache=True)
+def gather_columns(order, x, y, p, t, out_x, out_y, out_p, out_t):
+    """``out_*[i] = column[order[i]]`` for the four event columns in one pass.
+
+    The outputs are the (strided) fields of one EVENT_DTYPE array, so the sorted
+    events are written once, without per-field temporaries.
+    """
+    for i in range(len(order)):
+        j = order[i]
+        out_x[i] = x[j]
+        out_y[i] = y[j]
+        out_p[i] = p[j]
+        out_t[i] = t[j]

@@ -224,8 +224,7 @@ class SensorModel:
         else:  # a long, sparse window: the counting table would dwarf the events
             order = np.argsort(t, kind="stable")
         out = np.empty(len(t), EVENT_DTYPE)
-        for name, column in zip(EVENT_DTYPE.names, columns, strict=True):
-            out[name] = column[order]
+        _kernels.gather_columns(order, *columns, out["x"], out["y"], out["p"], out["t"])
         return out
 
     def _led_events(self, t0: int, t1: int, epoch_us: float) -> tuple[np.ndarray, ...]:

@@ -46,10 +46,9 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from fieldrig.recording import ShotWriter
     from fieldrig.sim import default_station_path, resolve_config, simulate_shot
+    from fieldrig.sim.record import fit_shot_clocks, record_shot
     from fieldrig.station import load_station
-    from fieldrig.sync.clock_fit import fit_clock_report
 
     start = time.perf_counter()
     station_path = Path(args.station) if args.station else default_station_path()
@@ -62,28 +61,17 @@ def run(args: argparse.Namespace) -> int:
         shot = simulate_shot(station, config, duration_ms=args.duration_ms,
                              pre_trigger_ms=args.pre_trigger_ms, progress=lambda _: bar.update())
 
-    fit = fit_clock_report(station, shot.triggers)
-    clocks = {}
-    for name in cameras:
-        result = fit.cameras[name]
-        if result.ok and result.model is not None:
-            clocks[name] = result.model
-        else:
-            # A dry run should still yield a file: say so, and fall back on the truth.
-            print(f"warning: camera {name!r}: clock fit failed ({result.reason}); "
-                  f"using the simulator's true clock")
-            clocks[name] = shot.truth.clocks[name]
+    with tqdm(total=1, desc="fit clocks", leave=False) as bar:
+        clocks, failures = fit_shot_clocks(shot)
+        bar.update()
+    for name, reason in failures.items():
+        # A dry run should still yield a file: say so, and fall back on the truth.
+        print(f"warning: camera {name!r}: clock fit failed ({reason}); "
+              f"using the simulator's true clock")
 
     out = Path(args.out)
-    with ShotWriter(out, station, shot_id=out.stem, label=f"simulated, seed {config.seed}",
-                    truth=shot.truth.to_hdf5_dict(), clocks=clocks) as writer:
-        writer.set_fire_time(shot.truth.detonation_time_us)
-        for name in tqdm(cameras, desc="record", unit="camera", leave=False):
-            events = shot.events[name].copy()
-            events["t"] = clocks[name].to_master(events["t"])
-            triggers = shot.triggers[name].copy()
-            triggers["t"] = clocks[name].to_master(triggers["t"])
-            writer.append(name, events, triggers)
+    with tqdm(total=len(cameras), desc="record", unit="camera", leave=False) as bar:
+        record_shot(shot, out, clocks, progress=lambda _: bar.update())
 
     elapsed = time.perf_counter() - start
     print(f"{out}: station {station.name!r} ({station_path}), seed {config.seed}, "
