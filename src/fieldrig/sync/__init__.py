@@ -1,1 +1,32 @@
-"""See docs/ARCHITECTURE.md."""
+"""Clock sync from the controller's coded pulse train, and the LED sync check.
+
+docs/sync.md describes the method. What other modules call:
+- :func:`fit_clocks` / :func:`fit_clock_report`: trigger edges (local) -> ClockModel per camera;
+- :class:`ClockTracker`: the same while packets stream;
+- :func:`sync_check`: events on the master timeline -> :class:`SyncReport` (PASS/FAIL).
+"""
+
+from fieldrig.sync.check import CameraSync, SyncReport, sync_check
+from fieldrig.sync.clock_fit import (
+    CameraClockFit,
+    ClockFit,
+    SyncError,
+    fit_clock_report,
+    fit_clocks,
+)
+from fieldrig.sync.led import LedMarker, find_led_marker
+from fieldrig.sync.tracker import ClockTracker
+
+__all__ = [
+    "CameraClockFit",
+    "CameraSync",
+    "ClockFit",
+    "ClockTracker",
+    "LedMarker",
+    "SyncError",
+    "SyncReport",
+    "find_led_marker",
+    "fit_clock_report",
+    "fit_clocks",
+    "sync_check",
+]
