@@ -143,8 +143,8 @@ def limb_radius(camera: Camera, front: Front, alpha_deg: np.ndarray, t_after_us:
         hi = np.where(inside, hi, mid)
     rho = 0.5 * (lo + hi)
     limb = symmetric_at(rho)
-    shown = limb.tangent_radius.copy()
+    shown = np.array(limb.tangent_radius, dtype=float)
     u, v = xb + rho * cos_a, yb + rho * sin_a
     ok = limb.visible(front.ground_z_m) & camera.in_frame(u, v) & (hi < max_distance_px) & (t > 0)
     shown[~ok] = np.nan
-    return shown
+    return shown[()]

@@ -1,0 +1,168 @@
+"""The simulator's numba kernels against plain, obvious NumPy references."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from fieldrig.sim import _kernels
+
+M64 = (1 << 64) - 1
+GOLDEN = 0x9E3779B97F4A7C15
+
+
+def mix_ref(z: int) -> int:
+    z &= M64
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & M64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & M64
+    return z ^ (z >> 31)
+
+
+def unit_ref(key: int, counter: int) -> float:
+    return ((mix_ref(key + counter * GOLDEN) >> 11) + 1.0) * 2.0**-53
+
+
+def normal_ref(key: int, counter: int) -> float:
+    a, b = unit_ref(key, counter), unit_ref(key, counter + 1)
+    return float(np.clip(np.sqrt(-2 * np.log(a)) * np.cos(2 * np.pi * b), -4.0, 4.0))
+
+
+def poisson_ref(mean: float, key: int) -> int:
+    if mean <= 0:
+        return 0
+    u, k, p = unit_ref(key, 0), 0, np.exp(-mean)
+    cdf = p
+    while u > cdf:
+        k += 1
+        p *= mean / k
+        cdf += p
+    return k
+
+
+def keys_ref(base: int, rows: list[int], n_cols: int) -> np.ndarray:
+    out = []
+    for r in rows:
+        row_key = mix_ref(base ^ mix_ref(r & M64))
+        out += [mix_ref(row_key ^ mix_ref(c + GOLDEN)) for c in range(n_cols)]
+    return np.array(out, np.uint64)
+
+
+def burst_ref(x, y, on_start, on_width, n_on, off_start, off_width, n_off, jitter, keys,
+              t_min, t0, t1):
+    rows = []
+    for i in range(len(x)):
+        key = int(keys[i])
+        for j in range(n_on[i] + n_off[i]):
+            u = unit_ref(key, 3 * j)
+            dt = jitter * normal_ref(key, 3 * j + 1)
+            if j < n_on[i]:
+                t, p = on_start[i] + u * on_width[i] + dt, 1
+            else:
+                t, p = off_start[i] + u * off_width[i] + dt, 0
+            t = int(np.floor(max(t, t_min)))
+            if t0 <= t < t1:
+                rows.append((x[i], y[i], p, t))
+    return rows
+
+
+def poisson_pixels_ref(x, y, start, rate, keys, slot, t0, t1):
+    rows = []
+    for i in range(len(x)):
+        for s in range(int(np.floor(t0 / slot)), int(np.floor((t1 - 1) / slot)) + 1):
+            a, b = max(float(s * slot), start[i]), float((s + 1) * slot)
+            if b <= a:
+                continue
+            key = mix_ref(int(keys[i]) ^ mix_ref(s & M64))
+            for j in range(poisson_ref(rate[i] * (b - a), key)):
+                t = int(np.floor(a + unit_ref(key, 2 * j + 1) * (b - a)))
+                if t0 <= t < t1:
+                    rows.append((x[i], y[i], 1 if unit_ref(key, 2 * j + 2) <= 0.5 else 0, t))
+    return rows
+
+
+def as_rows(out) -> list[tuple[int, int, int, int]]:
+    return [tuple(int(v) for v in row) for row in zip(*out, strict=True)]
+
+
+def test_stream_keys_match_reference():
+    base = 0xDEADBEEF12345678
+    rows = np.array([0, 1, 7, -3], np.int64)
+    got = _kernels.stream_keys(np.uint64(base), rows, 5)
+    assert np.array_equal(got, keys_ref(base, [int(r) for r in rows], 5))
+    assert len(np.unique(got)) == len(got)
+
+
+@pytest.fixture(scope="module")
+def bursts():
+    rng = np.random.default_rng(4)
+    n = 60
+    on_start = rng.uniform(0, 2000, n)
+    return dict(
+        x=rng.integers(0, 1280, n).astype(np.uint16), y=rng.integers(0, 720, n).astype(np.uint16),
+        on_start=on_start, on_width=rng.uniform(0, 200, n), n_on=rng.integers(0, 6, n).astype(np.int32),
+        off_start=on_start + rng.uniform(0, 300, n), off_width=rng.uniform(0, 200, n),
+        n_off=rng.integers(0, 6, n).astype(np.int32),
+        keys=_kernels.stream_keys(np.uint64(99), np.zeros(1, np.int64), n))
+
+
+@pytest.mark.parametrize(("t0", "t1", "t_min"), [(-100, 5000, 0.0), (700, 1300, -np.inf), (0, 1, 0.0)])
+def test_burst_events_match_reference(bursts, t0, t1, t_min):
+    b = bursts
+    args = (b["x"], b["y"], b["on_start"], b["on_width"], b["n_on"], b["off_start"],
+            b["off_width"], b["n_off"], 12.0, b["keys"])
+    got = as_rows(_kernels.burst_events(*args, float(t_min), np.int64(t0), np.int64(t1)))
+    assert got == [tuple(int(v) for v in r) for r in burst_ref(*args, t_min, t0, t1)]
+
+
+def test_burst_jitter_is_clipped_normal(bursts):
+    one = {k: v[:1] for k, v in bursts.items()}
+    n = 20_000
+    *_, t = _kernels.burst_events(
+        one["x"], one["y"], np.array([1e5]), np.array([0.0]), np.array([n], np.int32),
+        np.array([0.0]), np.array([0.0]), np.array([0], np.int32), 10.0, one["keys"],
+        -np.inf, np.int64(0), np.int64(10**6))
+    dt = t - 1e5 + 0.5  # floor removes half a microsecond on average
+    assert abs(dt.mean()) < 0.3 and abs(dt.std() - 10.0) < 0.3 and np.abs(dt).max() <= 41
+
+
+def test_poisson_events_match_reference():
+    rng = np.random.default_rng(5)
+    n = 30
+    x = rng.integers(0, 100, n).astype(np.uint16)
+    y = rng.integers(0, 100, n).astype(np.uint16)
+    start = np.where(rng.random(n) < 0.3, -np.inf, rng.uniform(-500, 3000, n))
+    rate = rng.uniform(0, 0.004, n)
+    keys = _kernels.stream_keys(np.uint64(7), np.zeros(1, np.int64), n)
+    for t0, t1 in [(-1000, 4000), (1234, 2345)]:
+        got = as_rows(_kernels.poisson_events(x, y, start, rate, keys, np.int64(1000),
+                                              np.int64(t0), np.int64(t1)))
+        assert got == [tuple(int(v) for v in r)
+                       for r in poisson_pixels_ref(x, y, start, rate, keys, 1000, t0, t1)]
+
+
+def test_poisson_counts_have_the_right_mean():
+    n = 4000
+    keys = _kernels.stream_keys(np.uint64(11), np.zeros(1, np.int64), n)
+    x = np.zeros(n, np.uint16)
+    *_, t = _kernels.poisson_events(x, x, np.full(n, -np.inf), np.full(n, 0.002), keys,
+                                    np.int64(1000), np.int64(0), np.int64(1000))
+    assert abs(len(t) / n - 2.0) < 0.1  # mean 2 per pixel, standard error 0.022
+
+
+def test_stable_time_order_is_a_stable_argsort():
+    t = np.random.default_rng(6).integers(100, 160, 5000).astype(np.int64)
+    order = _kernels.stable_time_order(t, np.int64(100), np.int64(160))
+    assert np.array_equal(order, np.argsort(t, kind="stable"))
+
+
+def test_gather_columns_is_fancy_indexing():
+    from fieldrig.events import EVENT_DTYPE
+
+    rng = np.random.default_rng(8)
+    n = 1000
+    cols = (rng.integers(0, 1280, n).astype(np.uint16), rng.integers(0, 720, n).astype(np.uint16),
+            rng.integers(0, 2, n).astype(np.int16), rng.integers(0, 10**9, n).astype(np.int64))
+    order = rng.permutation(n)
+    out = np.empty(n, EVENT_DTYPE)
+    _kernels.gather_columns(order, *cols, out["x"], out["y"], out["p"], out["t"])
+    for name, col in zip(EVENT_DTYPE.names, cols, strict=True):
+        assert np.array_equal(out[name], col[order])
