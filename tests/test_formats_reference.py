@@ -188,3 +188,25 @@ def test_iter_raw_in_odd_chunks_equals_read_raw(name):
     assert len(parts) > 10
     np.testing.assert_array_equal(np.concatenate([p[0] for p in parts]), recording.events)
     assert chunks.decoder.skipped == recording.skipped
+
+
+def test_outputs_grow_when_the_estimate_from_the_chunk_start_falls_short():
+    # Sparse words first (the estimate's sample), then full vectors and trigger edges.
+    sparse = [0x8000 | 1, 0x6000, 5] + [0x2000 | x for x in range(1000)] * 70
+    dense = [0x3000, 0x4000 | 0xFFF, 0x4000 | 0xFFF, 0x5000 | 0xFF, 0xA001, 0xA000] * 20_000
+    words = np.array(sparse + dense, "<u2")
+    decoder = Evt3Decoder(WIDTH, HEIGHT)
+    events, triggers = decoder.decode(words)
+    expected_events, expected_triggers, _ = reference_evt3(words, WIDTH, HEIGHT)
+    assert len(events) == 70_000 + 20_000 * 32
+    np.testing.assert_array_equal(events, expected_events)
+    np.testing.assert_array_equal(triggers, expected_triggers)
+
+
+def test_evt2_trigger_output_grows_past_the_estimate():
+    words = np.array([0x8000_0001] + [0x1000_0000 | 5 << 11 | 7] * 70_000 + [0xA000_0001] * 500, "<u4")
+    events, triggers = Evt2Decoder(640, 480).decode(words)
+    expected_events, expected_triggers = reference_evt2(words, 640, 480)
+    assert len(triggers) == 500
+    np.testing.assert_array_equal(events, expected_events)
+    np.testing.assert_array_equal(triggers, expected_triggers)

@@ -1,7 +1,9 @@
 """Numba kernels decoding EVT3 and EVT2 words into the CD and trigger dtypes.
 
-Each decoder is two passes over a chunk: a cheap count that bounds the output sizes,
-then the decode proper writing into arrays allocated from that bound. The decoder
+A kernel writes into output arrays the caller sized from an estimate; when one is
+full it stops at a word boundary with OUTPUT_FULL and the caller continues with
+room for the rest (sized by the exact count of ``evt3_bounds``). So a chunk is read
+once, not counted first, which matters when it does not fit in cache. The decoder
 state lives in a small int64 array owned by the Python class, so chunks of any size
 continue where the previous one stopped. Semantics follow OpenEB's decoders; see
 docs/formats.md.
@@ -19,6 +21,9 @@ ERROR_X_OUTSIDE = 2
 ERROR_Y_OUTSIDE = 3
 ERROR_TIME_BACKWARD = 4
 ERROR_BROKEN_COUNTER = 5
+OUTPUT_FULL = -1  # not an error: an output array is full, call again with room for the rest
+
+MAX_EVENTS_PER_WORD = 12
 
 # Indices of the counts kept in the stats array (cumulative over chunks).
 STAT_UNKNOWN_WORDS = 0
@@ -94,10 +99,11 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
                 counts, events, triggers, counters):
     """Decode EVT3 words into ``events``, ``triggers`` and ``counters``.
 
-    Returns (n_events, n_triggers, n_counters, stop, error): ``stop`` is the index
+    Returns (n_events, n_triggers, n_counters, stop, status): ``stop`` is the index
     of the erroneous word, or else the number of words consumed, which falls short
-    of the chunk only for a counter whose CONTINUED words are not in it yet. In strict mode the first error
-    stops decoding; otherwise it is counted in ``stats`` and decoding goes on.
+    of the chunk for a counter whose CONTINUED words are not in it yet, or when
+    status is OUTPUT_FULL. In strict mode the first error stops decoding;
+    otherwise it is counted in ``stats`` and decoding goes on.
     """
     n = words.size
     ne = 0
@@ -113,7 +119,7 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
     row_kind = state[E3_ROW_KIND]
     base_x = state[E3_BASE_X]
     vect_polarity = state[E3_VECT_POLARITY]
-    error = 0
+    status = 0
 
     if not started:
         # As OpenEB: nothing is decoded before the first TIME_HIGH anchors the clock.
@@ -130,8 +136,12 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
 
     now = (loops << 24) | (high << 12) | low
     row_ok = row_kind == ROW_CD and y < height
+    event_limit = events.size - MAX_EVENTS_PER_WORD
 
     while i < n:
+        if ne > event_limit:
+            status = OUTPUT_FULL
+            break
         w = words[i]
         kind = w >> 12
         if kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8
@@ -167,13 +177,13 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
                         else:
                             stats[STAT_OUTSIDE_EVENTS] += 1
                             if strict:
-                                error = ERROR_X_OUTSIDE
-                    if error:
+                                status = ERROR_X_OUTSIDE
+                    if status:
                         break
                 elif row_kind == ROW_CD:
                     stats[STAT_OUTSIDE_EVENTS] += counts[mask]
                     if strict:
-                        error = ERROR_Y_OUTSIDE
+                        status = ERROR_Y_OUTSIDE
                         break
                 elif row_kind == ROW_EM:
                     stats[STAT_EM_EVENTS] += counts[mask]
@@ -192,7 +202,7 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
             elif row_ok or row_kind == ROW_CD:
                 stats[STAT_OUTSIDE_EVENTS] += 1
                 if strict:
-                    error = ERROR_X_OUTSIDE if row_ok else ERROR_Y_OUTSIDE
+                    status = ERROR_X_OUTSIDE if row_ok else ERROR_Y_OUTSIDE
                     break
             elif row_kind == ROW_EM:
                 stats[STAT_EM_EVENTS] += 1
@@ -204,7 +214,7 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
             if new_now + tolerance < max_time:
                 stats[STAT_TIME_BACKWARD_WORDS] += 1
                 if strict:
-                    error = ERROR_TIME_BACKWARD
+                    status = ERROR_TIME_BACKWARD
                     break
             else:
                 low = new_low
@@ -226,7 +236,7 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
             if new_now + tolerance < max_time:
                 stats[STAT_TIME_BACKWARD_WORDS] += 1
                 if strict:
-                    error = ERROR_TIME_BACKWARD
+                    status = ERROR_TIME_BACKWARD
                     break
             else:
                 high = new_high
@@ -236,6 +246,9 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
                 if now > max_time:
                     max_time = now
         elif kind == 0xA:  # EXT_TRIGGER
+            if nt == triggers.size:
+                status = OUTPUT_FULL
+                break
             trigger = triggers[nt]
             trigger.p = w & 1
             trigger.t = now
@@ -252,6 +265,9 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
                 w1 = words[i + 1]
                 w2 = words[i + 2]
                 w3 = words[i + 3]
+                if nc == counters.size:
+                    status = OUTPUT_FULL
+                    break
                 if (w1 >> 12) == 0xF and (w2 >> 12) == 0xF and (w3 >> 12) == 0x7:
                     counter = counters[nc]
                     counter.t = now
@@ -262,7 +278,7 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
                 else:
                     stats[STAT_BROKEN_COUNTER_WORDS] += 1
                     if strict:
-                        error = ERROR_BROKEN_COUNTER
+                        status = ERROR_BROKEN_COUNTER
                         break
             else:
                 stats[STAT_SYSTEM_WORDS] += 1
@@ -271,7 +287,7 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
         else:  # 0x9, 0xB, 0xC are not EVT3 word types
             stats[STAT_UNKNOWN_WORDS] += 1
             if strict:
-                error = ERROR_UNKNOWN_WORD
+                status = ERROR_UNKNOWN_WORD
                 break
         i += 1
 
@@ -284,26 +300,15 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
     state[E3_ROW_KIND] = row_kind
     state[E3_BASE_X] = base_x
     state[E3_VECT_POLARITY] = vect_polarity
-    return ne, nt, nc, i, error
-
-
-@njit(cache=True)
-def evt2_bounds(words):
-    """Upper bounds on the CD events and trigger edges a chunk of EVT2 words can yield."""
-    n_events = 0
-    n_triggers = 0
-    for i in range(words.size):
-        kind = words[i] >> 28
-        if kind <= 1:
-            n_events += 1
-        elif kind == 0xA:
-            n_triggers += 1
-    return n_events, n_triggers
+    return ne, nt, nc, i, status
 
 
 @njit(cache=True)
 def evt2_decode(words, state, stats, width, height, tolerance, strict, events, triggers):
-    """Decode EVT2 words; returns (n_events, n_triggers, stop, error) as ``evt3_decode``."""
+    """Decode EVT2 words; returns (n_events, n_triggers, stop, status) as ``evt3_decode``.
+
+    ``events`` must have room for one event per word.
+    """
     n = words.size
     ne = 0
     nt = 0
@@ -312,7 +317,7 @@ def evt2_decode(words, state, stats, width, height, tolerance, strict, events, t
     base_time = state[E2_BASE_TIME]
     loop_shift = state[E2_LOOP_SHIFT]
     max_base_time = state[E2_MAX_BASE_TIME]
-    error = 0
+    status = 0
 
     if not started:
         while i < n and (words[i] >> 28) != 0x8:
@@ -339,7 +344,7 @@ def evt2_decode(words, state, stats, width, height, tolerance, strict, events, t
             else:
                 stats[STAT_OUTSIDE_EVENTS] += 1
                 if strict:
-                    error = ERROR_X_OUTSIDE if x >= width else ERROR_Y_OUTSIDE
+                    status = ERROR_X_OUTSIDE if x >= width else ERROR_Y_OUTSIDE
                     break
         elif kind == 0x8:  # EVT_TIME_HIGH
             new_base = (np.int64(w & 0xFFFFFFF) << 6) + loop_shift
@@ -349,13 +354,16 @@ def evt2_decode(words, state, stats, width, height, tolerance, strict, events, t
             if new_base + tolerance < max_base_time:
                 stats[STAT_TIME_BACKWARD_WORDS] += 1
                 if strict:
-                    error = ERROR_TIME_BACKWARD
+                    status = ERROR_TIME_BACKWARD
                     break
             else:
                 base_time = new_base
                 if base_time > max_base_time:
                     max_base_time = base_time
         elif kind == 0xA:  # EXT_TRIGGER
+            if nt == triggers.size:
+                status = OUTPUT_FULL
+                break
             trigger = triggers[nt]
             trigger.p = w & 1
             trigger.t = base_time + ((w >> 22) & 0x3F)
@@ -366,7 +374,7 @@ def evt2_decode(words, state, stats, width, height, tolerance, strict, events, t
         else:
             stats[STAT_UNKNOWN_WORDS] += 1
             if strict:
-                error = ERROR_UNKNOWN_WORD
+                status = ERROR_UNKNOWN_WORD
                 break
         i += 1
 
@@ -374,4 +382,4 @@ def evt2_decode(words, state, stats, width, height, tolerance, strict, events, t
     state[E2_BASE_TIME] = base_time
     state[E2_LOOP_SHIFT] = loop_shift
     state[E2_MAX_BASE_TIME] = max_base_time
-    return ne, nt, i, error
+    return ne, nt, i, status

@@ -158,9 +158,55 @@ class _StreamDecoder(ABC):
         raise RawDecodeError(self.source, data_start + index * self.word_bytes, reasons[error],
                              f"0x{word:0{self.word_bytes * 2}x}")
 
-    @abstractmethod
     def _decode_words(self, words: np.ndarray, data_start: int) -> tuple[np.ndarray, np.ndarray, int]:
-        """Decode whole words; returns (events, triggers, words consumed)."""
+        """Decode whole words; returns (events, triggers, words consumed).
+
+        Outputs are sized from an estimate; should one fill up, the rest of the
+        words are decoded into outputs sized by an exact count and joined.
+        """
+        parts = []
+        position = 0
+        exact = False
+        while True:
+            rest = words[position:]
+            events, triggers, counters = (np.empty(n, dtype) for n, dtype in zip(
+                self._capacities(rest, exact), (EVENT_DTYPE, TRIGGER_DTYPE, ERC_COUNTER_DTYPE),
+                strict=True))
+            n_events, n_triggers, n_counters, stop, status = self._run_kernel(
+                rest, events, triggers, counters)
+            if status > 0:
+                self._raise(status, rest, stop, data_start + position * self.word_bytes)
+            parts.append((events[:n_events], triggers[:n_triggers], counters[:n_counters]))
+            position += stop
+            if status != k.OUTPUT_FULL:
+                break
+            exact = True
+        if len(parts) == 1:
+            events, triggers, counters = parts[0]
+        else:
+            events, triggers, counters = (np.concatenate(column) for column in zip(*parts, strict=True))
+        if counters.size:
+            self._counters.append(counters)
+        return events, triggers, position
+
+    @abstractmethod
+    def _capacities(self, words: np.ndarray, exact: bool) -> tuple[int, int, int]:
+        """Output sizes (events, triggers, counters): estimated, or enough for sure."""
+
+    @abstractmethod
+    def _run_kernel(self, words: np.ndarray, events: np.ndarray, triggers: np.ndarray,
+                    counters: np.ndarray) -> tuple[int, int, int, int, int]:
+        """The format's kernel: (n_events, n_triggers, n_counters, stop, status)."""
+
+
+SAMPLE_WORDS = 1 << 16
+"""Words counted exactly to estimate the output sizes of a larger chunk."""
+
+
+def _estimate(sample_counts: tuple[int, ...], sample_size: int, n_words: int) -> list[int]:
+    """Scale counts over the first ``sample_size`` words to ``n_words``, with a margin."""
+    scale = n_words / max(sample_size, 1)
+    return [int(count * scale * 1.25) + 64 for count in sample_counts]
 
 
 class Evt3Decoder(_StreamDecoder):
@@ -170,20 +216,20 @@ class Evt3Decoder(_StreamDecoder):
     word_dtype = np.dtype("<u2")
     state_size = k.E3_STATE_SIZE
 
-    def _decode_words(self, words: np.ndarray, data_start: int) -> tuple[np.ndarray, np.ndarray, int]:
-        max_events, max_triggers, max_counters = k.evt3_bounds(words, k.VECT_COUNTS)
-        events = np.empty(max_events, EVENT_DTYPE)
-        triggers = np.empty(max_triggers, TRIGGER_DTYPE)
-        counters = np.empty(max_counters, ERC_COUNTER_DTYPE)
+    def _capacities(self, words: np.ndarray, exact: bool) -> tuple[int, int, int]:
+        if exact or words.size <= SAMPLE_WORDS:
+            n_events, n_triggers, n_counters = k.evt3_bounds(words, k.VECT_COUNTS)
+            return n_events + k.MAX_EVENTS_PER_WORD, n_triggers, n_counters
+        sample = k.evt3_bounds(words[:SAMPLE_WORDS], k.VECT_COUNTS)
+        n_events, n_triggers, n_counters = _estimate(sample, SAMPLE_WORDS, words.size)
+        return (min(n_events, k.MAX_EVENTS_PER_WORD * (words.size + 1)), n_triggers, n_counters)
+
+    def _run_kernel(self, words: np.ndarray, events: np.ndarray, triggers: np.ndarray,
+                    counters: np.ndarray) -> tuple[int, int, int, int, int]:
         width, height = self._bounds
-        n_events, n_triggers, n_counters, stop, error = k.evt3_decode(
-            words, self._state, self._stats, width, height, self.time_tolerance_us, self.strict,
-            k.VECT_COUNTS, events, triggers, counters)
-        if error:
-            self._raise(error, words, stop, data_start)
-        if n_counters:
-            self._counters.append(counters[:n_counters])
-        return events[:n_events], triggers[:n_triggers], stop
+        return k.evt3_decode(words, self._state, self._stats, width, height,
+                             self.time_tolerance_us, self.strict, k.VECT_COUNTS,
+                             events, triggers, counters)
 
 
 class Evt2Decoder(_StreamDecoder):
@@ -193,14 +239,17 @@ class Evt2Decoder(_StreamDecoder):
     word_dtype = np.dtype("<u4")
     state_size = k.E2_STATE_SIZE
 
-    def _decode_words(self, words: np.ndarray, data_start: int) -> tuple[np.ndarray, np.ndarray, int]:
-        max_events, max_triggers = k.evt2_bounds(words)
-        events = np.empty(max_events, EVENT_DTYPE)
-        triggers = np.empty(max_triggers, TRIGGER_DTYPE)
+    def _capacities(self, words: np.ndarray, exact: bool) -> tuple[int, int, int]:
+        # One event at most per word; only trigger edges need a count.
+        if exact or words.size <= SAMPLE_WORDS:
+            return words.size, int(np.count_nonzero((words >> 28) == 0xA)), 0
+        sample = (int(np.count_nonzero((words[:SAMPLE_WORDS] >> 28) == 0xA)),)
+        return words.size, _estimate(sample, SAMPLE_WORDS, words.size)[0], 0
+
+    def _run_kernel(self, words: np.ndarray, events: np.ndarray, triggers: np.ndarray,
+                    counters: np.ndarray) -> tuple[int, int, int, int, int]:
         width, height = self._bounds
-        n_events, n_triggers, stop, error = k.evt2_decode(
+        n_events, n_triggers, stop, status = k.evt2_decode(
             words, self._state, self._stats, width, height, self.time_tolerance_us, self.strict,
             events, triggers)
-        if error:
-            self._raise(error, words, stop, data_start)
-        return events[:n_events], triggers[:n_triggers], stop
+        return n_events, n_triggers, 0, stop, status
