@@ -153,12 +153,17 @@ def slope_walk(d: np.ndarray, t: np.ndarray, start: int, stop: int, step: int,
 @numba.njit(cache=True)
 def _limb_radius(xa: float, ya: float, xb: float, yb: float, xo: float, yo: float,
                  f: float, zeta: float) -> float:
-    ca2 = (xo - xa) ** 2 + (yo - ya) ** 2 + f * f
-    cb2 = (xo - xb) ** 2 + (yo - yb) ** 2 + f * f
-    ab2 = (xa - xb) ** 2 + (ya - yb) ** 2
-    c = (ca2 + cb2 - ab2) / (2.0 * np.sqrt(ca2 * cb2))
-    c = min(1.0, max(-1.0, c))
-    return zeta * np.sin(np.arccos(c))
+    """Eq. 12-14, r = zeta sin(theta), with sin(theta) = |CA x CB| / (|CA| |CB|):
+    the same angle as Eq. 13's arccos, without its loss of precision near 0."""
+    ax = xa - xo
+    ay = ya - yo
+    bx = xb - xo
+    by = yb - yo
+    cx = ay * f - f * by
+    cy = f * bx - ax * f
+    cz = ax * by - ay * bx
+    cross = np.sqrt(cx * cx + cy * cy + cz * cz)
+    return zeta * cross / np.sqrt((ax * ax + ay * ay + f * f) * (bx * bx + by * by + f * f))
 
 
 @numba.njit(cache=True)
@@ -191,3 +196,120 @@ def radius_bounds(xa: np.ndarray, ya: np.ndarray, xb: float, yb: float, xo: floa
         lo[i] = best_lo
         hi[i] = best_hi
     return lo, hi
+
+
+@numba.njit(cache=True)
+def polar_tables(width: int, height: int, xb: float, yb: float, xo: float, yo: float,
+                 focal: float, zeta: float, world_from_camera: np.ndarray, position: np.ndarray,
+                 centre: np.ndarray, ground_z: float, first_sector_deg: float, n_sectors: int,
+                 sector_width_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                   np.ndarray, np.ndarray]:
+    """Per-pixel tables of one camera: d, alpha, radius (Eq. 12-14), visible, sector.
+
+    alpha = atan2(y - yb, x - xb) in degrees [0, 360) (pixel axes, y down). A pixel is visible when its
+    ray's closest point to the blast centre (the limb's tangent point) is above the
+    ground; its sector is the nearest sector centre within half a sector width, or -1.
+    """
+    distance = np.empty((height, width))
+    alpha = np.empty((height, width))
+    radius = np.empty((height, width))
+    visible = np.empty((height, width), np.bool_)
+    sector = np.empty((height, width), np.int16)
+    spacing = 360.0 / n_sectors
+    qx = centre[0] - position[0]
+    qy = centre[1] - position[1]
+    qz = centre[2] - position[2]
+    half_width = sector_width_deg / 2
+    for v in range(height):
+        for u in range(width):
+            dx = u - xb
+            dy = v - yb
+            d = np.sqrt(dx * dx + dy * dy)
+            a = np.arctan2(dy, dx) * (180.0 / np.pi)
+            if a < 0.0:
+                a += 360.0
+            distance[v, u] = d
+            alpha[v, u] = a
+            radius[v, u] = _limb_radius(u, v, xb, yb, xo, yo, focal, zeta)
+            cx = (u - xo) / focal
+            cy = (v - yo) / focal
+            rx = world_from_camera[0, 0] * cx + world_from_camera[0, 1] * cy + world_from_camera[0, 2]
+            ry = world_from_camera[1, 0] * cx + world_from_camera[1, 1] * cy + world_from_camera[1, 2]
+            rz = world_from_camera[2, 0] * cx + world_from_camera[2, 1] * cy + world_from_camera[2, 2]
+            norm2 = rx * rx + ry * ry + rz * rz
+            # height of the tangent point: C_z + r_z (r . CQ) / |r|^2
+            seen = position[2] + rz * (rx * qx + ry * qy + rz * qz) / norm2 > ground_z
+            visible[v, u] = seen
+            rel = (a - first_sector_deg) / spacing
+            k = int(np.floor(rel + 0.5))
+            off = abs(rel - k) * spacing
+            k %= n_sectors
+            sector[v, u] = k if (off <= half_width and seen and d >= 1.0) else -1
+    return distance, alpha, radius, visible, sector
+
+
+@numba.njit(cache=True)
+def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
+                   outlier_sigma: float, iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares polynomial (coefficients low to high) with iterated rejection.
+
+    Starts from ``mask``; each round refits on the inliers and keeps the points of
+    ``mask`` whose residual is within ``outlier_sigma`` x 1.4826 MAD of the
+    inliers' residuals. ``x`` should be scaled to about [-1, 1].
+    """
+    n = x.size
+    m = degree + 1
+    inlier = mask.copy()
+    coefficients = np.zeros(m)
+    residual = np.empty(n)
+    for _ in range(iterations):
+        ata = np.zeros((m, m))
+        aty = np.zeros(m)
+        powers = np.empty(m)
+        for i in range(n):
+            if not inlier[i]:
+                continue
+            powers[0] = 1.0
+            for k in range(1, m):
+                powers[k] = powers[k - 1] * x[i]
+            for a in range(m):
+                aty[a] += powers[a] * y[i]
+                for b in range(m):
+                    ata[a, b] += powers[a] * powers[b]
+        coefficients = np.linalg.solve(ata, aty)
+        count = 0
+        for i in range(n):
+            value = coefficients[m - 1]
+            for k in range(m - 2, -1, -1):
+                value = value * x[i] + coefficients[k]
+            residual[i] = y[i] - value
+            if inlier[i]:
+                count += 1
+        chosen = np.empty(count)
+        j = 0
+        for i in range(n):
+            if inlier[i]:
+                chosen[j] = residual[i]
+                j += 1
+        centre = np.median(chosen)
+        spread = max(1.4826 * np.median(np.abs(chosen - centre)), 1e-9)
+        changed = False
+        kept = 0
+        updated = np.empty(n, np.bool_)
+        for i in range(n):
+            updated[i] = mask[i] and abs(residual[i]) <= outlier_sigma * spread
+            kept += updated[i]
+            changed |= updated[i] != inlier[i]
+        if not changed or kept <= m:
+            break
+        inlier = updated
+    return coefficients, inlier
+
+
+@numba.njit(cache=True)
+def is_sorted(t: np.ndarray) -> bool:
+    """Whether ``t`` never decreases."""
+    for i in range(1, t.size):
+        if t[i] < t[i - 1]:
+            return False
+    return True

@@ -20,7 +20,7 @@ class MeasureConfig(BaseModel):
     sector_width_deg: float = Field(default=4.0, gt=0, le=360)
     """Angular width of each sector; at most the spacing 360/sector_count."""
     first_sector_deg: float = 0.0
-    """Centre angle of sector 0. Angles are counter-clockwise from image +x, image up = 90."""
+    """Centre angle of sector 0: alpha = atan2(y - yb, x - xb) in pixel axes (y down)."""
 
     # --- cleaning before the d-t diagram
     hot_pixel_events: int = Field(default=40, ge=2)

@@ -130,7 +130,7 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
     for s, alpha in enumerate(polar.sector_centres_deg):
         idx = index[offsets[s]:offsets[s + 1]]
         d = polar.distance_px[y[idx], x[idx]]
-        result.sectors.append(extract_sector(s, alpha, idx, d, t[idx].astype(np.int64), polar, config))
+        result.sectors.append(extract_sector(s, alpha, idx, d, t[idx], polar, config))
     return result
 
 

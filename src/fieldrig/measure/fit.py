@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fieldrig.measure import _kernels
+
 P = np.polynomial.polynomial
 
 
@@ -35,50 +37,41 @@ class Psi:
 
     def velocity(self, t_us: np.ndarray) -> np.ndarray:
         """dPsi/dt in m/s."""
-        c = P.polyder(self.coefficients)
-        return P.polyval((np.asarray(t_us, float) - self.t_mid_us) / self.t_scale_us, c) \
-            / self.t_scale_us * 1e6
+        c = self.coefficients
+        derivative = [k * c[k] for k in range(1, len(c))] or [0.0]
+        return P.polyval((np.asarray(t_us, float) - self.t_mid_us) / self.t_scale_us,
+                         derivative) / self.t_scale_us * 1e6
 
     def time_at(self, radius_m: float) -> float | None:
-        """The time in [t_lo, t_hi] at which Psi reaches ``radius_m`` (None if it does not)."""
-        grid = np.linspace(self.t_lo_us, self.t_hi_us, 513)
+        """The time in [t_lo, t_hi] at which Psi first reaches ``radius_m`` (None if it does not)."""
+        grid = np.linspace(-1.0, 1.0, 257) * 0.5 * (self.t_hi_us - self.t_lo_us) \
+            + 0.5 * (self.t_hi_us + self.t_lo_us)
         r = self.radius(grid) - radius_m
         crossing = np.flatnonzero(np.sign(r[:-1]) != np.sign(r[1:]))
         if crossing.size == 0:
-            return None
-        lo, hi = grid[crossing[0]], grid[crossing[0] + 1]
-        for _ in range(60):  # bisection: Psi is monotonic there
-            mid = 0.5 * (lo + hi)
-            if (self.radius(mid) - radius_m) * (self.radius(lo) - radius_m) <= 0:
-                hi = mid
-            else:
-                lo = mid
-        return 0.5 * (lo + hi)
+            return float(grid[0]) if r[0] == 0 else None
+        k = crossing[0]
+        t = grid[k] + (grid[k + 1] - grid[k]) * r[k] / (r[k] - r[k + 1])
+        for _ in range(3):  # Newton from the linear interpolation
+            slope = self.velocity(t) * 1e-6
+            if slope == 0:
+                break
+            t = float(np.clip(t - (self.radius(t) - radius_m) / slope, grid[k], grid[k + 1]))
+        return float(t)
 
 
 def robust_polyfit(t_us: np.ndarray, r_m: np.ndarray, degree: int, outlier_sigma: float,
                    mask: np.ndarray | None = None, iterations: int = 8) -> tuple[Psi, np.ndarray]:
     """Least squares with iterated rejection of residuals beyond ``outlier_sigma``
     robust standard deviations (1.4826 MAD). Returns the fit and the inlier mask."""
-    t = np.asarray(t_us, float)
-    r = np.asarray(r_m, float)
-    inlier = np.ones(t.size, bool) if mask is None else mask.copy()
-    t_lo, t_hi = float(t[inlier].min()), float(t[inlier].max())
+    t = np.ascontiguousarray(t_us, dtype=float)
+    r = np.ascontiguousarray(r_m, dtype=float)
+    start = np.ones(t.size, bool) if mask is None else np.ascontiguousarray(mask, dtype=bool)
+    t_lo, t_hi = float(t[start].min()), float(t[start].max())
     t_mid = 0.5 * (t_lo + t_hi)
     t_scale = max(0.5 * (t_hi - t_lo), 1.0)
     x = (t - t_mid) / t_scale
-    coefficients = np.zeros(degree + 1)
-    for _ in range(iterations):
-        coefficients = P.polyfit(x[inlier], r[inlier], degree)
-        residual = r - P.polyval(x, coefficients)
-        spread = 1.4826 * np.median(np.abs(residual[inlier] - np.median(residual[inlier])))
-        spread = max(spread, 1e-6)
-        updated = np.abs(residual) <= outlier_sigma * spread
-        if mask is not None:
-            updated &= mask
-        if np.array_equal(updated, inlier) or updated.sum() <= degree + 1:
-            break
-        inlier = updated
+    coefficients, inlier = _kernels.robust_polyfit(x, r, start, degree, outlier_sigma, iterations)
     residual = r[inlier] - P.polyval(x[inlier], coefficients)
     psi = Psi(tuple(float(c) for c in coefficients), t_mid, t_scale,
               float(t[inlier].min()), float(t[inlier].max()),
@@ -87,11 +80,14 @@ def robust_polyfit(t_us: np.ndarray, r_m: np.ndarray, degree: int, outlier_sigma
 
 
 def velocity_at(psi: Psi, t_us: np.ndarray, r_m: np.ndarray, inlier: np.ndarray, radius_m: float,
-                degree: int, half_width_m: float, outlier_sigma: float) -> tuple[float, float] | None:
+                degree: int, half_width_m: float, outlier_sigma: float,
+                iterations: int = 8) -> tuple[float, float] | None:
     """(velocity m/s, time us) where the front reaches ``radius_m``, from a local Psi.
 
     None when the sector's inliers do not cover ``radius_m +- half_width_m`` on both
     sides (with 3/4 of the half-width at least), so every velocity is interpolated.
+    ``iterations`` = 1 refits without further rejection (for the Eq. 21 bounds,
+    which keep the nominal fit's inliers).
     """
     t_guess = psi.time_at(radius_m)
     if t_guess is None:
@@ -102,7 +98,8 @@ def velocity_at(psi: Psi, t_us: np.ndarray, r_m: np.ndarray, inlier: np.ndarray,
     near = inlier & (np.abs(r_m - radius_m) <= half_width_m)
     if near.sum() < 4 * (degree + 1):
         return None
-    local, _ = robust_polyfit(t_us, r_m, degree, outlier_sigma, mask=near)
+    local, _ = robust_polyfit(t_us[near], r_m[near], degree, outlier_sigma,
+                              iterations=iterations)
     t_at = local.time_at(radius_m)
     if t_at is None:
         return None

@@ -6,17 +6,18 @@ the front has when its limb passes the pixel, and whether that limb point (the
 tangent point N of the pixel's ray) lies above the ground. Events then cost one
 table lookup each.
 
-Angle convention: alpha = atan2(yb - y, x - xb) in [0, 360): counter-clockwise as
-seen in the image, 0 along image +x, 90 towards the top of the image. Eq. 4's
-arccos cannot tell up from down (NOTES.md).
+Angle convention (the simulator's truth uses the same): alpha = atan2(y - yb, x - xb)
+in pixel axes (y down), in [0, 360): 0 along image +x, 90 towards the bottom of the
+image, 270 towards the top. Eq. 4's arccos cannot tell up from down (NOTES.md).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from fieldrig.measure import _kernels
 from fieldrig.measure.config import MeasureConfig
 from fieldrig.station import Camera, Station
 
@@ -60,6 +61,8 @@ class PolarMap:
     sector_centres_deg: tuple[float, ...]
     ground_z_m: float
     blast_centre_m: tuple[float, float, float]
+    _profiles: dict = field(default_factory=dict, repr=False, compare=False)
+    """Per sector: (d, r) along its centre line, computed on first use."""
 
     @classmethod
     def build(cls, station: Station, camera: Camera, config: MeasureConfig) -> PolarMap:
@@ -67,31 +70,21 @@ class PolarMap:
         ub, vb, _ = camera.project(centre)
         xb, yb = float(ub), float(vb)
         zeta = float(np.linalg.norm(centre - camera.position))
-        ys, xs = np.mgrid[0 : camera.height, 0 : camera.width].astype(float)
-        dx, dy = xs - xb, ys - yb
-        distance = np.hypot(dx, dy)
-        alpha = np.degrees(np.arctan2(-dy, dx)) % 360.0
         xo, yo = camera.principal_px
-        radius = limb_radius(xs, ys, xb, yb, xo, yo, camera.focal_px, zeta)
-        tangent = tangent_points(camera, centre, xs, ys)
-        visible = tangent[..., 2] > station.blast.ground_z_m
-        centres = np.asarray(config.sector_centres_deg)
-        spacing = 360.0 / config.sector_count
-        nearest = np.rint(wrap_deg(alpha - config.first_sector_deg) / spacing).astype(int)
-        nearest %= config.sector_count
-        off = np.abs(wrap_deg(alpha - centres[nearest]))
-        sector = np.where((off <= config.sector_width_deg / 2) & visible & (distance >= 1.0),
-                          nearest, -1).astype(np.int16)
+        distance, alpha, radius, visible, sector = _kernels.polar_tables(
+            camera.width, camera.height, xb, yb, float(xo), float(yo), camera.focal_px, zeta,
+            np.ascontiguousarray(camera.R.T), camera.position, centre, station.blast.ground_z_m,
+            config.first_sector_deg, config.sector_count, config.sector_width_deg)
         return cls(camera=camera, centre_px=(xb, yb), zeta_m=zeta, distance_px=distance,
                    alpha_deg=alpha, radius_m=radius, visible=visible, sector=sector,
-                   sector_centres_deg=tuple(float(c) for c in centres),
+                   sector_centres_deg=tuple(config.sector_centres_deg),
                    ground_z_m=station.blast.ground_z_m, blast_centre_m=tuple(centre.tolist()))
 
     def along(self, sector: int, distance_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixel coordinates of points at ``distance_px`` from B on a sector's centre line."""
         a = np.radians(self.sector_centres_deg[sector])
         d = np.asarray(distance_px, dtype=float)
-        return self.centre_px[0] + d * np.cos(a), self.centre_px[1] - d * np.sin(a)
+        return self.centre_px[0] + d * np.cos(a), self.centre_px[1] + d * np.sin(a)
 
     def radius_along(self, sector: int, distance_px: np.ndarray) -> np.ndarray:
         """Eq. 12-14 at image distance ``distance_px`` on the sector's centre line."""
@@ -110,8 +103,10 @@ class PolarMap:
 
     def distance_at_radius(self, sector: int, radius_m: np.ndarray) -> np.ndarray:
         """Image distance (pixels) at which the sector's centre line reaches ``radius_m``."""
-        d = np.arange(0.0, float(np.hypot(self.camera.width, self.camera.height)), 0.5)
-        r = self.radius_along(sector, d)
+        if sector not in self._profiles:
+            d = np.arange(0.0, float(np.hypot(self.camera.width, self.camera.height)), 0.5)
+            self._profiles[sector] = (d, self.radius_along(sector, d))
+        d, r = self._profiles[sector]
         return np.interp(radius_m, r, d)  # r grows monotonically with d away from B
 
 

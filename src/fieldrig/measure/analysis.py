@@ -1,0 +1,257 @@
+"""The measurement chain end to end: events per camera -> radius, velocity, charge.
+
+:func:`analyze` takes the station and each camera's events on the master timeline
+(from a shot file or from .raw recordings) and returns a :class:`Measurement`: the
+JSON-ready :class:`~fieldrig.measure.result.AnalysisResult` plus the intermediate
+arrays the report draws.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fieldrig import __version__, physics
+from fieldrig.errors import FieldrigError
+from fieldrig.events import as_events
+from fieldrig.measure import _kernels
+from fieldrig.measure.config import MeasureConfig
+from fieldrig.measure.extract import CameraFronts, SectorFront, extract_camera
+from fieldrig.measure.fit import Psi, robust_polyfit, velocity_at
+from fieldrig.measure.polar import PolarMap
+from fieldrig.measure.result import (
+    AnalysisResult,
+    AngleResult,
+    CameraResult,
+    ChargeAt,
+    CombinedCharge,
+    SectorVelocity,
+    VelocityAt,
+)
+from fieldrig.measure.uncertainty import bounds_of, sector_bounds_table
+from fieldrig.station import Station
+
+DEFAULT_DISTANCES_M = (4.0, 6.0, 8.0)
+CURVE_SAMPLES = 60
+"""Points of each sector's r(t) and v(t) curve in the result."""
+
+
+class AnalysisError(FieldrigError):
+    """The recording cannot be measured; the message names the camera and why."""
+
+
+@dataclass
+class SectorFit:
+    """The fits of one sector: Psi on the nominal radii and on the Eq. 21 bounds."""
+
+    front: SectorFront
+    t_us: np.ndarray
+    r_m: np.ndarray
+    inlier: np.ndarray
+    psi: Psi
+    psi_low: Psi
+    psi_high: Psi
+
+
+@dataclass
+class Measurement:
+    """The result plus what the report needs to draw it."""
+
+    result: AnalysisResult
+    station: Station
+    config: MeasureConfig
+    fronts: dict[str, CameraFronts] = field(default_factory=dict)
+    fits: dict[str, list[SectorFit]] = field(default_factory=dict)
+    events: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def analyze(station: Station, events: Mapping[str, np.ndarray], *,
+            detonation_hint_us: float | None = None,
+            distances_m: Sequence[float] = DEFAULT_DISTANCES_M,
+            config: MeasureConfig | None = None, motion_field: bool = True) -> Measurement:
+    """Measure one shot: ``events`` maps camera names to CD events on the master timeline.
+
+    ``detonation_hint_us`` (the fire pulse, say) bounds the search for the flash and
+    stands in for it when there is none; velocities never depend on it.
+    """
+    config = config or MeasureConfig()
+    cameras = station.cameras
+    unknown = sorted(set(events) - set(cameras))
+    if unknown:
+        raise AnalysisError(f"camera(s) {unknown} are not in station {station.name!r} "
+                            f"(it has {sorted(cameras)})")
+    if not events:
+        raise AnalysisError("no camera events to analyse")
+    timings: dict[str, float] = {}
+    measurement = Measurement(result=None, station=station, config=config)  # type: ignore[arg-type]
+    camera_results: dict[str, CameraResult] = {}
+    hint = None if detonation_hint_us is None else int(detonation_hint_us)
+    for name, camera_events in events.items():
+        camera_events = as_events(np.asarray(camera_events))
+        if not _kernels.is_sorted(camera_events["t"]):
+            camera_events = camera_events[np.argsort(camera_events["t"], kind="stable")]
+        measurement.events[name] = camera_events
+        start = time.perf_counter()
+        polar = PolarMap.build(station, cameras[name], config)
+        timings[f"polar[{name}]"] = time.perf_counter() - start
+        start = time.perf_counter()
+        fronts = extract_camera(camera_events, polar, config, hint)
+        timings[f"extract[{name}]"] = time.perf_counter() - start
+        start = time.perf_counter()
+        fits, angles = _fit_camera(fronts, camera_events, distances_m, config)
+        timings[f"fit[{name}]"] = time.perf_counter() - start
+        measurement.fronts[name] = fronts
+        measurement.fits[name] = fits
+        camera_results[name] = CameraResult(
+            blast_image_px=polar.centre_px, zeta_m=polar.zeta_m,
+            flash_onset_us=fronts.flash_onset_us, hot_pixels=fronts.hot_pixels,
+            events=int(camera_events.size), angles=angles)
+    nominal = station.blast.charge_kg
+    velocity_rows = [_combine(camera_results, d, nominal) for d in distances_m]
+    charges = [_charge_at(row) for row in velocity_rows]
+    combined = _combine_charges(velocity_rows, charges)
+    flashes = [c.flash_onset_us for c in camera_results.values() if c.flash_onset_us is not None]
+    if flashes:
+        detonation, source = float(np.median(flashes)), "flash"
+    elif hint is not None:
+        detonation, source = float(hint), "hint"
+    else:
+        detonation, source = None, "fit"
+    detonation_fit = _detonation_from_fit(camera_results, combined.charge_kg)
+    if detonation is None:
+        detonation = detonation_fit
+    result = AnalysisResult(
+        station=station.name, detonation_us=detonation, detonation_source=source,
+        detonation_fit_us=detonation_fit, velocity_at=velocity_rows, charge_equivalent=charges,
+        charge_combined=combined, nominal_charge_kg=nominal, cameras=camera_results,
+        parameters={"fieldrig": __version__, **config.model_dump(mode="json")}, timings_s=timings)
+    measurement.result = result
+    if motion_field:
+        from fieldrig.measure.field3d import reconstruct
+
+        start = time.perf_counter()
+        result.motion_field = reconstruct(measurement)
+        timings["motion_field"] = time.perf_counter() - start
+    return measurement
+
+
+def _fit_camera(fronts: CameraFronts, events: np.ndarray, distances_m: Sequence[float],
+                config: MeasureConfig) -> tuple[list[SectorFit], list[AngleResult]]:
+    polar = fronts.polar
+    fits: list[SectorFit] = []
+    angles: list[AngleResult] = []
+    for sector in fronts.sectors:
+        angle = AngleResult(alpha_deg=sector.alpha_deg, status=sector.status,
+                            front_events=int(sector.front.size))
+        angles.append(angle)
+        if not sector.ok:
+            continue
+        index = sector.event_index[sector.front]
+        r = polar.radius_m[events["y"][index], events["x"][index]]
+        t = sector.t_us[sector.front].astype(float)
+        psi, inlier = robust_polyfit(t, r, config.psi_degree, config.outlier_sigma)
+        table = sector_bounds_table(polar, sector.sector, config, float(sector.d_px.max()) + 2)
+        r_low, r_high = bounds_of(r, table)
+        psi_low, _ = robust_polyfit(t, r_low, config.psi_degree, config.outlier_sigma,
+                                    mask=inlier, iterations=1)
+        psi_high, _ = robust_polyfit(t, r_high, config.psi_degree, config.outlier_sigma,
+                                     mask=inlier, iterations=1)
+        fits.append(SectorFit(sector, t, r, inlier, psi, psi_low, psi_high))
+        grid = np.linspace(psi.t_lo_us, psi.t_hi_us, CURVE_SAMPLES)
+        angle.inliers = psi.inliers
+        angle.residual_rms_m = psi.residual_rms_m
+        angle.psi_coefficients = list(psi.coefficients)
+        angle.psi_t_mid_us, angle.psi_t_scale_us = psi.t_mid_us, psi.t_scale_us
+        angle.t_us = grid.tolist()
+        angle.r_m = psi.radius(grid).tolist()
+        angle.r_low_m = psi_low.radius(grid).tolist()
+        angle.r_high_m = psi_high.radius(grid).tolist()
+        angle.v_mps = psi.velocity(grid).tolist()
+        for distance in distances_m:
+            args = (distance, config.local_degree, config.local_half_width_m, config.outlier_sigma)
+            nominal = velocity_at(psi, t, r, inlier, *args)
+            if nominal is None:
+                continue
+            low = velocity_at(psi_low, t, r_low, inlier, *args, iterations=1)
+            high = velocity_at(psi_high, t, r_high, inlier, *args, iterations=1)
+            angle.velocity_at.append(SectorVelocity(
+                distance_m=distance, velocity_mps=nominal[0], t_us=nominal[1],
+                low_mps=None if low is None else low[0],
+                high_mps=None if high is None else high[0]))
+    return fits, angles
+
+
+def _combine(cameras: Mapping[str, CameraResult], distance: float,
+             nominal_kg: float | None) -> VelocityAt:
+    values, lows, highs = [], [], []
+    per_camera: dict[str, float] = {}
+    for name, camera in cameras.items():
+        mine = [sv for a in camera.angles for sv in a.velocity_at if sv.distance_m == distance]
+        if mine:
+            per_camera[name] = float(np.median([sv.velocity_mps for sv in mine]))
+        values += [sv.velocity_mps for sv in mine]
+        lows += [sv.low_mps for sv in mine if sv.low_mps is not None]
+        highs += [sv.high_mps for sv in mine if sv.high_mps is not None]
+    empirical = None if nominal_kg is None else float(physics.empirical_velocity(distance, nominal_kg))
+    if not values:
+        return VelocityAt(distance_m=distance, velocity_mps=None, empirical_mps=empirical)
+    v = np.asarray(values)
+    return VelocityAt(
+        distance_m=distance, velocity_mps=float(np.median(v)), mean_mps=float(v.mean()),
+        std_mps=float(v.std(ddof=1)) if v.size > 1 else 0.0, count=int(v.size),
+        low_mps=float(np.median(lows)) if lows else None,
+        high_mps=float(np.median(highs)) if highs else None,
+        per_camera=per_camera, empirical_mps=empirical)
+
+
+def _charge(distance: float, velocity: float | None) -> float | None:
+    if velocity is None or velocity <= physics.SOUND_SPEED_MPS:
+        return None
+    return float(physics.charge_from_velocity(distance, velocity))
+
+
+def _charge_at(row: VelocityAt) -> ChargeAt:
+    return ChargeAt(distance_m=row.distance_m, charge_kg=_charge(row.distance_m, row.velocity_mps),
+                    low_kg=_charge(row.distance_m, row.low_mps),
+                    high_kg=_charge(row.distance_m, row.high_mps))
+
+
+def _combine_charges(rows: Sequence[VelocityAt], charges: Sequence[ChargeAt]) -> CombinedCharge:
+    """Inverse-variance mean of the per-distance charges.
+
+    Each distance's variance is that of its median velocity (1.2533 std / sqrt(n))
+    times (dW/dv)^2: far distances, where velocity error costs most charge, weigh less.
+    """
+    weights, values, lows, highs = [], [], [], []
+    for row, charge in zip(rows, charges, strict=True):
+        if charge.charge_kg is None or row.velocity_mps is None:
+            continue
+        sensitivity = physics.charge_sensitivity(row.distance_m, row.velocity_mps)
+        spread = 1.2533 * (row.std_mps or 0.0) / np.sqrt(max(row.count, 1))
+        sigma = abs(sensitivity) * max(spread, 1e-3)
+        weights.append(1.0 / sigma**2)
+        values.append(charge.charge_kg)
+        lows.append(charge.low_kg)
+        highs.append(charge.high_kg)
+    if not values:
+        return CombinedCharge(charge_kg=None, method="no distance was measured")
+    w = np.asarray(weights) / np.sum(weights)
+
+    def mean(xs: list[float | None]) -> float | None:
+        return None if any(x is None for x in xs) else float(np.dot(w, xs))
+
+    return CombinedCharge(charge_kg=float(np.dot(w, values)), low_kg=mean(lows), high_kg=mean(highs),
+                          method="inverse-variance mean over distances (variance of the median "
+                                 "velocity times (dW/dv)^2)")
+
+
+def _detonation_from_fit(cameras: Mapping[str, CameraResult], charge_kg: float | None) -> float | None:
+    """Median over sectors of t(R) minus the Eq. 19-20 arrival time at R for the charge."""
+    if charge_kg is None:
+        return None
+    offsets = [sv.t_us - 1e6 * float(physics.arrival_time(sv.distance_m, charge_kg))
+               for camera in cameras.values() for a in camera.angles for sv in a.velocity_at]
+    return float(np.median(offsets)) if offsets else None

@@ -1,0 +1,38 @@
+"""Radius bounds of Eq. 21 with the paper's error budget, and how they carry on.
+
+Eq. 21 perturbs f, the principal point, the front's image point A (extraction
+error) and both A and B together (reprojection error), and zeta; the radius
+bounds are the least and greatest r over the corners of that box (the paper
+argues r is monotonic in each variable over the range). Bounds depend only on
+the pixel, so each sector gets a table of (r, r_low, r_high) along its centre
+line and every event's bounds are interpolated from it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fieldrig.measure import _kernels
+from fieldrig.measure.config import MeasureConfig
+from fieldrig.measure.polar import PolarMap
+
+
+def sector_bounds_table(polar: PolarMap, sector: int, config: MeasureConfig,
+                        max_distance_px: float, samples: int = 48) -> tuple[np.ndarray, ...]:
+    """(r, r_low, r_high) at ``samples`` points of the sector's centre line."""
+    d = np.linspace(1.0, max(max_distance_px, 2.0), samples)
+    x, y = polar.along(sector, d)
+    cam = polar.camera
+    xo, yo = cam.principal_px
+    r = polar.radius_along(sector, d)
+    lo, hi = _kernels.radius_bounds(x, y, *polar.centre_px, xo, yo, cam.focal_px, polar.zeta_m,
+                                    config.err_focal_px, config.err_principal_px,
+                                    config.err_extraction_px, config.err_reprojection_px,
+                                    config.err_zeta_m)
+    return r, lo, hi
+
+
+def bounds_of(radius_m: np.ndarray, table: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 21 bounds of each radius, interpolated from a sector's table."""
+    r, lo, hi = table
+    return np.interp(radius_m, r, lo), np.interp(radius_m, r, hi)
