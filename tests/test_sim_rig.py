@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from fieldrig.sim import SimConfig, SimError, SimRig, resolve_config
@@ -44,7 +46,7 @@ def test_windows_concatenate_to_the_whole(small, rig):
             FIRE + 7777, FIRE + 20_000, t1]
     for camera in small.cameras:
         whole_events, whole_triggers = rig.window(camera, t0, t1)
-        parts = [rig.window(camera, a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+        parts = [rig.window(camera, a, b) for a, b in itertools.pairwise(cuts)]
         assert np.array_equal(np.concatenate([p[0] for p in parts]), whole_events)
         assert np.array_equal(np.concatenate([p[1] for p in parts]), whole_triggers)
         assert len(whole_events) > 100_000 and len(whole_triggers) == 2 * 28
