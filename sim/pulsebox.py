@@ -7,7 +7,8 @@ The simulated rig listens through :class:`PulseBoxHooks` (train parameters,
 train start and stop, LED rate, fire), so arming the simulated box drives the
 simulated cameras' trigger inputs and the LED exactly as the real box drives
 coax lines. Faults are injected with :meth:`SimPulseBox.drop_line`,
-:meth:`SimPulseBox.send_garbage` and :meth:`SimPulseBox.raise_fault`.
+:meth:`SimPulseBox.send_garbage`, :meth:`SimPulseBox.mute` and
+:meth:`SimPulseBox.raise_fault`.
 
 Transports (both at once if wanted):
 - :meth:`SimPulseBox.serve_pty`: a pseudo-terminal; the host opens its path (or a
@@ -120,6 +121,7 @@ class SimPulseBox:
         self._next_count = count_every
         self._pty_link: Path | None = None
         self._booted = False
+        self.muted = False
         self._start_thread(self._ticker, "pulsebox-ticker")
 
     # -- the box's behaviour -------------------------------------------------
@@ -234,6 +236,10 @@ class SimPulseBox:
         """Write raw bytes to every host link (noise, a baud-rate mismatch, a reset)."""
         for link in list(self._links):
             link.write(data)
+
+    def mute(self, muted: bool = True) -> None:
+        """A hung firmware: commands are read but never answered."""
+        self.muted = muted
 
     def drop_line(self) -> None:
         """Cut every host link, as pulling the USB cable does. The box keeps running.
@@ -358,6 +364,8 @@ class SimPulseBox:
 
     def _receive(self, link: _Link, splitter: LineSplitter, data: bytes) -> None:
         for line in splitter.feed(data):
+            if self.muted:
+                continue
             if isinstance(line, ProtocolError):
                 reply = Reply(ok=False, code=ErrorCode.SYNTAX, text=str(line))
             else:
