@@ -41,6 +41,13 @@ def _writer(script: str, path) -> subprocess.Popen:
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
 
 
+def _next_flush(writer: subprocess.Popen) -> int:
+    """Let the writer go on to its next flush; the number of events flushed by then."""
+    writer.stdin.write("\n")
+    writer.stdin.flush()
+    return int(writer.stdout.readline())
+
+
 def test_plain_h5py_reads_while_writing_and_after_kill_9(tmp_path):
     path = tmp_path / "shot.h5"
     writer = _writer("""
@@ -55,16 +62,23 @@ def test_plain_h5py_reads_while_writing_and_after_kill_9(tmp_path):
     """, path)
     try:
         flushed = int(writer.stdout.readline())
+        # One open file per process: HDF5 shares a second open of it, and reads through
+        # the second handle then see stale chunks. So plain h5py first, ShotReader after.
         with h5py.File(path, "r", swmr=True) as f:
             dataset = f["cameras/middle/events"]
-            for _ in range(3):
+            for _ in range(2):
                 dataset.refresh()
                 np.testing.assert_array_equal(dataset[()], EVENTS[:flushed])
-                writer.stdin.write("\n")
-                writer.stdin.flush()
-                flushed = int(writer.stdout.readline())
-            dataset.refresh()
-            np.testing.assert_array_equal(dataset[:flushed], EVENTS[:flushed])
+                flushed = _next_flush(writer)
+        with ShotReader(path) as reader:
+            for _ in range(2):
+                reader.refresh()
+                assert reader.counters("middle")["written"] == flushed
+                t1 = int(EVENTS["t"][flushed - 1])
+                np.testing.assert_array_equal(reader.events("middle", None, t1),
+                                              EVENTS[:flushed][EVENTS["t"][:flushed] < t1])
+                if flushed < 4 * PACKET:
+                    flushed = _next_flush(writer)
         writer.stdin.write("\n")
         writer.stdin.flush()
         assert writer.stdout.readline().strip() == "unflushed"

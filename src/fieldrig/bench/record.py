@@ -20,7 +20,8 @@ import numpy as np
 from fieldrig.bench import BenchResult, best_of
 from fieldrig.events import EVENT_DTYPE
 from fieldrig.recording import COMPRESSIONS, DEFAULT_COMPRESSION, ShotReader, ShotWriter
-from fieldrig.station import Blast, Camera, Station
+from fieldrig.recording.convert import minimal_station
+from fieldrig.station import Station
 
 NAME = "record"
 PACKET_EVENTS = 10_000
@@ -51,16 +52,6 @@ def synthetic_events(n: int, kind: str, seed: int = 0, t_start: int = 0) -> np.n
     return events
 
 
-def one_camera_station(width: int = 1280, height: int = 720, name: str = "cam") -> Station:
-    """A station of one camera looking at a charge 10 m ahead (benches and converts)."""
-    camera = Camera(name=name, role="master", driver="replay", width=width, height=height,
-                    focal_px=float(width), principal_px=[width / 2, height / 2],
-                    position_m=[0.0, 0.0, 0.0],
-                    rotation=[[1, 0, 0], [0, 1, 0], [0, 0, 1]])
-    return Station(name="single-camera", blast=Blast(center_m=[0.0, 0.0, 10.0]),
-                   camera=[camera])
-
-
 def _write(path: Path, station: Station, events: np.ndarray, compression: str) -> None:
     with ShotWriter(path, station, "bench", compression=compression) as writer:
         for start in range(0, len(events), PACKET_EVENTS):
@@ -70,7 +61,7 @@ def _write(path: Path, station: Station, events: np.ndarray, compression: str) -
 def run(quick: bool) -> list[BenchResult]:
     n = 4_000_000 if quick else 10_000_000
     repeat = 1 if quick else 3
-    station = one_camera_station()
+    station = minimal_station(1280, 720, "cam")
     results: list[BenchResult] = []
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "shot.h5"
