@@ -12,6 +12,7 @@ from __future__ import annotations
 import threading
 from typing import Any
 
+import numpy as np
 from fieldrig.drivers._pacing import PaceClock
 
 from fieldrig.events import Packet, PacketStatus
@@ -27,6 +28,8 @@ from fieldrig.live.adapters import (
 from fieldrig.station import Camera, Station
 
 DEFAULT_PACKET_US = 1000
+DETONATION_LEAD_US = 3000
+"""The detonator's delay after the fire pulse: longer than a packet, so no window is revised."""
 _MAX_CATCH_UP_PACKETS = 20  # after a stall, catch up in packets of at most 20 x packet_us
 _SESSION_KEY = "sim"
 
@@ -40,23 +43,33 @@ class SimSession:
         self._lock = threading.Lock()
         self.unplugged: set[str] = set()
         """Cameras made to fail (fault injection for drills and tests)."""
+        self.last_detonation_us: int | None = None
 
     def window(self, camera: str, t0_us: int, t1_us: int) -> tuple[Any, Any]:
-        with self._lock:
-            return self.rig.window(camera, t0_us, t1_us)
+        # Each camera's windows depend on the seed alone: cameras generate in parallel.
+        return self.rig.window(camera, t0_us, t1_us)
 
-    def detonate(self, t_master_us: int | None = None) -> int:
-        """Fire the charge at ``t_master_us`` (default: now); the master time used."""
-        t = self.clock.now_us() if t_master_us is None else int(t_master_us)
+    def local_span(self, camera: str, t0_us: int, t1_us: int) -> tuple[int, int]:
+        """The master span ``[t0, t1)`` in the camera's local clock."""
+        clock = getattr(self.rig, "clocks", {}).get(camera)
+        if clock is None:
+            return t0_us, t1_us
+        local = np.rint(clock.to_local(np.array([t0_us, t1_us]))).astype(np.int64)
+        return int(local[0]), int(local[1])
+
+    def detonate(self, lead_us: int = DETONATION_LEAD_US) -> int:
+        """Fire the charge ``lead_us`` from now (windows already produced are not revised)."""
         with self._lock:
+            t = self.clock.now_us() + lead_us
             self.rig.detonate(t)
+            self.last_detonation_us = t
         return t
 
 
-def _default_rig(station: Station, seed: int) -> Any:
-    from fieldrig.sim import SimConfig, SimRig
+def _default_rig(station: Station) -> Any:
+    from fieldrig.sim import SimRig, resolve_config
 
-    return SimRig(station, SimConfig.model_validate(station.sim), seed=seed)
+    return SimRig(station, resolve_config(station.sim, source=f"station {station.name!r} [sim]"))
 
 
 def sim_session(environment: AdapterEnvironment, rig: Any | None = None) -> SimSession:
@@ -64,7 +77,7 @@ def sim_session(environment: AdapterEnvironment, rig: Any | None = None) -> SimS
     session = environment.shared.get(_SESSION_KEY)
     if session is None:
         if rig is None:
-            rig = _default_rig(environment.station, int(environment.station.sim.get("seed", 0)))
+            rig = _default_rig(environment.station)
         session = SimSession(rig, PaceClock(environment.speed))
         environment.shared[_SESSION_KEY] = session
     return session
@@ -130,9 +143,8 @@ class _SimData:
         events, triggers = session.window(name, t0, t1)
         self._t_us = t1
         backlog_us = max(0, clock.now_us() - t1)
-        # Local span: the rig's events are in the camera's clock; the span is master time,
-        # close enough for the pipeline's ordering (it uses event times for everything else).
-        return Packet(name, events, triggers, t0, t1,
+        local_t0, local_t1 = session.local_span(name, t0, t1)
+        return Packet(name, events, triggers, local_t0, local_t1,
                       PacketStatus(backlog=backlog_us * len(events) // max(1, t1 - t0)))
 
 
@@ -141,3 +153,34 @@ def sim_camera(camera: Camera, environment: AdapterEnvironment) -> CameraAdapter
     session = sim_session(environment)
     acquire = _SimAcquire(camera, session)
     return CameraAdapter(camera, acquire, StaticSync(sync_mode_of(camera)), _SimData(acquire))
+
+
+def sim_controller(session: SimSession, station: Station) -> Any:
+    """The simulated pulse box, served on loopback TCP and driven by the real driver.
+
+    Returns a :class:`fieldrig.drivers.pulsebox_control.PulseBoxControl` whose fire
+    input detonates the simulated charge; ``.sim_box`` is the simulated box (fault
+    injection: ``drop_line()``, ``close()``, ``raise_fault()``).
+    """
+    from fieldrig.drivers.pulsebox import PulseBox
+    from fieldrig.drivers.pulsebox_control import PulseBoxControl
+    from fieldrig.sim.pulsebox import SimPulseBox
+
+    sim_box = SimPulseBox(clock=lambda: session.clock.now_us() / 1e6)
+    box = PulseBox(sim_box.serve_tcp()).open()
+    box.configure(station.controller, station.led.flicker_hz if station.led else None)
+    box.start()
+
+    def fire_input() -> bool:
+        # Detonate first, so the fire time is known when the box's !FIRE arrives.
+        session.detonate()
+        return sim_box.fire()
+
+    def fire_time(_: object) -> int:
+        assert session.last_detonation_us is not None
+        return session.last_detonation_us
+
+    control = PulseBoxControl(box, station.controller.pulse_period_us,
+                              fire_time=fire_time, fire_input=fire_input)
+    control.sim_box = sim_box
+    return control

@@ -79,6 +79,10 @@ class FakeController:
         return ControllerStatus(connected=self.connected, armed=self.armed, can_fire=True,
                                 detail="fake://" if self.connected else "fake://: line gone")
 
+    def recover(self) -> None:
+        self.calls.append("recover")
+        self.connected = True
+
     def close(self) -> None:
         self.calls.append("close")
 

@@ -10,7 +10,7 @@ from fieldrig.drivers.sim import sim_camera, sim_session
 
 from fieldrig.live.acquisition import CameraState, SharedTimebase
 from fieldrig.live.adapters import AdapterEnvironment, build_adapters
-from fieldrig.live.rig import ArmRefused, LiveRig, RigSettings
+from fieldrig.live.rig import ArmRefused, LiveRig, RigSettings, clock_check
 from fieldrig.live.shot import ShotState, ShotWindow
 
 from ._live_doubles import FakeController, MemoryWriter, UniformRig
@@ -37,7 +37,7 @@ def rig(station, tmp_path):
     live = LiveRig(station, adapters, controller, MemoryWriter,
                    RigSettings(shots_dir=tmp_path, flush_interval_s=0.05, min_free_bytes=0,
                                assumed_rate_ev_s=1.0),
-                   clock_factory=lambda camera, station: SharedTimebase())
+                   clock_factory=lambda camera, station: SharedTimebase(), sync_check=clock_check)
     live.session = session
     live.start()
     wait_for(lambda: all(w.stats.packets > 3 for w in live.workers.values()), what="packets")
@@ -86,7 +86,7 @@ def test_arm_refused_lists_every_reason(rig):
 
 
 def test_camera_unplugged_mid_shot_others_keep_recording(rig):
-    rig.arm(ShotWindow(post_trigger_ms=100), "alice")
+    rig.arm(ShotWindow(post_trigger_ms=2000), "alice")
     time.sleep(0.03)
     rig.fire("alice")
     wait_for(lambda: rig.machine.state == ShotState.RECORDING, what="recording")
@@ -98,12 +98,12 @@ def test_camera_unplugged_mid_shot_others_keep_recording(rig):
     writer = MemoryWriter.instances[-1]
     fire = writer.fire_time_us
     for camera in ("left", "middle"):
-        assert writer.camera_events(camera)["t"][-1] > fire + 99_000
+        assert writer.camera_events(camera)["t"][-1] > fire + 1_999_000
     assert any("right" in f for f in rig.status()["faults"])
 
 
 def test_disk_full_ends_the_shot_in_a_visible_fault(rig):
-    rig.arm(ShotWindow(post_trigger_ms=200), "alice")
+    rig.arm(ShotWindow(post_trigger_ms=2000), "alice")
     time.sleep(0.03)
     rig.fire("alice")
     wait_for(lambda: MemoryWriter.instances and rig.machine.state == ShotState.RECORDING)

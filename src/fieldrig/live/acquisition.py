@@ -14,15 +14,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from fieldrig.clock import ClockModel
 from fieldrig.events import Packet
 from fieldrig.live._kernels import local_to_master_inplace
-from fieldrig.live.adapters import CameraAdapter, CameraError, CameraLost, settings_of
+from fieldrig.live.adapters import CameraAdapter, CameraError, CameraLost, settings_of, sync_mode_of
 from fieldrig.live.bus import PacketBus
+from fieldrig.station import Camera
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +65,36 @@ class SharedTimebase:
         return True
 
 
+class TrackedClock:
+    """One camera's view of the station's shared clock tracker (fieldrig.sync.ClockTracker).
+
+    Every camera feeds its edges (the master's are needed to fit the slaves); the
+    master and cable-synced cameras keep the shared timebase, pulse-synced ones use
+    the tracker's latest fit, and are not ``locked`` until one exists.
+    """
+
+    def __init__(self, tracker: Any, camera: Camera) -> None:
+        self.tracker = tracker
+        self.camera = camera.name
+        self._shared = SharedTimebase(camera.sync) if sync_mode_of(camera) != "pulse" else None
+        self._model: ClockModel | None = None
+
+    def update(self, triggers: np.ndarray) -> None:
+        self.tracker.feed(self.camera, triggers)
+        if self._shared is None:
+            self._model = self.tracker.model(self.camera)
+
+    @property
+    def model(self) -> ClockModel:
+        if self._shared is not None:
+            return self._shared.model
+        return self._model or ClockModel()
+
+    @property
+    def locked(self) -> bool:
+        return self._shared is not None or self._model is not None
+
+
 class CameraState(StrEnum):
     STARTING = "starting"
     STREAMING = "streaming"
@@ -86,6 +117,8 @@ class CameraStats:
     source_dropped: int = 0
     backlog: int = 0
     temperature_c: float | None = None
+    unsynced_events: int = 0
+    """Events dropped because the camera's clock was not yet fitted to the master."""
     last_t_master_us: int | None = None
     clock: ClockModel | None = None
     clock_locked: bool = False
@@ -153,12 +186,21 @@ class CameraWorker:
                 self._set_state(CameraState.LOST, f"camera {self.name!r}: {type(error).__name__}: {error}")
                 return
             if packet is not None:
-                self.bus.publish(self.to_master(packet))
+                converted = self.to_master(packet)
+                if converted is not None:
+                    self.bus.publish(converted)
 
-    def to_master(self, packet: Packet) -> Packet:
-        """The packet on the master timeline (updates the clock from its trigger edges first)."""
+    def to_master(self, packet: Packet) -> Packet | None:
+        """The packet on the master timeline (updates the clock from its trigger edges first).
+
+        None (and counted) while the clock is not locked: such times are not master times.
+        """
         if len(packet.triggers):
             self.clock.update(packet.triggers)
+        self.stats.clock_locked = self.clock.locked
+        if not self.stats.clock_locked:
+            self.stats.unsynced_events += len(packet.events)
+            return None
         model = self.clock.model
         events, triggers = packet.events, packet.triggers
         t_start, t_end = packet.t_start, packet.t_end
@@ -178,7 +220,6 @@ class CameraWorker:
         stats.backlog = packet.status.backlog
         stats.last_t_master_us = t_end
         stats.clock = model
-        stats.clock_locked = self.clock.locked
         if packet.status.temperature_c is not None:
             stats.temperature_c = packet.status.temperature_c
         self._rate_events += len(events)

@@ -27,6 +27,8 @@ class ControllerStatus(BaseModel):
     """True for simulated controllers, which fire on command."""
     detail: str = ""
     """The port and, when disconnected, why."""
+    line_faults: int = 0
+    """Serial-line faults seen since start (a drop that healed still counts)."""
 
 
 class ShotController(Protocol):
@@ -39,4 +41,7 @@ class ShotController(Protocol):
         """``listener(t_master_us)`` is called once per fire pulse."""
         ...
     def status(self) -> ControllerStatus: ...
+    def recover(self) -> None:
+        """Acknowledge a latched fault (an operator's decision) so arming is possible again."""
+        ...
     def close(self) -> None: ...

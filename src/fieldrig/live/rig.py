@@ -19,12 +19,13 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
 from pydantic import BaseModel, Field
 
 from fieldrig.errors import FieldrigError
 from fieldrig.events import EVENT_DTYPE
-from fieldrig.live.acquisition import CameraState, CameraWorker, ClockFollower, SharedTimebase
-from fieldrig.live.adapters import CameraAdapter, CameraError, sync_mode_of
+from fieldrig.live.acquisition import CameraState, CameraWorker, ClockFollower, TrackedClock
+from fieldrig.live.adapters import CameraAdapter, CameraError
 from fieldrig.live.bus import PacketBus
 from fieldrig.live.controller import ControllerError, ControllerStatus, ShotController
 from fieldrig.live.recorder import Recorder, ShotOutcome, WriterFactory, shot_writer
@@ -94,18 +95,66 @@ def clock_check(rig: LiveRig) -> SyncReport:
                       detail="" if ok else f"clock not locked within {SYNC_TOLERANCE_US:g} us: {bad}")
 
 
+def led_sync_check(rig: LiveRig, span_ms: float = 60.0, timeout_s: float = 5.0) -> SyncReport:
+    """The LED check of fieldrig.sync over the next ``span_ms`` of every camera's stream.
+
+    Stations without an LED get the clock check alone.
+    """
+    if rig.station.led is None:
+        return clock_check(rig)
+    from fieldrig.sync.check import sync_check
+
+    subscription = rig.bus.subscribe(f"sync-check-{time.monotonic_ns()}", 50_000_000)
+    chunks: dict[str, list[np.ndarray]] = {name: [] for name in rig.workers}
+    first: dict[str, int] = {}
+    last: dict[str, int] = {}
+    deadline = time.monotonic() + timeout_s
+    span_us = int(span_ms * 1000)
+    try:
+        while time.monotonic() < deadline:
+            streaming = rig.streaming_cameras()
+            # A common window: every streaming camera covers [latest first, + span).
+            if streaming and all(c in first for c in streaming) and \
+                    min(last[c] for c in streaming) >= max(first[c] for c in streaming) + span_us:
+                break
+            delivery = subscription.get(0.05)
+            if delivery is None:
+                continue
+            packet = delivery.packet
+            first.setdefault(packet.camera, packet.t_start)
+            last[packet.camera] = packet.t_end
+            chunks[packet.camera].append(packet.events)
+    finally:
+        rig.bus.unsubscribe(subscription)
+    t0 = max(first.values(), default=0)
+    events = {}
+    for name, parts in chunks.items():
+        if parts:
+            e = np.concatenate(parts)
+            events[name] = e[(e["t"] >= t0) & (e["t"] < t0 + span_us)]
+    fit = rig.clocks.tracker.report() if isinstance(rig.clocks, TrackedClocks) else None
+    clocks = {n: w.clock.model for n, w in rig.workers.items() if w.clock.locked}
+    report = sync_check(rig.station, events, clocks, clock_fit=fit)
+    cameras = {name: row.model_dump() for name, row in report.cameras.items()}
+    failing = [f"{name}: {row.reason}" for name, row in report.cameras.items() if row.status != "PASS"]
+    return SyncReport(ok=report.passed, method="led", at=_now(), cameras=cameras,
+                      detail="; ".join(failing))
+
+
 def _now() -> str:
     return datetime.now(UTC).isoformat(timespec="milliseconds")
 
 
-def default_clock_factory(camera: Camera, station: Station) -> ClockFollower:
-    """Shared timebase for the master and cable-synced cameras, else fieldrig.sync's tracker."""
-    mode = sync_mode_of(camera)
-    if mode != "pulse":
-        return SharedTimebase(mode)
-    from fieldrig.sync import ClockTracker
+class TrackedClocks:
+    """Clock factory over one fieldrig.sync ClockTracker shared by the station's cameras."""
 
-    return ClockTracker(station.controller)
+    def __init__(self, station: Station) -> None:
+        from fieldrig.sync.tracker import ClockTracker
+
+        self.tracker = ClockTracker(station)
+
+    def __call__(self, camera: Camera, station: Station) -> ClockFollower:
+        return TrackedClock(self.tracker, camera)
 
 
 class LiveRig:
@@ -114,8 +163,8 @@ class LiveRig:
     def __init__(self, station: Station, adapters: dict[str, CameraAdapter],
                  controller: ShotController, writer_factory: WriterFactory = shot_writer,
                  settings: RigSettings | None = None,
-                 clock_factory: ClockFactory = default_clock_factory,
-                 sync_check: SyncCheck = clock_check,
+                 clock_factory: ClockFactory | None = None,
+                 sync_check: SyncCheck = led_sync_check,
                  analyzer: Analyzer | None = None,
                  extractor_factory: Callable[[LiveRig], Any] | None = None) -> None:
         self.station = station
@@ -128,7 +177,8 @@ class LiveRig:
         self.analyzer = analyzer
         self.last_sync: SyncReport | None = None
         self.started_at = time.time()
-        self.workers = {name: CameraWorker(adapter, self.bus, clock_factory(adapter.camera, station),
+        self.clocks = clock_factory or TrackedClocks(station)
+        self.workers = {name: CameraWorker(adapter, self.bus, self.clocks(adapter.camera, station),
                                            self._camera_state)
                         for name, adapter in adapters.items()}
         self.open_errors: dict[str, str] = {}
@@ -272,7 +322,7 @@ class LiveRig:
 
     # --- supervision ----------------------------------------------------------------
     def _supervise(self) -> None:
-        was_connected = True
+        was_connected, line_faults = True, self.controller.status().line_faults
         while not self._stop.wait(0.1):
             with self.machine.lock:
                 state, window = self.machine.state, self.machine.window
@@ -280,14 +330,16 @@ class LiveRig:
                     time.monotonic() - self._armed_at > window.timeout_s:
                 self.disarm("timer", f"auto-disarm: no fire pulse within {window.timeout_s:g} s")
             status = self.controller.status()
-            if was_connected and not status.connected:
-                fault = f"pulse controller lost: {status.detail}"
+            lost = was_connected and not status.connected
+            if lost or status.line_faults > line_faults:
+                # A drop that healed may still have lost the fire notification.
+                fault = f"pulse controller {'lost' if lost else 'line dropped'}: {status.detail}"
                 self.faults.append(fault)
                 self.machine.last_fault = fault
                 log.error("%s", fault)
                 if state == ShotState.ARMED:
                     self.disarm("system", f"fault: {fault}")
-            was_connected = status.connected
+            was_connected, line_faults = status.connected, status.line_faults
 
     # --- shots ----------------------------------------------------------------------
     def _on_shot_closed(self, outcome: ShotOutcome) -> None:
@@ -312,13 +364,13 @@ class LiveRig:
             "audit": [t.model_dump(mode="json") for t in self.machine.recent(outcome.shot_id)],
         }
         if self.extractor is not None:
-            summary["live"] = self.extractor.shot_summary()
+            summary["live"] = self.extractor.shot_summary(outcome.shot_id)
         if self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None:
             try:
                 offline = self.analyzer(outcome.path)
                 summary["offline"] = offline
                 if self.extractor is not None:
-                    summary["live_vs_offline"] = self.extractor.compare(offline)
+                    summary["live_vs_offline"] = self.extractor.compare(summary["live"], offline)
             except Exception as error:  # the file stays; the summary says why there is no analysis
                 log.exception("shot %s: offline analysis failed", outcome.shot_id)
                 summary["offline_error"] = f"{type(error).__name__}: {error}"

@@ -1,0 +1,62 @@
+"""fieldrig serve: the acquisition daemon (HTTP API, live view, shot recording)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+NAME = "serve"
+HELP = "Run the acquisition daemon for a station: arm over HTTP, watch live, record shots."
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--station", type=Path, required=True, help="station TOML file")
+    parser.add_argument("--host", help="interface to listen on (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, help="TCP port (default 8470; 0 picks a free one)")
+    parser.add_argument("--tokens", type=Path, help="tokens file (deploy/tokens.example.toml)")
+    parser.add_argument("--shots-dir", type=Path, help="where shot files go (default ./shots)")
+    parser.add_argument("--speed", type=float,
+                        help="pace of simulated and replayed cameras (1 = real time)")
+
+
+def build_rig(settings: Any) -> Any:
+    """Compose the rig: station, camera adapters, pulse controller, recorder, extractor."""
+    from fieldrig.drivers import camera_adapters
+    from fieldrig.drivers.sim import sim_controller, sim_session
+    from fieldrig.live.adapters import AdapterEnvironment, build_adapters
+    from fieldrig.live.extractor import LiveExtractor
+    from fieldrig.live.offline import analyze_shot_file
+    from fieldrig.live.rig import LiveRig, RigSettings
+    from fieldrig.station import load_station
+
+    station = load_station(settings.station)
+    environment = AdapterEnvironment(station, speed=settings.speed)
+    adapters = build_adapters(station, environment, camera_adapters())
+    if station.controller.url.startswith("sim://"):
+        controller = sim_controller(sim_session(environment), station)
+    else:
+        from fieldrig.drivers.pulsebox import PulseBox
+        from fieldrig.drivers.pulsebox_control import PulseBoxControl
+
+        box = PulseBox.from_station(station.controller).open()
+        box.configure(station.controller, station.led.flicker_hz if station.led else None)
+        box.start()
+        controller = PulseBoxControl(box, station.controller.pulse_period_us)
+    rig_settings = RigSettings(shots_dir=settings.shots_dir, flush_interval_s=settings.flush_interval_s)
+    return LiveRig(station, adapters, controller, settings=rig_settings,
+                   analyzer=analyze_shot_file, extractor_factory=LiveExtractor)
+
+
+def run(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from fieldrig.service.app import create_app
+    from fieldrig.service.settings import ServiceSettings
+
+    overrides = {"station": args.station, "host": args.host, "port": args.port,
+                 "tokens_file": args.tokens, "shots_dir": args.shots_dir, "speed": args.speed}
+    settings = ServiceSettings(**{k: v for k, v in overrides.items() if v is not None})
+    app = create_app(build_rig, settings)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info")
+    return 0

@@ -1,0 +1,112 @@
+"""Bodies and replies of the HTTP API."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel
+
+from fieldrig.live.controller import ControllerStatus
+from fieldrig.live.rig import SyncReport
+from fieldrig.live.shot import ShotWindow, Transition
+
+
+class ArmRequest(ShotWindow):
+    """Arm a shot: its window and label."""
+
+
+class ArmReply(BaseModel):
+    shot_id: str
+    state: str
+    window: ShotWindow
+
+
+class Refusal(BaseModel):
+    """Why a request was refused (409)."""
+
+    detail: str
+    reasons: list[str]
+
+
+class DisarmReply(BaseModel):
+    state: str
+    disarmed: bool
+    """False when nothing was armed."""
+
+
+class FireReply(BaseModel):
+    requested: bool
+
+
+class ShotStatus(BaseModel):
+    state: str
+    shot_id: str | None
+    fire_time_us: int | None
+    window: dict[str, Any] | None
+    last_fault: str | None
+
+
+class CameraStatus(BaseModel):
+    name: str
+    state: str
+    error: str | None
+    events: int
+    triggers: int
+    packets: int
+    rate_ev_s: float
+    source_dropped: int
+    backlog: int
+    temperature_c: float | None
+    last_t_master_us: int | None
+    clock: dict[str, Any] | None
+    clock_locked: bool
+
+
+class BusStatus(BaseModel):
+    name: str
+    delivered_events: int
+    dropped_events: int
+    dropped_packets: int
+    queued_events: int
+    max_events: int
+    high_water_events: int
+    dropped_by_camera: dict[str, int]
+
+
+class Status(BaseModel):
+    station: str
+    uptime_s: float
+    shot: ShotStatus
+    cameras: dict[str, CameraStatus]
+    controller: ControllerStatus
+    bus: list[BusStatus]
+    recorder: dict[str, int]
+    live: dict[str, Any] | None
+    sync: SyncReport | None
+    shots_finalized: int
+    faults: list[str]
+
+
+class ShotSummary(BaseModel):
+    """A shot as the daemon closed it (also ``<shot_id>.json`` beside the file)."""
+
+    model_config = {"extra": "allow"}
+
+    shot_id: str
+    label: str
+    file: str
+    fire_time_us: int | None
+    ended_by: str
+    fault: str | None
+    cameras: dict[str, dict[str, Any]]
+    audit: list[Transition]
+
+
+class ShotList(BaseModel):
+    shots: list[ShotSummary]
+
+
+class Health(BaseModel):
+    ok: bool
+    state: str
+    detail: str = ""

@@ -1,0 +1,1 @@
+"""One router per concern: control, shots, live, health."""

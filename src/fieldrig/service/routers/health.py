@@ -1,0 +1,92 @@
+"""Monitoring without a token: /healthz, /metrics (Prometheus text), and the live page."""
+
+from __future__ import annotations
+
+from importlib import resources
+
+from fastapi import APIRouter, Response, status
+from fastapi.responses import HTMLResponse, PlainTextResponse
+
+from fieldrig.live.acquisition import CameraState
+from fieldrig.live.rig import LiveRig
+from fieldrig.service.deps import RigDep
+from fieldrig.service.models import Health
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/healthz", response_model=Health, responses={503: {"model": Health}})
+def healthz(rig: RigDep, response: Response) -> Health:
+    """200 when every camera streams and the controller answers; 503 naming what is not."""
+    problems = [f"camera {n!r} {w.stats.state.value}" for n, w in rig.workers.items()
+                if w.stats.state != CameraState.STREAMING]
+    controller = rig.controller.status()
+    if not controller.connected:
+        problems.append(f"controller: {controller.detail}")
+    if problems:
+        response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
+    return Health(ok=not problems, state=rig.machine.state.value, detail="; ".join(problems))
+
+
+def _label(value: str) -> str:
+    return value.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
+
+
+def prometheus_text(rig: LiveRig) -> str:
+    """The rig's counters in the Prometheus text exposition format (written by hand)."""
+    lines: list[str] = []
+
+    def metric(name: str, kind: str, help_text: str, samples: list[tuple[dict[str, str], float]]) -> None:
+        lines.append(f"# HELP {name} {help_text}")
+        lines.append(f"# TYPE {name} {kind}")
+        for labels, value in samples:
+            text = ",".join(f'{k}="{_label(v)}"' for k, v in labels.items())
+            lines.append(f"{name}{{{text}}} {value}" if text else f"{name} {value}")
+
+    workers = rig.workers.items()
+    metric("fieldrig_camera_events_total", "counter", "Events received from the camera.",
+           [({"camera": n}, w.stats.events) for n, w in workers])
+    metric("fieldrig_camera_trigger_edges_total", "counter", "Trigger edges received.",
+           [({"camera": n}, w.stats.triggers) for n, w in workers])
+    metric("fieldrig_camera_rate_events_per_second", "gauge", "Event rate over the last second.",
+           [({"camera": n}, w.stats.rate_ev_s) for n, w in workers])
+    metric("fieldrig_camera_source_dropped_events_total", "counter",
+           "Events the camera or its driver reported lost.",
+           [({"camera": n}, w.stats.source_dropped) for n, w in workers])
+    metric("fieldrig_camera_streaming", "gauge", "1 while the camera streams.",
+           [({"camera": n}, int(w.stats.state == CameraState.STREAMING)) for n, w in workers])
+    metric("fieldrig_camera_temperature_celsius", "gauge", "Sensor temperature where reported.",
+           [({"camera": n}, w.stats.temperature_c) for n, w in workers if w.stats.temperature_c is not None])
+    bus = rig.bus.stats()
+    metric("fieldrig_bus_dropped_events_total", "counter", "Events a bus consumer lost (full queue).",
+           [({"consumer": s.name}, s.dropped_events) for s in bus])
+    metric("fieldrig_bus_queued_events", "gauge", "Events waiting in a consumer's queue.",
+           [({"consumer": s.name}, s.queued_events) for s in bus])
+    metric("fieldrig_bus_delivered_events_total", "counter", "Events delivered to a consumer.",
+           [({"consumer": s.name}, s.delivered_events) for s in bus])
+    state = rig.machine.state.value
+    metric("fieldrig_shot_state", "gauge", "1 for the current shot state.",
+           [({"state": s}, int(s == state)) for s in ("idle", "armed", "triggered", "recording", "finalizing")])
+    metric("fieldrig_shots_finalized_total", "counter", "Shots closed since start.",
+           [({}, rig.shots_finalized)])
+    metric("fieldrig_controller_connected", "gauge", "1 while the pulse controller answers.",
+           [({}, int(rig.controller.status().connected))])
+    metric("fieldrig_recorder_flushes_total", "counter", "Timed flushes of the open shot file.",
+           [({}, rig.recorder.flushes)])
+    if rig.extractor is not None:
+        live = rig.extractor.stats()
+        metric("fieldrig_live_skipped_events_total", "counter",
+               "Events the live extractor skipped to keep up.", [({}, live.get("skipped_events", 0))])
+        metric("fieldrig_live_latency_p99_seconds", "gauge",
+               "p99 of event arrival to the estimate including it.", [({}, live.get("latency_p99_s", 0.0))])
+    return "\n".join(lines) + "\n"
+
+
+@router.get("/metrics", response_class=PlainTextResponse)
+def metrics(rig: RigDep) -> PlainTextResponse:
+    return PlainTextResponse(prometheus_text(rig), media_type="text/plain; version=0.0.4")
+
+
+@router.get("/", response_class=HTMLResponse, include_in_schema=False)
+def live_page() -> HTMLResponse:
+    return HTMLResponse(resources.files("fieldrig.service").joinpath("static/live.html").read_text())
