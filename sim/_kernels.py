@@ -168,31 +168,26 @@ def poisson_events(x, y, start, rate_per_us, keys, slot_us, t0, t1):
 
 
 @numba.njit(cache=True)
-def stable_time_order(t, t0, t1):
-    """Permutation sorting ``t`` (all in [t0, t1)) stably: a counting sort, O(n + t1 - t0)."""
-    counts = np.zeros(t1 - t0 + 1, np.int64)
+def count_times(t, t0, counts):
+    """Add the events of one part to the histogram ``counts[t - t0 + 1]`` of a window."""
     for i in range(len(t)):
         counts[t[i] - t0 + 1] += 1
-    for k in range(1, len(counts)):
-        counts[k] += counts[k - 1]
-    order = np.empty(len(t), np.int64)
-    for i in range(len(t)):
-        slot = t[i] - t0
-        order[counts[slot]] = i
-        counts[slot] += 1
-    return order
 
 
 @numba.njit(cache=True)
-def gather_columns(order, x, y, p, t, out_x, out_y, out_p, out_t):
-    """``out_*[i] = column[order[i]]`` for the four event columns in one pass.
+def scatter_sorted(x, y, p, t, t0, next_slot, out_x, out_y, out_p, out_t):
+    """Counting sort, second half: place one part's events at ``next_slot[t - t0]``.
 
-    The outputs are the (strided) fields of one EVENT_DTYPE array, so the sorted
-    events are written once, without per-field temporaries.
+    ``next_slot`` starts as the running sum of the window's histogram and advances as
+    events land, so parts scattered in order give a stable sort of their
+    concatenation, without building it. The outputs are the (strided) fields of one
+    EVENT_DTYPE array.
     """
-    for i in range(len(order)):
-        j = order[i]
-        out_x[i] = x[j]
-        out_y[i] = y[j]
-        out_p[i] = p[j]
-        out_t[i] = t[j]
+    for i in range(len(t)):
+        k = t[i] - t0
+        j = next_slot[k]
+        next_slot[k] = j + 1
+        out_x[j] = x[i]
+        out_y[j] = y[i]
+        out_p[j] = p[i]
+        out_t[j] = t[i]

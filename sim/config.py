@@ -97,8 +97,8 @@ class SimConfig(_Strict):
     """The LED marker (needs a [led] table in the station)."""
     led_blob_px: float = Field(default=1.5, gt=0)
     """Radius of the LED's image blob, pixels."""
-    led_events_per_edge: float = Field(default=2.0, gt=0)
-    """Mean events per blob pixel at each LED edge."""
+    led_events_per_edge: float = Field(default=3.0, gt=0)
+    """Events at each LED edge from the blob's centre pixel (fewer towards its rim)."""
     led_latency_us: float = Field(default=5.0, ge=0)
     """Mean delay of the LED events after the drive edge."""
     pulse_epoch_us: int = 0

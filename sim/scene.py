@@ -96,16 +96,19 @@ def limb_geometry(camera: Camera, front: Front, u: np.ndarray, v: np.ndarray) ->
     to_center = front.center - camera.position
     d = float(np.linalg.norm(to_center))
     along = rays @ to_center  # d cos(beta)
-    # |to_center x ray| is d sin(beta), and stays accurate near beta = 0
-    tangent_radius = np.linalg.norm(np.cross(rays, to_center), axis=-1)
+    # d sin(beta); at d = 20 m the cancellation costs well under a micrometre near beta = 0
+    tangent_radius = np.sqrt(np.maximum(d * d - along * along, 0.0))
     tangent_point = camera.position + rays * along[..., None]
     tangent_point[along <= 0] = np.nan
-    offset = tangent_point - front.center
-    norm = np.linalg.norm(offset, axis=-1, keepdims=True)
-    # At the centre's own ray the direction is undefined; any unit vector will do there
-    direction = np.where(norm > 1e-9 * d, offset / np.where(norm > 0, norm, 1.0),
-                         np.asarray(front.asymmetry_axis, float))
-    factor = front.speed_factor(np.nan_to_num(direction, nan=1.0))
+    if front.asymmetry == 0:
+        factor = np.ones_like(tangent_radius)
+    else:
+        offset = tangent_point - front.center
+        norm = np.linalg.norm(offset, axis=-1, keepdims=True)
+        # On the centre's own ray the direction is undefined; any unit vector will do
+        direction = np.where(norm > 1e-9 * d, offset / np.where(norm > 0, norm, 1.0),
+                             np.asarray(front.asymmetry_axis, float))
+        factor = front.speed_factor(np.nan_to_num(direction, nan=1.0))
     return Limb(tangent_radius=tangent_radius, tangent_point=tangent_point, factor=factor)
 
 

@@ -197,7 +197,7 @@ class SensorModel:
         dist2 = (px - u) ** 2 + (py - v) ** 2
         keep = (dist2 <= r * r) & self.camera.in_frame(px, py)
         weight = np.exp(-dist2[keep] / (r * r))
-        counts = np.maximum(1, np.rint(self.config.led_events_per_edge * 2 * weight)).astype(np.int32)
+        counts = np.maximum(1, np.rint(self.config.led_events_per_edge * weight)).astype(np.int32)
         return np.stack([px[keep], py[keep]], axis=1).astype(np.uint16), counts
 
     # -- windows -----------------------------------------------------------------
@@ -217,15 +217,7 @@ class SensorModel:
         parts.append(self._led_events(t0, t1, led_epoch_us))
         parts.append(self._hot.events(t0, t1))
         parts.append(self._background(t0, t1))
-        columns = [np.concatenate(column) for column in zip(*parts, strict=True)]
-        t = columns[3]
-        if t1 - t0 <= 8 * len(t) + (1 << 20):
-            order = _kernels.stable_time_order(t, np.int64(t0), np.int64(t1))
-        else:  # a long, sparse window: the counting table would dwarf the events
-            order = np.argsort(t, kind="stable")
-        out = np.empty(len(t), EVENT_DTYPE)
-        _kernels.gather_columns(order, *columns, out["x"], out["y"], out["p"], out["t"])
-        return out
+        return _sorted_events(parts, t0, t1)
 
     def _led_events(self, t0: int, t1: int, epoch_us: float) -> tuple[np.ndarray, ...]:
         n_pix = len(self._led_counts)
@@ -268,6 +260,25 @@ class SensorModel:
             ps.append(p[keep].astype(np.int16))
             ts.append(t[keep].astype(np.int64))
         return (np.concatenate(xs), np.concatenate(ys), np.concatenate(ps), np.concatenate(ts))
+
+
+def _sorted_events(parts: list[tuple[np.ndarray, ...]], t0: int, t1: int) -> np.ndarray:
+    """The parts' events in one EVENT_DTYPE array, stably sorted by time (part order
+    breaks ties, so any window gives the same order)."""
+    n = sum(len(part[3]) for part in parts)
+    out = np.empty(n, EVENT_DTYPE)
+    if t1 - t0 > 8 * n + (1 << 20):  # a long, sparse window: the histogram would dwarf it
+        for name, column in zip(EVENT_DTYPE.names, zip(*parts, strict=True), strict=True):
+            out[name] = np.concatenate(column)
+        return out[np.argsort(out["t"], kind="stable")]
+    counts = np.zeros(t1 - t0 + 1, np.int64)
+    for part in parts:
+        _kernels.count_times(part[3], np.int64(t0), counts)
+    next_slot = np.cumsum(counts)
+    for x, y, p, t in parts:
+        _kernels.scatter_sorted(x, y, p, t, np.int64(t0), next_slot,
+                                out["x"], out["y"], out["p"], out["t"])
+    return out
 
 
 _NO_EVENTS = (np.zeros(0, np.uint16), np.zeros(0, np.uint16), np.zeros(0, np.int16),

@@ -148,21 +148,24 @@ def test_poisson_counts_have_the_right_mean():
     assert abs(len(t) / n - 2.0) < 0.1  # mean 2 per pixel, standard error 0.022
 
 
-def test_stable_time_order_is_a_stable_argsort():
-    t = np.random.default_rng(6).integers(100, 160, 5000).astype(np.int64)
-    order = _kernels.stable_time_order(t, np.int64(100), np.int64(160))
-    assert np.array_equal(order, np.argsort(t, kind="stable"))
-
-
-def test_gather_columns_is_fancy_indexing():
+def test_counting_sort_scatter_is_a_stable_sort_of_the_concatenation():
     from fieldrig.events import EVENT_DTYPE
 
     rng = np.random.default_rng(8)
-    n = 1000
-    cols = (rng.integers(0, 1280, n).astype(np.uint16), rng.integers(0, 720, n).astype(np.uint16),
-            rng.integers(0, 2, n).astype(np.int16), rng.integers(0, 10**9, n).astype(np.int64))
-    order = rng.permutation(n)
-    out = np.empty(n, EVENT_DTYPE)
-    _kernels.gather_columns(order, *cols, out["x"], out["y"], out["p"], out["t"])
-    for name, col in zip(EVENT_DTYPE.names, cols, strict=True):
-        assert np.array_equal(out[name], col[order])
+    t0, t1 = 100, 160
+    parts = []
+    for n in (700, 0, 1300):
+        parts.append((rng.integers(0, 1280, n).astype(np.uint16),
+                      rng.integers(0, 720, n).astype(np.uint16),
+                      rng.integers(0, 2, n).astype(np.int16),
+                      rng.integers(t0, t1, n).astype(np.int64)))
+    counts = np.zeros(t1 - t0 + 1, np.int64)
+    for part in parts:
+        _kernels.count_times(part[3], np.int64(t0), counts)
+    next_slot = np.cumsum(counts)
+    out = np.empty(2000, EVENT_DTYPE)
+    for part in parts:
+        _kernels.scatter_sorted(*part, np.int64(t0), next_slot, out["x"], out["y"], out["p"], out["t"])
+    order = np.argsort(np.concatenate([p[3] for p in parts]), kind="stable")
+    for k, name in enumerate(EVENT_DTYPE.names):
+        assert np.array_equal(out[name], np.concatenate([p[k] for p in parts])[order])
