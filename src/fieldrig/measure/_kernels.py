@@ -249,60 +249,77 @@ def polar_tables(width: int, height: int, xb: float, yb: float, xo: float, yo: f
 
 
 @numba.njit(cache=True)
-def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
-                   outlier_sigma: float, iterations: int) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares polynomial (coefficients low to high) with iterated rejection.
+def _weighted_polyfit(x: np.ndarray, y: np.ndarray, use: np.ndarray, weight: np.ndarray,
+                      m: int) -> np.ndarray:
+    """Weighted least squares through the normal equations (x scaled to about [-1, 1])."""
+    ata = np.zeros((m, m))
+    aty = np.zeros(m)
+    powers = np.empty(m)
+    for i in range(x.size):
+        if not use[i]:
+            continue
+        powers[0] = 1.0
+        for k in range(1, m):
+            powers[k] = powers[k - 1] * x[i]
+        w = weight[i]
+        for a in range(m):
+            aty[a] += w * powers[a] * y[i]
+            for b in range(a, m):
+                ata[a, b] += w * powers[a] * powers[b]
+    for a in range(m):
+        for b in range(a):
+            ata[a, b] = ata[b, a]
+    return np.linalg.solve(ata, aty)
 
-    Starts from ``mask``; each round refits on the inliers and keeps the points of
-    ``mask`` whose residual is within ``outlier_sigma`` x 1.4826 MAD of the
-    inliers' residuals. ``x`` should be scaled to about [-1, 1].
+
+@numba.njit(cache=True)
+def _residuals(x: np.ndarray, y: np.ndarray, coefficients: np.ndarray, out: np.ndarray) -> None:
+    m = coefficients.size
+    for i in range(x.size):
+        value = coefficients[m - 1]
+        for k in range(m - 2, -1, -1):
+            value = value * x[i] + coefficients[k]
+        out[i] = y[i] - value
+
+
+@numba.njit(cache=True)
+def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
+                   outlier_sigma: float, iterations: int, quantile: float,
+                   quantile_iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """Polynomial fit (coefficients low to high) with outlier rejection, then a quantile.
+
+    Least squares from ``mask``; each round keeps the points of ``mask`` whose
+    residual is within ``outlier_sigma`` x 1.4826 MAD (at most ``iterations``
+    rounds). Then, on the inliers, iteratively reweighted least squares moves the
+    curve to the ``quantile`` of the residuals (0.5: the median; higher: towards the
+    upper envelope), ``quantile_iterations`` steps (0: stay with least squares).
+    ``x`` should be scaled to about [-1, 1].
     """
     n = x.size
     m = degree + 1
     inlier = mask.copy()
+    ones = np.ones(n)
     coefficients = np.zeros(m)
     residual = np.empty(n)
-    for _ in range(iterations):
-        ata = np.zeros((m, m))
-        aty = np.zeros(m)
-        powers = np.empty(m)
-        for i in range(n):
-            if not inlier[i]:
-                continue
-            powers[0] = 1.0
-            for k in range(1, m):
-                powers[k] = powers[k - 1] * x[i]
-            for a in range(m):
-                aty[a] += powers[a] * y[i]
-                for b in range(m):
-                    ata[a, b] += powers[a] * powers[b]
-        coefficients = np.linalg.solve(ata, aty)
-        count = 0
-        for i in range(n):
-            value = coefficients[m - 1]
-            for k in range(m - 2, -1, -1):
-                value = value * x[i] + coefficients[k]
-            residual[i] = y[i] - value
-            if inlier[i]:
-                count += 1
-        chosen = np.empty(count)
-        j = 0
-        for i in range(n):
-            if inlier[i]:
-                chosen[j] = residual[i]
-                j += 1
+    spread = 1.0
+    for _ in range(max(iterations, 1)):
+        coefficients = _weighted_polyfit(x, y, inlier, ones, m)
+        _residuals(x, y, coefficients, residual)
+        chosen = residual[inlier]
         centre = np.median(chosen)
         spread = max(1.4826 * np.median(np.abs(chosen - centre)), 1e-9)
-        changed = False
-        kept = 0
-        updated = np.empty(n, np.bool_)
-        for i in range(n):
-            updated[i] = mask[i] and abs(residual[i]) <= outlier_sigma * spread
-            kept += updated[i]
-            changed |= updated[i] != inlier[i]
-        if not changed or kept <= m:
+        updated = mask & (np.abs(residual) <= outlier_sigma * spread)
+        if np.array_equal(updated, inlier) or updated.sum() <= m:
             break
         inlier = updated
+    floor = 1e-3 * spread
+    weight = np.empty(n)
+    for _ in range(quantile_iterations):
+        for i in range(n):
+            side = quantile if residual[i] >= 0 else 1.0 - quantile
+            weight[i] = side / max(abs(residual[i]), floor)
+        coefficients = _weighted_polyfit(x, y, inlier, weight, m)
+        _residuals(x, y, coefficients, residual)
     return coefficients, inlier
 
 

@@ -152,13 +152,15 @@ def _fit_camera(fronts: CameraFronts, events: np.ndarray, distances_m: Sequence[
         index = sector.event_index[sector.front]
         r = polar.radius_m[events["y"][index], events["x"][index]]
         t = sector.t_us[sector.front].astype(float)
-        psi, inlier = robust_polyfit(t, r, config.psi_degree, config.outlier_sigma)
+        quantile = {"quantile": config.front_quantile,
+                    "quantile_iterations": config.quantile_iterations}
+        psi, inlier = robust_polyfit(t, r, config.psi_degree, config.outlier_sigma, **quantile)
         table = sector_bounds_table(polar, sector.sector, config, float(sector.d_px.max()) + 2)
         r_low, r_high = bounds_of(r, table)
         psi_low, _ = robust_polyfit(t, r_low, config.psi_degree, config.outlier_sigma,
-                                    mask=inlier, iterations=1)
+                                    mask=inlier, iterations=1, **quantile)
         psi_high, _ = robust_polyfit(t, r_high, config.psi_degree, config.outlier_sigma,
-                                     mask=inlier, iterations=1)
+                                     mask=inlier, iterations=1, **quantile)
         fits.append(SectorFit(sector, t, r, inlier, psi, psi_low, psi_high))
         grid = np.linspace(psi.t_lo_us, psi.t_hi_us, CURVE_SAMPLES)
         angle.inliers = psi.inliers
@@ -172,11 +174,13 @@ def _fit_camera(fronts: CameraFronts, events: np.ndarray, distances_m: Sequence[
         angle.v_mps = psi.velocity(grid).tolist()
         for distance in distances_m:
             args = (distance, config.local_degree, config.local_half_width_m, config.outlier_sigma)
-            nominal = velocity_at(psi, t, r, inlier, *args)
+            nominal = velocity_at(psi, t, r, inlier, *args, **quantile)
             if nominal is None:
                 continue
-            low = velocity_at(psi_low, t, r_low, inlier, *args, iterations=1)
-            high = velocity_at(psi_high, t, r_high, inlier, *args, iterations=1)
+            low = velocity_at(psi_low, t, r_low, inlier, *args, iterations=1,
+                              check_coverage=False, **quantile)
+            high = velocity_at(psi_high, t, r_high, inlier, *args, iterations=1,
+                               check_coverage=False, **quantile)
             angle.velocity_at.append(SectorVelocity(
                 distance_m=distance, velocity_mps=nominal[0], t_us=nominal[1],
                 low_mps=None if low is None else low[0],

@@ -81,6 +81,13 @@ class MeasureConfig(BaseModel):
     """Half-width in radius of the data the local Psi uses."""
     outlier_sigma: float = Field(default=3.0, gt=1)
     """Residuals beyond this many robust standard deviations are rejected (iterated)."""
+    front_quantile: float = Field(default=0.85, gt=0, lt=1)
+    """Psi follows this quantile of the front events' radii at each time, not their
+    mean. Pixels fire after the front reaches them, never before (latency, a pixel's
+    finite response), so the front is the upper envelope of r(t); the lag of the
+    late tail changes along the shot and biases a mean fit's slope."""
+    quantile_iterations: int = Field(default=12, ge=0)
+    """Reweighting steps of the quantile fit (0: plain least squares)."""
     min_front_events: int = Field(default=60, ge=5)
     """A sector with fewer front events than this is not measured."""
 

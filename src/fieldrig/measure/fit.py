@@ -61,9 +61,11 @@ class Psi:
 
 
 def robust_polyfit(t_us: np.ndarray, r_m: np.ndarray, degree: int, outlier_sigma: float,
-                   mask: np.ndarray | None = None, iterations: int = 8) -> tuple[Psi, np.ndarray]:
+                   mask: np.ndarray | None = None, iterations: int = 8, quantile: float = 0.5,
+                   quantile_iterations: int = 0) -> tuple[Psi, np.ndarray]:
     """Least squares with iterated rejection of residuals beyond ``outlier_sigma``
-    robust standard deviations (1.4826 MAD). Returns the fit and the inlier mask."""
+    robust standard deviations (1.4826 MAD), then optionally moved to the
+    ``quantile`` of the residuals by reweighting. Returns the fit and the inliers."""
     t = np.ascontiguousarray(t_us, dtype=float)
     r = np.ascontiguousarray(r_m, dtype=float)
     start = np.ones(t.size, bool) if mask is None else np.ascontiguousarray(mask, dtype=bool)
@@ -71,7 +73,8 @@ def robust_polyfit(t_us: np.ndarray, r_m: np.ndarray, degree: int, outlier_sigma
     t_mid = 0.5 * (t_lo + t_hi)
     t_scale = max(0.5 * (t_hi - t_lo), 1.0)
     x = (t - t_mid) / t_scale
-    coefficients, inlier = _kernels.robust_polyfit(x, r, start, degree, outlier_sigma, iterations)
+    coefficients, inlier = _kernels.robust_polyfit(x, r, start, degree, outlier_sigma, iterations,
+                                                   quantile, quantile_iterations)
     residual = r[inlier] - P.polyval(x[inlier], coefficients)
     psi = Psi(tuple(float(c) for c in coefficients), t_mid, t_scale,
               float(t[inlier].min()), float(t[inlier].max()),
@@ -81,25 +84,29 @@ def robust_polyfit(t_us: np.ndarray, r_m: np.ndarray, degree: int, outlier_sigma
 
 def velocity_at(psi: Psi, t_us: np.ndarray, r_m: np.ndarray, inlier: np.ndarray, radius_m: float,
                 degree: int, half_width_m: float, outlier_sigma: float,
-                iterations: int = 8) -> tuple[float, float] | None:
+                iterations: int = 8, quantile: float = 0.5, quantile_iterations: int = 0,
+                check_coverage: bool = True) -> tuple[float, float] | None:
     """(velocity m/s, time us) where the front reaches ``radius_m``, from a local Psi.
 
     None when the sector's inliers do not cover ``radius_m +- half_width_m`` on both
     sides (with 3/4 of the half-width at least), so every velocity is interpolated.
     ``iterations`` = 1 refits without further rejection (for the Eq. 21 bounds,
-    which keep the nominal fit's inliers).
+    which keep the nominal fit's inliers, and skip the coverage check: their radii
+    are shifted by design).
     """
     t_guess = psi.time_at(radius_m)
     if t_guess is None:
         return None
     r_in = r_m[inlier]
-    if r_in.min() > radius_m - 0.75 * half_width_m or r_in.max() < radius_m + 0.75 * half_width_m:
+    if check_coverage and (r_in.min() > radius_m - 0.75 * half_width_m
+                           or r_in.max() < radius_m + 0.75 * half_width_m):
         return None
     near = inlier & (np.abs(r_m - radius_m) <= half_width_m)
     if near.sum() < 4 * (degree + 1):
         return None
     local, _ = robust_polyfit(t_us[near], r_m[near], degree, outlier_sigma,
-                              iterations=iterations)
+                              iterations=iterations, quantile=quantile,
+                              quantile_iterations=quantile_iterations)
     t_at = local.time_at(radius_m)
     if t_at is None:
         return None

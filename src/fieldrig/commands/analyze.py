@@ -1,0 +1,131 @@
+"""fieldrig analyze: the full measurement of a shot (DESIGN.md, "Analysis")."""
+
+from __future__ import annotations
+
+import argparse
+import tomllib
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from fieldrig.measure import MeasureConfig
+    from fieldrig.station import Station
+
+NAME = "analyze"
+HELP = "Measure a shot: front radius and velocity per angle and view, 3D field, charge equivalent."
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("shot", nargs="?", metavar="SHOT.h5", help="a fieldrig shot file")
+    parser.add_argument("--station", metavar="STATION.toml",
+                        help="station file, for the --raw form")
+    parser.add_argument("--raw", action="append", default=[], metavar="NAME=FILE.raw",
+                        help="one Prophesee EVT3/EVT2 recording per camera (repeat)")
+    parser.add_argument("--json", metavar="OUT.json", help="write the result here")
+    parser.add_argument("--report", metavar="DIR", help="also write PNG plots here")
+    parser.add_argument("--at", nargs="+", type=float, default=[4.0, 6.0, 8.0], metavar="M",
+                        help="distances (m) for velocity and charge (default: 4 6 8)")
+    parser.add_argument("--config", metavar="PARAMS.toml",
+                        help="measurement parameters (MeasureConfig fields) to override")
+    parser.add_argument("--no-motion-field", action="store_true",
+                        help="skip the 3D reconstruction")
+
+
+def load_config(path: str | None) -> MeasureConfig:
+    from pydantic import ValidationError
+
+    from fieldrig.errors import FieldrigError
+    from fieldrig.measure import MeasureConfig
+
+    if path is None:
+        return MeasureConfig()
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except OSError as error:
+        raise FieldrigError(f"{path}: cannot read parameters: {error.strerror}") from None
+    except tomllib.TOMLDecodeError as error:
+        raise FieldrigError(f"{path}: not valid TOML: {error}") from None
+    try:
+        return MeasureConfig.model_validate(data.get("measure", data))
+    except ValidationError as error:
+        problems = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in error.errors())
+        raise FieldrigError(f"{path}: {problems}") from None
+
+
+def load_shot(path: str) -> tuple[Station, dict[str, np.ndarray], int | None]:
+    """Station, events per camera (master timeline) and fire time of a shot file."""
+    from fieldrig.recording import ShotReader
+
+    with ShotReader(path) as reader:
+        events = {camera: reader.events(camera) for camera in reader.cameras}
+        return reader.station, events, reader.fire_time_us
+
+
+def load_raw(station_path: str, raw: list[str]) -> tuple[Station, dict[str, np.ndarray]]:
+    """Station and events per camera from .raw files, moved onto the master timeline by
+    the clock fit of their pulse-train trigger edges."""
+    from fieldrig.errors import FieldrigError
+    from fieldrig.formats import read_raw
+    from fieldrig.station import load_station
+    from fieldrig.sync import fit_clocks
+
+    station = load_station(station_path)
+    recordings = {}
+    for item in raw:
+        name, sep, file = item.partition("=")
+        if not sep or not name or not file:
+            raise FieldrigError(f"--raw {item!r}: expected NAME=FILE.raw")
+        if name not in station.cameras:
+            raise FieldrigError(f"--raw {item!r}: no camera {name!r} in {station_path} "
+                                f"(it has {', '.join(station.cameras)})")
+        if name in recordings:
+            raise FieldrigError(f"--raw: camera {name!r} given twice")
+        recordings[name] = read_raw(file)
+    clocks = fit_clocks(station, {name: rec.triggers for name, rec in recordings.items()})
+    events = {}
+    for name, rec in recordings.items():
+        ev = rec.events.copy()
+        ev["t"] = clocks[name].to_master(ev["t"])
+        events[name] = ev
+    return station, events
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    from fieldrig.errors import FieldrigError
+    from fieldrig.measure import analyze, summary_table
+
+    start = time.perf_counter()
+    if args.shot and (args.raw or args.station):
+        raise FieldrigError("give either SHOT.h5 or --station with --raw, not both")
+    if args.shot:
+        station, events, fire = load_shot(args.shot)
+    elif args.station and args.raw:
+        station, events = load_raw(args.station, args.raw)
+        fire = None
+    else:
+        raise FieldrigError("nothing to analyse: give SHOT.h5, or --station S.toml with "
+                            "--raw NAME=FILE.raw per camera")
+    loaded = time.perf_counter()
+    config = load_config(args.config)
+    measurement = analyze(station, events, detonation_hint_us=fire, distances_m=args.at,
+                          config=config, motion_field=not args.no_motion_field)
+    result = measurement.result
+    result.timings_s["load"] = loaded - start
+    result.timings_s["total"] = time.perf_counter() - start
+    print(summary_table(result))
+    if args.json:
+        Path(args.json).write_text(result.model_dump_json(indent=1))
+        print(f"wrote {args.json}")
+    if args.report:
+        from fieldrig.measure.report import write_report
+
+        for path in write_report(measurement, args.report):
+            print(f"wrote {path}")
+    n = sum(len(e) for e in events.values())
+    print(f"{n / 1e6:.1f} M events in {result.timings_s['total']:.2f} s "
+          f"({n / 1e6 / max(result.timings_s['total'], 1e-9):.1f} M events/s)")
+    return 0
