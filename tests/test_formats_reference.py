@@ -190,15 +190,20 @@ def test_iter_raw_in_odd_chunks_equals_read_raw(name):
     assert chunks.decoder.skipped == recording.skipped
 
 
-def test_outputs_grow_when_the_estimate_from_the_chunk_start_falls_short():
-    # Sparse words first (the estimate's sample), then full vectors and trigger edges.
+@pytest.mark.parametrize("dense_kind", ["vectors", "single_x"])
+def test_outputs_grow_when_the_estimate_from_the_chunk_start_falls_short(dense_kind):
+    # Sparse words first (the estimate's sample), then denser words and trigger edges.
     sparse = [0x8000 | 1, 0x6000, 5] + [0x2000 | x for x in range(1000)] * 70
-    dense = [0x3000, 0x4000 | 0xFFF, 0x4000 | 0xFFF, 0x5000 | 0xFF, 0xA001, 0xA000] * 20_000
+    if dense_kind == "vectors":
+        dense = [0x3000, 0x4000 | 0xFFF, 0x4000 | 0xFFF, 0x5000 | 0xFF, 0xA001, 0xA000] * 20_000
+    else:
+        sparse = [0x8000 | 1, 0x6000, 5] + [0x6000] * 70_000
+        dense = [0x2000 | x for x in range(1000)] * 200 + [0xA001] * 100
     words = np.array(sparse + dense, "<u2")
     decoder = Evt3Decoder(WIDTH, HEIGHT)
     events, triggers = decoder.decode(words)
     expected_events, expected_triggers, _ = reference_evt3(words, WIDTH, HEIGHT)
-    assert len(events) == 70_000 + 20_000 * 32
+    assert len(events) == (70_000 + 20_000 * 32 if dense_kind == "vectors" else 200_000)
     np.testing.assert_array_equal(events, expected_events)
     np.testing.assert_array_equal(triggers, expected_triggers)
 

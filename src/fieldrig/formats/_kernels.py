@@ -139,12 +139,37 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
     event_limit = events.size - MAX_EVENTS_PER_WORD
 
     while i < n:
-        if ne > event_limit:
-            status = OUTPUT_FULL
-            break
         w = words[i]
         kind = w >> 12
-        if kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8
+        if kind == 0x2:  # EVT_ADDR_X
+            x = w & 0x7FF
+            if row_ok and x < width:
+                if ne == events.size:
+                    status = OUTPUT_FULL
+                    break
+                e = events[ne]
+                e.x = x
+                e.y = y
+                e.p = (w >> 11) & 1
+                e.t = now
+                ne += 1
+            elif row_ok or row_kind == ROW_CD:
+                stats[STAT_OUTSIDE_EVENTS] += 1
+                if strict:
+                    status = ERROR_X_OUTSIDE if row_ok else ERROR_Y_OUTSIDE
+                    break
+            elif row_kind == ROW_EM:
+                stats[STAT_EM_EVENTS] += 1
+            else:
+                stats[STAT_ROWLESS_EVENTS] += 1
+        elif kind == 0x0:  # EVT_ADDR_Y (CD); the 12th bit (origin) makes y >= 2048
+            y = w & 0xFFF
+            row_kind = ROW_CD
+            row_ok = y < height
+        elif kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8
+            if ne > event_limit:
+                status = OUTPUT_FULL
+                break
             if kind == 0x4:
                 mask = w & 0xFFF
                 span = 12
@@ -190,24 +215,6 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
                 else:
                     stats[STAT_ROWLESS_EVENTS] += counts[mask]
             base_x += span
-        elif kind == 0x2:  # EVT_ADDR_X
-            x = w & 0x7FF
-            if row_ok and x < width:
-                e = events[ne]
-                e.x = x
-                e.y = y
-                e.p = (w >> 11) & 1
-                e.t = now
-                ne += 1
-            elif row_ok or row_kind == ROW_CD:
-                stats[STAT_OUTSIDE_EVENTS] += 1
-                if strict:
-                    status = ERROR_X_OUTSIDE if row_ok else ERROR_Y_OUTSIDE
-                    break
-            elif row_kind == ROW_EM:
-                stats[STAT_EM_EVENTS] += 1
-            else:
-                stats[STAT_ROWLESS_EVENTS] += 1
         elif kind == 0x6:  # EVT_TIME_LOW: taken as given, never clamped
             new_low = w & 0xFFF
             new_now = (loops << 24) | (high << 12) | new_low
@@ -224,10 +231,6 @@ def evt3_decode(words, state, stats, width, height, tolerance, strict,
         elif kind == 0x3:  # VECT_BASE_X
             base_x = w & 0x7FF
             vect_polarity = (w >> 11) & 1
-        elif kind == 0x0:  # EVT_ADDR_Y (CD); the 12th bit (origin) makes y >= 2048
-            y = w & 0xFFF
-            row_kind = ROW_CD
-            row_ok = y < height
         elif kind == 0x8:  # EVT_TIME_HIGH
             new_high = w & 0xFFF
             new_loops = loops + (1 if high >= EVT3_TIME_HIGH_HALF_RANGE + new_high else 0)
