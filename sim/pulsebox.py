@@ -28,7 +28,7 @@ import time
 import tty
 from collections.abc import Callable
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from fieldrig.pulsebox.protocol import (
     PROTOCOL_VERSION,
@@ -43,6 +43,9 @@ from fieldrig.pulsebox.protocol import (
     format_reply,
     parse_command,
 )
+
+if TYPE_CHECKING:
+    from fieldrig.sim.rig import SimRig
 
 log = logging.getLogger(__name__)
 
@@ -77,13 +80,18 @@ class NoHooks:
 
 
 class RigHooks(NoHooks):
-    """Hooks onto a simulated rig: fire -> ``rig.detonate(t_box_us)``."""
+    """Hooks onto a :class:`fieldrig.sim.rig.SimRig`: fire -> ``rig.detonate``.
 
-    def __init__(self, rig: object) -> None:
+    The simulated box's clock is the master's (no drift between them), and its
+    pulse 0 is at the rig's ``pulse_epoch_us``, so box time maps to master time by
+    that shift.
+    """
+
+    def __init__(self, rig: SimRig) -> None:
         self.rig = rig
 
     def fired(self, pulse: int, offset_us: int, t_box_us: int) -> None:
-        self.rig.detonate(t_box_us)
+        self.rig.detonate(self.rig.config.pulse_epoch_us + t_box_us)
 
 
 class _Link:

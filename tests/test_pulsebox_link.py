@@ -200,3 +200,18 @@ def _answers(box: PulseBox) -> bool:
     except PulseBoxError:
         return False
     return True
+
+
+def test_simulated_box_fires_the_simulated_rig(station):
+    from fieldrig.sim.pulsebox import RigHooks
+    from fieldrig.sim.rig import SimRig
+
+    rig = SimRig(station)
+    with SimPulseBox(RigHooks(rig)) as sim:
+        assert sim.handle_line("ARM").ok
+        time.sleep(0.02)
+        assert sim.fire()
+        status = sim.status_fields()
+        assert status["state"] == "fired"
+        fired_at = rig.detonation_time_us - rig.config.pulse_epoch_us
+        assert fired_at // 1000 == status["fire_pulse"]
