@@ -289,8 +289,8 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
     """Polynomial fit (coefficients low to high) with outlier rejection, then a quantile.
 
     Least squares from ``mask``; each round keeps the points of ``mask`` whose
-    residual is within ``outlier_sigma`` x 1.4826 MAD (at most ``iterations``
-    rounds). Then, on the inliers, iteratively reweighted least squares moves the
+    residual is within ``outlier_sigma`` x 1.4826 MAD of the inliers' median
+    residual (at most ``iterations`` rounds). Then, on the inliers, iteratively reweighted least squares moves the
     curve to the ``quantile`` of the residuals (0.5: the median; higher: towards the
     upper envelope), ``quantile_iterations`` steps (0: stay with least squares).
     ``x`` should be scaled to about [-1, 1].
@@ -308,7 +308,7 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
         chosen = residual[inlier]
         centre = np.median(chosen)
         spread = max(1.4826 * np.median(np.abs(chosen - centre)), 1e-9)
-        updated = mask & (np.abs(residual) <= outlier_sigma * spread)
+        updated = mask & (np.abs(residual - centre) <= outlier_sigma * spread)
         if np.array_equal(updated, inlier) or updated.sum() <= m:
             break
         inlier = updated
@@ -326,7 +326,7 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
 @numba.njit(cache=True)
 def is_sorted(t: np.ndarray) -> bool:
     """Whether ``t`` never decreases."""
-    for i in range(1, t.size):
+    for i in range(1, t.size):  # noqa: SIM110 (numba compiles loops, not generators)
         if t[i] < t[i - 1]:
             return False
     return True

@@ -1,0 +1,163 @@
+"""Every measurement kernel against its plain NumPy reference in tests/naive.py."""
+
+import numpy as np
+import pytest
+
+from fieldrig.events import EVENT_DTYPE
+from fieldrig.measure import _kernels
+from fieldrig.measure.polar import limb_radius
+
+from . import naive
+
+
+@pytest.fixture(scope="module")
+def events():
+    rng = np.random.default_rng(7)
+    ev = np.empty(5000, EVENT_DTYPE)
+    ev["x"] = rng.integers(0, 70, ev.size)  # some beyond a 64-wide frame
+    ev["y"] = rng.integers(0, 40, ev.size)
+    ev["p"] = rng.integers(0, 2, ev.size)
+    ev["t"] = np.sort(rng.integers(-500, 20_000, ev.size))
+    return ev
+
+
+def test_pixel_counts(events):
+    args = (events["x"], events["y"], events["t"], 1000, 15_000, 64, 36)
+    np.testing.assert_array_equal(_kernels.pixel_counts(*args), naive.pixel_counts(*args))
+
+
+def test_rate_histogram(events):
+    args = (events["t"], 100, 37, 400)
+    np.testing.assert_array_equal(_kernels.rate_histogram(*args), naive.rate_histogram(*args))
+
+
+@pytest.mark.parametrize("first_k", [0, 1, 2])
+def test_sector_split(events, first_k):
+    rng = np.random.default_rng(3)
+    sectors = rng.integers(-1, 5, (36, 64)).astype(np.int16)
+    args = (events["x"], events["y"], events["t"], sectors, 0, 18_000, 5)
+    offsets, index = _kernels.sector_split(*args, 0)
+    ref_offsets, ref_index = naive.sector_split(*args)
+    np.testing.assert_array_equal(offsets, ref_offsets)
+    np.testing.assert_array_equal(index, ref_index)
+    if first_k:
+        offsets_k, index_k = _kernels.sector_split(*args, first_k)
+        kept = set(index_k.tolist())
+        seen: dict[tuple[int, int], int] = {}
+        for i in index:  # sector order; within a pixel, time order
+            key = (int(events["x"][i]), int(events["y"][i]))
+            seen[key] = seen.get(key, 0) + 1
+            assert (i in kept) == (seen[key] <= first_k)
+
+
+def test_dt_histogram():
+    rng = np.random.default_rng(4)
+    d = rng.uniform(-5, 120, 3000)
+    t = rng.integers(-100, 5000, 3000)
+    args = (d, t, 0.0, 1.5, 70, 0, 20, 240)
+    np.testing.assert_array_equal(_kernels.dt_histogram(*args), naive.dt_histogram(*args))
+
+
+def test_box_density_is_eq8_window_sum():
+    rng = np.random.default_rng(5)
+    hist = rng.integers(0, 4, (50, 80)).astype(np.int32)
+    i = rng.integers(0, 50, 400)
+    j = rng.integers(0, 80, 400)
+    for rd, rt in [(0, 0), (2, 2), (3, 1)]:
+        np.testing.assert_array_equal(_kernels.box_density(i, j, hist, rd, rt),
+                                      naive.box_density(i, j, hist, rd, rt))
+
+
+@pytest.mark.parametrize("direction", [-1, 1])
+def test_slope_walk_is_algorithm_1(direction):
+    rng = np.random.default_rng(6)
+    t = np.sort(rng.uniform(0, 10_000, 800))
+    d = 50 + 0.02 * t - 4e-7 * t**2 + rng.normal(0, 0.7, t.size)
+    d[rng.random(t.size) < 0.2] += rng.uniform(-30, 30, int((rng.random(t.size) < 0.2).sum()) or 1)[0]
+    mid = t.size // 2
+    start, stop = (mid - 1, -1) if direction < 0 else (mid + 1, t.size)
+    reference = (d[mid + 100], t[mid + 100]) if direction < 0 else (d[mid - 100], t[mid - 100])
+    benchmark = (d[mid], t[mid])
+    k = (benchmark[0] - reference[0]) / (benchmark[1] - reference[1])
+    keep = np.zeros(t.size, bool)
+    _kernels.slope_walk(d, t, start, stop, direction, reference[0], reference[1],
+                        benchmark[0], benchmark[1], k, 0.2 * abs(k), 10.0, keep)
+    expected = naive.slope_walk(d, t, start, stop, direction, reference, benchmark, k,
+                                0.2 * abs(k), 10.0)
+    assert set(np.flatnonzero(keep).tolist()) == expected
+    assert 100 < len(expected) < t.size // 2 + 1
+
+
+def test_limb_radius_kernel_and_vectorised_equal_eq_12_14():
+    rng = np.random.default_rng(8)
+    for _ in range(50):
+        xa, ya, xb, yb = rng.uniform(0, 1280, 4)
+        args = (xa, ya, xb, yb, 632.0, 355.0, 856.0, 21.5)
+        expected = naive.limb_radius_vectors(*args)
+        assert _kernels._limb_radius(*args) == pytest.approx(expected, rel=1e-12, abs=1e-12)
+        assert float(limb_radius(*args)) == pytest.approx(expected, rel=1e-9, abs=1e-9)
+
+
+def test_radius_bounds_are_the_corners_of_the_error_box():
+    rng = np.random.default_rng(9)
+    xa = rng.uniform(300, 900, 6)
+    ya = rng.uniform(100, 500, 6)
+    args = (600.0, 500.0, 632.0, 355.0, 856.0, 22.0, 20.0, 5.0, 2.0, 1.0, 0.001)
+    lo, hi = _kernels.radius_bounds(xa, ya, *args)
+    ref_lo, ref_hi = naive.radius_bounds(xa, ya, *args)
+    np.testing.assert_allclose(lo, ref_lo, rtol=1e-12)
+    np.testing.assert_allclose(hi, ref_hi, rtol=1e-12)
+    nominal = limb_radius(xa, ya, 600.0, 500.0, 632.0, 355.0, 856.0, 22.0)
+    assert np.all(lo < nominal) and np.all(nominal < hi)
+
+
+def test_polar_tables_match_numpy():
+    from fieldrig.station import load_station
+
+    from .conftest import DEFAULT_STATION
+
+    station = load_station(DEFAULT_STATION)
+    cam = station.cameras["left"]
+    xb, yb = 600.5, 480.25
+    xo, yo = cam.principal_px
+    d, alpha, radius, visible, sector = _kernels.polar_tables(
+        cam.width, cam.height, xb, yb, xo, yo, cam.focal_px, 22.0, np.ascontiguousarray(cam.R.T),
+        cam.position, station.blast.center, 0.0, 5.0, 36, 4.0)
+    ys, xs = np.mgrid[0:cam.height, 0:cam.width].astype(float)
+    np.testing.assert_allclose(d, np.hypot(xs - xb, ys - yb))
+    np.testing.assert_allclose(alpha, np.degrees(np.arctan2(ys - yb, xs - xb)) % 360, atol=1e-9)
+    np.testing.assert_allclose(radius, limb_radius(xs, ys, xb, yb, xo, yo, cam.focal_px, 22.0),
+                               rtol=1e-9)
+    rays = cam.ray(xs, ys)
+    tangent_z = cam.position[2] + rays[..., 2] * (rays @ (station.blast.center - cam.position))
+    np.testing.assert_array_equal(visible, tangent_z > 0.0)
+    centre = 5.0 + 10.0 * sector[sector >= 0]
+    off = np.abs((alpha[sector >= 0] - centre + 180) % 360 - 180)
+    assert off.max() <= 2.0 + 1e-9
+    outside = (sector < 0) & visible & (d >= 1)
+    off_all = np.abs((alpha[outside] - 5.0 + 5.0) % 10.0 - 5.0)
+    assert off_all.min() > 2.0 - 1e-9
+
+
+def test_robust_polyfit_rejects_outliers_and_reaches_the_quantile():
+    rng = np.random.default_rng(10)
+    x = np.linspace(-1, 1, 4000)
+    truth = 5 + 2 * x - 0.3 * x**2 + 0.05 * x**3
+    y = truth + rng.normal(0, 0.01, x.size)
+    y[::50] += 3.0  # outliers
+    mask = np.ones(x.size, bool)
+    coefficients, inlier = _kernels.robust_polyfit(x, y, mask, 3, 3.0, 8, 0.5, 0)
+    fitted = np.polynomial.polynomial.polyval(x, coefficients)
+    assert np.abs(fitted - truth).max() < 2e-3  # a fifth of the noise; outliers would be 0.06
+    assert not inlier[::50].any() and inlier.sum() > 0.97 * (x.size - x.size // 50)
+    reference = np.polynomial.polynomial.polyfit(x[inlier], y[inlier], 3)
+    np.testing.assert_allclose(coefficients, reference, atol=1e-10)
+    coefficients, inlier = _kernels.robust_polyfit(x, y, mask, 3, 3.0, 8, 0.9, 30)
+    above = y[inlier] > np.polynomial.polynomial.polyval(x[inlier], coefficients)
+    assert above.mean() == pytest.approx(0.1, abs=0.01)
+
+
+def test_is_sorted():
+    assert _kernels.is_sorted(np.array([1, 1, 2, 5]))
+    assert not _kernels.is_sorted(np.array([1, 3, 2]))
+    assert _kernels.is_sorted(np.array([], np.int64))
