@@ -47,7 +47,12 @@ def camera_key(seed: int, name: str) -> int:
 
 @dataclass(frozen=True)
 class Bursts:
-    """Arguments of ``_kernels.burst_events``: one row per pixel burst."""
+    """Arguments of ``_kernels.burst_events``: one row per pixel burst.
+
+    Rows are kept in order of their earliest time, so that a window only hands the
+    kernel the rows that can reach it (a 1 ms live window touches a few thousand of
+    a million); the order is fixed, so every window lists events the same way.
+    """
 
     x: np.ndarray
     y: np.ndarray
@@ -59,14 +64,24 @@ class Bursts:
     n_off: np.ndarray
     keys: np.ndarray
 
-    def select(self, keep: np.ndarray) -> Bursts:
-        return Bursts(*(getattr(self, f)[keep] for f in self.__dataclass_fields__))
+    def __post_init__(self) -> None:
+        earliest = np.minimum(self.on_start, self.off_start)
+        order = np.argsort(earliest, kind="stable")
+        for name in self.__dataclass_fields__:
+            object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name)[order]))
+        latest = np.maximum(self.on_start + self.on_width, self.off_start + self.off_width)
+        object.__setattr__(self, "_earliest", earliest[order])
+        object.__setattr__(self, "_longest", float((latest - earliest[order]).max(initial=0.0)))
 
     def events(self, jitter_us: float, t_min: float, t0: int, t1: int) -> tuple[np.ndarray, ...]:
-        return _kernels.burst_events(self.x, self.y, self.on_start, self.on_width, self.n_on,
-                                     self.off_start, self.off_width, self.n_off,
-                                     float(jitter_us), self.keys, float(t_min),
-                                     np.int64(t0), np.int64(t1))
+        margin = _kernels.JITTER_CLIP * jitter_us + 1.0
+        i0 = int(np.searchsorted(self._earliest, t0 - self._longest - margin, side="left"))
+        i1 = int(np.searchsorted(self._earliest, t1 + margin, side="right"))
+        rows = slice(i0, i1)
+        return _kernels.burst_events(self.x[rows], self.y[rows], self.on_start[rows],
+                                     self.on_width[rows], self.n_on[rows], self.off_start[rows],
+                                     self.off_width[rows], self.n_off[rows], float(jitter_us),
+                                     self.keys[rows], float(t_min), np.int64(t0), np.int64(t1))
 
 
 @dataclass(frozen=True)
@@ -125,9 +140,9 @@ class SensorModel:
     # -- per-pixel set-up ------------------------------------------------------
     def front_arrival_us(self) -> np.ndarray:
         """Per pixel (height, width): time after detonation the limb crosses it (inf: never)."""
-        out = np.full(self.camera.width * self.camera.height, np.inf)
-        out[self._front_pixel] = self._front.on_start
-        return out.reshape(self.camera.height, self.camera.width)
+        out = np.full((self.camera.height, self.camera.width), np.inf)
+        out[self._front.y, self._front.x] = self._front.on_start
+        return out
 
     def _front_bursts(self, rng: np.random.Generator) -> Bursts:
         cfg, front, limb = self.config, self.front, self.limb
@@ -145,7 +160,6 @@ class SensorModel:
         transit = cfg.band_px * metres_per_px / speed * 1e6
         n_total = rng.poisson(cfg.front_events_per_pixel * self.gain[idx])
         n_on = rng.binomial(n_total, cfg.on_fraction)
-        self._front_pixel = idx
         return Bursts(self._x_all[idx], self._y_all[idx], arrival, transit,
                       n_on.astype(np.int32), arrival + transit, transit,
                       (n_total - n_on).astype(np.int32), _keys(self.key ^ _FRONT, len(idx)))
@@ -157,10 +171,11 @@ class SensorModel:
         n_off = rng.poisson(mean).astype(np.int32)
         on_start = rng.exponential(FLASH_RISE_US, n)
         off_start = rng.uniform(*FLASH_OFF_START_US, n)
-        bursts = Bursts(self._x_all, self._y_all, on_start, np.full(n, FLASH_ON_WIDTH_US), n_on,
-                        off_start, np.full(n, FLASH_OFF_WIDTH_US), n_off,
-                        _keys(self.key ^ _FLASH, n))
-        return bursts.select((n_on + n_off) > 0)
+        keys = _keys(self.key ^ _FLASH, n)
+        fires = np.flatnonzero((n_on + n_off) > 0)
+        return Bursts(self._x_all[fires], self._y_all[fires], on_start[fires],
+                      np.full(len(fires), FLASH_ON_WIDTH_US), n_on[fires], off_start[fires],
+                      np.full(len(fires), FLASH_OFF_WIDTH_US), n_off[fires], keys[fires])
 
     def _cloud_pixels(self) -> PoissonPixels:
         cfg, limb = self.config, self.limb

@@ -207,3 +207,22 @@ def test_truth_describes_the_rig(small, rig):
     at_1m = FIRE + physics.arrival_time(1.0, 0.6) * 1e6
     assert truth.radius(at_1m + 5843.8) == pytest.approx(4.0, abs=0.001)
     assert type(truth).from_hdf5_dict(truth.to_hdf5_dict()) == truth
+
+
+def test_every_burst_event_is_emitted_once_at_its_pixel(small):
+    """Flash and front: each pixel emits exactly its drawn ON and OFF counts."""
+    rig = SimRig(small, SimConfig(seed=3, detonation_time_us=FIRE, **{**QUIET, "flash": True}))
+    cam = small.cameras["left"]
+    sensor = rig.sensor("left")
+    events, _ = rig.window("left", FIRE - 100, FIRE + 200_000)
+    # Only pixels that fire are kept, each once
+    flash = sensor._flash
+    assert (flash.n_on + flash.n_off > 0).all()
+    assert len(np.unique(flash.y.astype(np.int64) * cam.width + flash.x)) == len(flash.x)
+    for p in (0, 1):
+        got = np.zeros((cam.height, cam.width), np.int64)
+        np.add.at(got, (events["y"][events["p"] == p], events["x"][events["p"] == p]), 1)
+        expected = np.zeros_like(got)
+        for bursts in (sensor._flash, sensor._front):
+            np.add.at(expected, (bursts.y, bursts.x), bursts.n_on if p else bursts.n_off)
+        assert np.array_equal(got, expected)
