@@ -151,3 +151,14 @@ def test_fieldrig_evt3_triggers_decode_in_evt3(tmp_path):
     np.testing.assert_array_equal(np.asarray(edges.timestamp), triggers["t"])
     np.testing.assert_array_equal(np.asarray(edges.id), triggers["id"])
     np.testing.assert_array_equal(np.asarray(edges.value), triggers["p"])
+
+
+def test_long_gaps_and_wraps_round_trip_through_evt3_and_faery(tmp_path):
+    events = random_events(400, 1_000_000, seed=8)
+    events["t"][100:] += 40_000_000  # a silent gap across two wraps
+    events["t"][300:] += 600_000_000  # ten silent minutes
+    path = tmp_path / "gaps.raw"
+    write_evt3(path, events, width=1280, height=720)
+    np.testing.assert_array_equal(read_raw(path).events, events)
+    np.testing.assert_array_equal(events_from_evt3(path), events)
+    np.testing.assert_array_equal(events_from_faery(path), events)

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from numba import njit
 
-TIME_HIGH_MAX_STEP = 1024
-"""Most TIME_HIGH ticks (4096 us each) between two TIME_HIGH words: far below the
-half range (2048) at which decoders take a step back as a 24-bit wrap."""
+TIME_HIGH_MAX_STEP = 1
+"""Most TIME_HIGH ticks (4096 us each) between two TIME_HIGH words. OpenEB (and
+fieldrig) count a wrap for any step below half the range (2048), but the peers do
+not: evt3 0.4.1 misses wraps after steps above 2 ticks and faery 0.7.1 after steps
+above 1. So through gaps a TIME_HIGH goes out every tick, as the sensor does
+(2 bytes per 4.1 ms of gap)."""
 
 # Encoder state indices: the clock and row the decoder will hold after our words.
 ENC_TIME_HIGH = 0  # absolute time >> 12, -1 before the first time word
