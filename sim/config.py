@@ -113,6 +113,19 @@ class SimConfig(_Strict):
     faults: Faults = Field(default_factory=Faults)
     """Fault injection (none by default)."""
 
+    @classmethod
+    def model_validate(cls, obj: Any, **kwargs: Any) -> SimConfig:
+        """Validate a ``[sim]`` table; errors are a :class:`SimError` naming each key."""
+        return cls.from_table(obj, "station [sim]", **kwargs)
+
+    @classmethod
+    def from_table(cls, table: Any, source: str, **kwargs: Any) -> SimConfig:
+        """Validate settings from ``source`` (named in the error with each bad key)."""
+        try:
+            return super().model_validate(table, **kwargs)
+        except ValidationError as error:
+            raise SimError(f"{source}: {_describe(error)}") from None
+
 
 def _describe(error: ValidationError) -> str:
     parts = []
@@ -128,7 +141,4 @@ def resolve_config(station_sim: dict[str, Any], overrides: dict[str, Any] | None
     """Defaults <- the station's ``[sim]`` table <- ``overrides`` (None values ignored)."""
     data = dict(station_sim)
     data.update({k: v for k, v in (overrides or {}).items() if v is not None})
-    try:
-        return SimConfig.model_validate(data)
-    except ValidationError as error:
-        raise SimError(f"{source}: {_describe(error)}") from None
+    return SimConfig.from_table(data, source)

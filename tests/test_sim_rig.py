@@ -226,3 +226,9 @@ def test_every_burst_event_is_emitted_once_at_its_pixel(small):
         for bursts in (sensor._flash, sensor._front):
             np.add.at(expected, (bursts.y, bursts.x), bursts.n_on if p else bursts.n_off)
         assert np.array_equal(got, expected)
+
+
+def test_config_validation_from_a_table_is_a_sim_error():
+    """What the live driver calls on station.sim: a named error, not a pydantic dump."""
+    with pytest.raises(SimError, match=r"^station \[sim\]: sim.seed: "):
+        SimConfig.model_validate({"seed": -1})
