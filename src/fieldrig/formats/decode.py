@@ -94,7 +94,7 @@ class _StreamDecoder(ABC):
         return self.word_dtype.itemsize
 
     @property
-    def _bounds(self) -> tuple[int, int]:
+    def _geometry(self) -> tuple[int, int]:
         return (self.width or ADDRESS_LIMIT, self.height or ADDRESS_LIMIT)
 
     @property
@@ -147,7 +147,7 @@ class _StreamDecoder(ABC):
 
     def _raise(self, error: int, words: np.ndarray, index: int, data_start: int) -> None:
         word = int(words[index])
-        width, height = self._bounds
+        width, height = self._geometry
         reasons = {
             k.ERROR_UNKNOWN_WORD: f"unknown {self.format_name} word type 0x{word >> (self.word_bytes * 8 - 4):x}",
             k.ERROR_X_OUTSIDE: f"event x outside the {width}x{height} sensor",
@@ -226,7 +226,7 @@ class Evt3Decoder(_StreamDecoder):
 
     def _run_kernel(self, words: np.ndarray, events: np.ndarray, triggers: np.ndarray,
                     counters: np.ndarray) -> tuple[int, int, int, int, int]:
-        width, height = self._bounds
+        width, height = self._geometry
         return k.evt3_decode(words, self._state, self._stats, width, height,
                              self.time_tolerance_us, self.strict, k.VECT_COUNTS,
                              events, triggers, counters)
@@ -248,7 +248,7 @@ class Evt2Decoder(_StreamDecoder):
 
     def _run_kernel(self, words: np.ndarray, events: np.ndarray, triggers: np.ndarray,
                     counters: np.ndarray) -> tuple[int, int, int, int, int]:
-        width, height = self._bounds
+        width, height = self._geometry
         n_events, n_triggers, stop, status = k.evt2_decode(
             words, self._state, self._stats, width, height, self.time_tolerance_us, self.strict,
             events, triggers)
