@@ -232,3 +232,10 @@ def test_config_validation_from_a_table_is_a_sim_error():
     """What the live driver calls on station.sim: a named error, not a pydantic dump."""
     with pytest.raises(SimError, match=r"^station \[sim\]: sim.seed: "):
         SimConfig.model_validate({"seed": -1})
+
+
+def test_empty_and_backward_windows(rig):
+    events, triggers = rig.window("left", FIRE + 5, FIRE + 5)
+    assert len(events) == 0 and len(triggers) == 0 and events.dtype == EVENT_DTYPE
+    with pytest.raises(SimError, match="ends before it starts"):
+        rig.window("left", FIRE, FIRE - 1)
