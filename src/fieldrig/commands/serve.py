@@ -21,16 +21,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_rig(settings: Any) -> Any:
-    """Compose the rig: station, camera adapters, pulse controller, recorder, extractor."""
+    """The rig of the settings' station file."""
+    from fieldrig.station import load_station
+
+    return compose_rig(load_station(settings.station), settings)
+
+
+def compose_rig(station: Any, settings: Any) -> Any:
+    """Compose the rig: camera adapters, pulse controller, recorder, extractor, offline pass."""
     from fieldrig.drivers import camera_adapters
     from fieldrig.drivers.sim import sim_controller, sim_session
     from fieldrig.live.adapters import AdapterEnvironment, build_adapters
     from fieldrig.live.extractor import LiveExtractor
     from fieldrig.live.offline import analyze_shot_file
     from fieldrig.live.rig import LiveRig, RigSettings
-    from fieldrig.station import load_station
 
-    station = load_station(settings.station)
     environment = AdapterEnvironment(station, speed=settings.speed)
     adapters = build_adapters(station, environment, camera_adapters())
     if station.controller.url.startswith("sim://"):
@@ -45,7 +50,8 @@ def build_rig(settings: Any) -> Any:
         controller = PulseBoxControl(box, station.controller.pulse_period_us)
     rig_settings = RigSettings(shots_dir=settings.shots_dir, flush_interval_s=settings.flush_interval_s)
     return LiveRig(station, adapters, controller, settings=rig_settings,
-                   analyzer=analyze_shot_file, extractor_factory=LiveExtractor)
+                   analyzer=analyze_shot_file, extractor_factory=LiveExtractor,
+                   environment=environment)
 
 
 def run(args: argparse.Namespace) -> int:

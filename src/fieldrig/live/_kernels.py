@@ -16,16 +16,14 @@ def local_to_master_inplace(t: np.ndarray, offset_us: float, drift: float, refer
 
 @numba.njit(cache=True, nogil=True)
 def accumulate_dt(hist: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray,
-                  sector_lut: np.ndarray, distance_px: np.ndarray, t0: np.int64,
-                  d_bin_px: float, t_bin_us: np.int64) -> int:
-    """Add events to the per-sector d-t histograms ``hist[sector, d_bin, t_bin]``.
+                  cell_lut: np.ndarray, t0: np.int64, t_bin_us: np.int64) -> int:
+    """Add events to the d-t histograms of every sector, ``hist[cell, t_bin]``.
 
-    ``sector_lut[y, x]`` is the pixel's sector (-1: none), ``distance_px[y, x]`` its
-    distance to B. Events before ``t0`` or outside the histogram are left out.
-    Returns how many events were added.
+    ``cell_lut[y, x]`` is the pixel's row of ``hist`` (sector * n_d + distance bin;
+    -1 for none), so each event costs one lookup. Events before ``t0`` or past the
+    last time bin are left out; counts saturate at 65535. Returns the events added.
     """
-    n_d = hist.shape[1]
-    n_t = hist.shape[2]
+    n_t = hist.shape[1]
     added = 0
     for i in range(t.shape[0]):
         if t[i] < t0:
@@ -33,14 +31,11 @@ def accumulate_dt(hist: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray,
         kt = (t[i] - t0) // t_bin_us
         if kt >= n_t:
             continue
-        s = sector_lut[y[i], x[i]]
-        if s < 0:
+        cell = cell_lut[y[i], x[i]]
+        if cell < 0:
             continue
-        kd = int(distance_px[y[i], x[i]] / d_bin_px)
-        if kd >= n_d:
-            continue
-        if hist[s, kd, kt] < 65535:
-            hist[s, kd, kt] += 1
+        if hist[cell, kt] < 65535:
+            hist[cell, kt] += 1
         added += 1
     return added
 

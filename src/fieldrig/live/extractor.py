@@ -45,19 +45,29 @@ MIN_POINTS = 8
 FIT_MIN_RADIUS_M = 2.0
 """Below this the front is inside the products cloud: not fitted (offline starts at 3 m)."""
 PSI_DEGREE = 3
+RECENT_POINTS = 10
+"""Leading-edge points (2 ms) of the local line that gives the current velocity."""
+MAX_PLAUSIBLE_MPS = 3000.0
 LATENCY_SAMPLES = 20_000
+DISTANCES_M = (4.0, 6.0, 8.0)
+"""Where the summary compares live and offline velocity (``fieldrig analyze``'s default)."""
 
 
 class _CameraTables:
-    """What the extractor needs of measure's PolarMap for one camera."""
+    """What the extractor needs of measure's PolarMap for one camera.
+
+    ``cell_lut[y, x]`` is the pixel's histogram row, ``sector * n_d + distance bin``
+    (-1 outside every sector), so accumulating an event is one lookup.
+    """
 
     def __init__(self, polar: Any, sector_count: int) -> None:
         self.polar = polar
-        self.sector_lut = np.ascontiguousarray(polar.sector)
-        self.distance_px = np.ascontiguousarray(polar.distance_px)
         self.sector_count = sector_count
-        self.n_d = int(np.ceil(float(np.nanmax(np.where(polar.sector >= 0, polar.distance_px, 0)))
-                               / D_BIN_PX)) + 1
+        inside = polar.sector >= 0
+        self.n_d = int(np.ceil(float(polar.distance_px[inside].max(initial=0.0)) / D_BIN_PX)) + 1
+        kd = (polar.distance_px / D_BIN_PX).astype(np.int32)
+        self.cell_lut = np.ascontiguousarray(
+            np.where(inside, polar.sector.astype(np.int32) * self.n_d + kd, -1).astype(np.int32))
         self.radius_of_bin = [polar.radius_along(s, (np.arange(self.n_d) + 0.5) * D_BIN_PX)
                               for s in range(sector_count)]
 
@@ -71,7 +81,7 @@ class _ShotTrack:
         self.fire_us = fire_us
         self.start_us = start_us
         self.n_t = n_t
-        self.hist = {name: np.zeros((tab.sector_count, tab.n_d, n_t), np.uint16)
+        self.hist = {name: np.zeros((tab.sector_count * tab.n_d, n_t), np.uint16)
                      for name, tab in tables.items()}
         self.newest_us = dict.fromkeys(tables, start_us)
         self.events = dict.fromkeys(tables, 0)
@@ -111,8 +121,8 @@ class LiveExtractor:
         """Compile (or load from cache) the kernels before any shot can be armed."""
         empty = np.zeros(1, np.int64)
         tab = next(iter(self.tables.values()))
-        accumulate_dt(np.zeros((1, 1, 1), np.uint16), empty.astype(np.uint16), empty.astype(np.uint16),
-                      empty, tab.sector_lut, tab.distance_px, np.int64(1), D_BIN_PX, np.int64(T_BIN_US))
+        accumulate_dt(np.zeros((1, 1), np.uint16), empty.astype(np.uint16), empty.astype(np.uint16),
+                      empty, tab.cell_lut, np.int64(1), np.int64(T_BIN_US))
         leading_edge(np.zeros((2, 2), np.uint16), 2, MIN_CELL_EVENTS, EDGE_FRACTION)
 
     def start(self) -> None:
@@ -166,8 +176,7 @@ class LiveExtractor:
         if len(events):
             tab = self.tables[packet.camera]
             added = accumulate_dt(track.hist[packet.camera], events["x"], events["y"], events["t"],
-                                  tab.sector_lut, tab.distance_px, np.int64(track.start_us),
-                                  D_BIN_PX, np.int64(T_BIN_US))
+                                  tab.cell_lut, np.int64(track.start_us), np.int64(T_BIN_US))
             track.events[packet.camera] += added
         track.newest_us[packet.camera] = max(track.newest_us[packet.camera], packet.t_end)
         track.dirty = True
@@ -187,20 +196,27 @@ class LiveExtractor:
             n_t = int(min(track.n_t, max(0, track.newest_us[name] - track.start_us) // T_BIN_US))
             sectors = []
             for s in range(tab.sector_count):
-                edge = leading_edge(hist[s], n_t, MIN_CELL_EVENTS, EDGE_FRACTION)
+                edge = leading_edge(hist[s * tab.n_d:(s + 1) * tab.n_d], n_t, MIN_CELL_EVENTS,
+                                    EDGE_FRACTION)
                 cols = np.flatnonzero(edge >= 0)
-                if cols.size < MIN_POINTS:
-                    continue
                 r = tab.radius_of_bin[s][edge[cols]]
-                t = track.start_us + (cols + 0.5) * T_BIN_US
                 keep = r >= FIT_MIN_RADIUS_M
                 if keep.sum() < MIN_POINTS:
                     continue
-                psi, _ = robust_polyfit(t[keep], r[keep], PSI_DEGREE, self.config.outlier_sigma)
-                t_now = float(t[keep][-1])
+                t = track.start_us + (cols[keep] + 0.5) * T_BIN_US
+                r = r[keep]
+                psi, inlier = robust_polyfit(t, r, PSI_DEGREE, self.config.outlier_sigma)
+                # Now: a local line through the newest points (the front's current speed).
+                recent = slice(-min(RECENT_POINTS, t.size), None)
+                local, _ = robust_polyfit(t[recent], r[recent], 1, self.config.outlier_sigma)
+                t_now = float(t[-1])
+                v_now = float(local.velocity(t_now))
+                if not (0.0 < v_now < MAX_PLAUSIBLE_MPS):
+                    continue  # a sector whose edge is noise or a reflection
                 sectors.append({"sector": s, "alpha_deg": float(tab.polar.sector_centres_deg[s]),
-                                "r_m": float(psi.radius(t_now)), "v_mps": float(psi.velocity(t_now)),
-                                "t_us": t_now, "points": int(keep.sum()), "psi": psi})
+                                "r_m": float(local.radius(t_now)), "v_mps": v_now,
+                                "t_us": t_now, "points": int(t.size),
+                                "fit": (psi, t, r, inlier)})
             radius = float(np.median([x["r_m"] for x in sectors])) if sectors else None
             velocity = float(np.median([x["v_mps"] for x in sectors])) if sectors else None
             newest = track.newest_us[name]
@@ -219,22 +235,33 @@ class LiveExtractor:
         self._pending_ns = []
 
     def _shot_result(self, track: _ShotTrack) -> dict[str, Any]:
+        from fieldrig.measure.fit import velocity_at as local_velocity
+
+        config = self.config
         estimate = track.estimate or {"cameras": {}}
         velocity_at = []
-        for distance in (4.0, 6.0, 8.0):
+        for distance in DISTANCES_M:
             per_camera = {}
+            every: list[float] = []
             for name, cam in estimate["cameras"].items():
-                values = [float(x["psi"].velocity(t)) for x in cam["sectors"]
-                          if (t := x["psi"].time_at(distance)) is not None]
+                values = []
+                for sector in cam["sectors"]:
+                    psi, t, r, inlier = sector["fit"]
+                    found = local_velocity(psi, t, r, inlier, distance, config.local_degree,
+                                           config.local_half_width_m, config.outlier_sigma)
+                    if found is not None:
+                        values.append(found[0])
                 if values:
                     per_camera[name] = float(np.median(values))
-            velocity_at.append({"distance_m": distance, "per_camera": per_camera,
-                                "velocity_mps": float(np.median(list(per_camera.values())))
-                                if per_camera else None})
+                    every.extend(values)
+            # As offline: the median over every sector and view that reaches the distance.
+            velocity_at.append({"distance_m": distance, "per_camera": per_camera, "count": len(every),
+                                "velocity_mps": float(np.median(every)) if every else None})
         return {"estimate": _public(estimate) if track.estimate else None,
                 "velocity_at": velocity_at, "events": dict(track.events),
                 "method": "leading edge of the per-sector d-t histogram "
-                          f"({D_BIN_PX:g} px x {T_BIN_US} us), Psi degree {PSI_DEGREE}"}
+                          f"({D_BIN_PX:g} px x {T_BIN_US} us), Psi degree {PSI_DEGREE}, "
+                          "velocity at a distance from measure's local fit"}
 
     # --- what others read -------------------------------------------------------------
     def latest(self) -> dict[str, Any] | None:
@@ -280,7 +307,7 @@ class LiveExtractor:
 
 def _public(estimate: dict[str, Any]) -> dict[str, Any]:
     """The estimate without the fit objects (JSON for the stream and the summary)."""
-    cameras = {name: {**cam, "sectors": [{k: v for k, v in s.items() if k != "psi"}
+    cameras = {name: {**cam, "sectors": [{k: v for k, v in s.items() if k != "fit"}
                                          for s in cam["sectors"]]}
                for name, cam in estimate["cameras"].items()}
     return {**estimate, "cameras": cameras}

@@ -166,8 +166,11 @@ class LiveRig:
                  clock_factory: ClockFactory | None = None,
                  sync_check: SyncCheck = led_sync_check,
                  analyzer: Analyzer | None = None,
-                 extractor_factory: Callable[[LiveRig], Any] | None = None) -> None:
+                 extractor_factory: Callable[[LiveRig], Any] | None = None,
+                 environment: Any = None) -> None:
         self.station = station
+        self.environment = environment
+        """What the adapters share (the sim session: fault injection in drills and tests)."""
         self.settings = settings or RigSettings()
         self.settings.shots_dir.mkdir(parents=True, exist_ok=True)
         self.controller = controller
@@ -280,6 +283,8 @@ class LiveRig:
                 (self.settings.shots_dir / f"{shot_id}.json").exists():
             shot_id += "x"  # two arms within one second
         try:
+            if self.controller.status().armed:  # left armed by a disarm that could not reach it
+                self.controller.disarm()
             self.controller.arm()
         except ControllerError as error:
             raise ArmRefused([str(error)]) from None
@@ -349,6 +354,10 @@ class LiveRig:
         thread.start()
 
     def _finalize(self, outcome: ShotOutcome) -> None:
+        try:  # the box latches "fired" until disarmed; the next shot needs it running
+            self.controller.disarm()
+        except ControllerError as error:
+            log.warning("shot %s: resetting the pulse controller: %s", outcome.shot_id, error)
         summary: dict[str, Any] = {
             "shot_id": outcome.shot_id, "label": outcome.window.label,
             "file": outcome.path.name, "fire_time_us": outcome.fire_time_us,
@@ -376,7 +385,9 @@ class LiveRig:
                 summary["offline_error"] = f"{type(error).__name__}: {error}"
         path = self.settings.shots_dir / f"{outcome.shot_id}.json"
         try:
-            path.write_text(json.dumps(summary, indent=2, default=str))
+            partial = path.with_suffix(".json.partial")  # readers never see half a summary
+            partial.write_text(json.dumps(summary, indent=2, default=str))
+            partial.replace(path)
         except OSError as error:
             log.error("shot %s: cannot write summary %s: %s", outcome.shot_id, path, error)
         self.shots_finalized += 1
@@ -387,6 +398,8 @@ class LiveRig:
     def shots(self) -> list[dict[str, Any]]:
         out = []
         for path in sorted(self.settings.shots_dir.glob("*.json"), reverse=True):
+            if path.name.endswith(".analysis.json"):
+                continue
             try:
                 summary = json.loads(path.read_text())
             except (OSError, ValueError):
