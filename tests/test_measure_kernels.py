@@ -41,7 +41,7 @@ def test_sector_split(events, first_k):
     np.testing.assert_array_equal(offsets, ref_offsets)
     np.testing.assert_array_equal(index, ref_index)
     if first_k:
-        offsets_k, index_k = _kernels.sector_split(*args, first_k)
+        _, index_k = _kernels.sector_split(*args, first_k)
         kept = set(index_k.tolist())
         seen: dict[tuple[int, int], int] = {}
         for i in index:  # sector order; within a pixel, time order
@@ -73,7 +73,8 @@ def test_slope_walk_is_algorithm_1(direction):
     rng = np.random.default_rng(6)
     t = np.sort(rng.uniform(0, 10_000, 800))
     d = 50 + 0.02 * t - 4e-7 * t**2 + rng.normal(0, 0.7, t.size)
-    d[rng.random(t.size) < 0.2] += rng.uniform(-30, 30, int((rng.random(t.size) < 0.2).sum()) or 1)[0]
+    stray = rng.random(t.size) < 0.2
+    d[stray] += rng.uniform(-30, 30, int(stray.sum()))
     mid = t.size // 2
     start, stop = (mid - 1, -1) if direction < 0 else (mid + 1, t.size)
     reference = (d[mid + 100], t[mid + 100]) if direction < 0 else (d[mid - 100], t[mid - 100])

@@ -1,0 +1,178 @@
+"""Acceptance of the measurement chain on the simulator's shots, against its ground truth.
+
+Flash, cloud (products), background noise and hot pixels are on in every shot
+(SimConfig defaults). Shots: the recorded default shot (seed 1, the session
+fixture), two more seeds, one with 3 % of asymmetry, and the default shot's
+events written to EVT3 and analysed through `fieldrig analyze --raw`.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from fieldrig import physics
+from fieldrig.commands.analyze import load_shot
+from fieldrig.measure import analyze
+from fieldrig.recording import ShotReader
+
+DISTANCES = (4.0, 6.0, 8.0)
+SHORT_MS = 30.0
+"""Long enough for the front to pass 11.5 m (26.4 ms after detonation) plus pre-trigger."""
+
+
+def truth_sector_velocities(truth, camera: str, alphas: list[float], distance: float) -> np.ndarray:
+    """Per sector: d(limb radius)/dt where the truth's limb reaches ``distance``
+    (NaN where that limb point is not in view)."""
+    t = truth.detonation_time_us + np.arange(2_000.0, 29_000.0, 40.0)
+    radius = truth.limb_radius(camera, np.asarray(alphas)[:, None], t[None, :])
+    out = np.full(len(alphas), np.nan)
+    for k, r in enumerate(radius):
+        after = np.flatnonzero(r >= distance)
+        if after.size and after[0] > 0 and np.all(np.isfinite(r[after[0] - 5: after[0] + 5])):
+            i = after[0]
+            out[k] = (r[i + 2] - r[i - 3]) / ((t[i + 2] - t[i - 3]) * 1e-6)
+    return out
+
+
+def _in_memory(station, seed: int, **sim):
+    from fieldrig.sim import SimConfig, simulate_shot
+    from fieldrig.sim.record import fit_shot_clocks
+
+    shot = simulate_shot(station, SimConfig(seed=seed, **sim), duration_ms=SHORT_MS)
+    clocks, failures = fit_shot_clocks(shot)
+    assert not failures
+    events = {}
+    for name, ev in shot.events.items():
+        ev = ev.copy()
+        ev["t"] = clocks[name].to_master(ev["t"])
+        events[name] = ev
+    return shot, analyze(station, events, detonation_hint_us=shot.truth.detonation_time_us)
+
+
+@pytest.fixture(scope="session")
+def default_analysis(simulated_shot):
+    from fieldrig.sim import ShotTruth
+
+    station, events, fire = load_shot(simulated_shot)
+    with ShotReader(simulated_shot) as reader:
+        truth = ShotTruth.from_hdf5_dict(reader.truth)
+    return truth, analyze(station, events, detonation_hint_us=fire)
+
+
+@pytest.fixture(scope="session", params=[2])
+def seed_analysis(request, station):
+    shot, measurement = _in_memory(station, request.param)
+    return shot.truth, measurement
+
+
+@pytest.fixture(scope="session")
+def asymmetric_analysis(station):
+    shot, measurement = _in_memory(station, 4, asymmetry=0.03, asymmetry_order=2,
+                                   asymmetry_axis=[1.0, 0.3, 0.2])
+    return shot.truth, measurement
+
+
+def _check_symmetric(truth, measurement):
+    result = measurement.result
+    for row in result.velocity_at:
+        expected = float(physics.empirical_velocity(row.distance_m, truth.charge_kg))
+        assert row.count >= 30, f"only {row.count} sectors reach {row.distance_m} m"
+        assert row.velocity_mps == pytest.approx(expected, rel=0.01)
+        for camera in result.cameras.values():
+            for angle in camera.angles:
+                for sv in angle.velocity_at:
+                    if sv.distance_m == row.distance_m:
+                        assert sv.velocity_mps == pytest.approx(expected, rel=0.03), angle.alpha_deg
+    for charge in result.charge_equivalent:
+        assert charge.charge_kg == pytest.approx(truth.charge_kg, rel=0.10), charge.distance_m
+    assert result.charge_combined.charge_kg == pytest.approx(truth.charge_kg, rel=0.05)
+
+
+def _check_radius(truth, measurement):
+    checked = 0
+    for name, camera in measurement.result.cameras.items():
+        for angle in camera.angles:
+            if angle.status != "ok":
+                continue
+            t = np.asarray(angle.t_us)
+            expected = truth.limb_radius(name, angle.alpha_deg, t)
+            inside = np.isfinite(expected) & (expected >= 3.0) & (expected <= 11.0)
+            measured = np.asarray(angle.r_m)[inside]
+            np.testing.assert_allclose(measured, expected[inside], rtol=0.01,
+                                       err_msg=f"{name} alpha {angle.alpha_deg}")
+            checked += int(inside.sum())
+    assert checked > 1000
+
+
+def test_default_shot_velocity_and_charge(default_analysis):
+    _check_symmetric(*default_analysis)
+
+
+def test_default_shot_radius_from_3_to_11_m(default_analysis):
+    _check_radius(*default_analysis)
+
+
+def test_default_shot_detonation_time_from_the_flash(default_analysis):
+    truth, measurement = default_analysis
+    assert measurement.result.detonation_source == "flash"
+    assert measurement.result.detonation_us == pytest.approx(truth.detonation_time_us, abs=25)
+
+
+def test_other_seeds(seed_analysis):
+    _check_symmetric(*seed_analysis)
+    _check_radius(*seed_analysis)
+
+
+def test_asymmetric_shot_per_sector_and_median(asymmetric_analysis):
+    truth, measurement = asymmetric_analysis
+    _check_radius(truth, measurement)
+    for row in measurement.result.velocity_at:
+        measured, expected = [], []
+        for name, camera in measurement.result.cameras.items():
+            mine = [(a.alpha_deg, sv.velocity_mps) for a in camera.angles for sv in a.velocity_at
+                    if sv.distance_m == row.distance_m]
+            truth_v = truth_sector_velocities(truth, name, [m[0] for m in mine], row.distance_m)
+            for (alpha, v), v_true in zip(mine, truth_v, strict=True):
+                if np.isfinite(v_true):
+                    assert v == pytest.approx(v_true, rel=0.03), (name, alpha)
+                    measured.append(v)
+                    expected.append(v_true)
+        assert len(expected) >= 30
+        assert np.median(measured) == pytest.approx(np.median(expected), rel=0.01)
+        # the front is not a sphere: sectors differ by more than their noise
+        assert np.std(expected) > 2.0
+
+
+def test_raw_files_from_outside_the_simulator(tmp_path, simulated_rig_shot, station):
+    """The default shot's local events and pulse edges written to EVT3 by formats'
+    encoder, read back by `fieldrig analyze --raw`, clocks fitted from the edges."""
+    from fieldrig.cli import main
+    from fieldrig.formats import write_evt3
+
+    from .conftest import DEFAULT_STATION
+
+    shot = simulated_rig_shot
+    raw_args = []
+    for cam in station.camera:
+        path = tmp_path / f"{cam.name}.raw"
+        write_evt3(path, shot.events[cam.name], shot.triggers[cam.name],
+                   width=cam.width, height=cam.height)
+        raw_args += ["--raw", f"{cam.name}={path}"]
+    out = tmp_path / "out.json"
+    assert main(["analyze", "--station", str(DEFAULT_STATION), *raw_args,
+                 "--json", str(out), "--no-motion-field"]) == 0
+    result = json.loads(out.read_text())
+    for row in result["velocity_at"]:
+        expected = float(physics.empirical_velocity(row["distance_m"], shot.truth.charge_kg))
+        assert row["velocity_mps"] == pytest.approx(expected, rel=0.01)
+        assert set(row["per_camera"]) == {"left", "middle", "right"}
+    for charge in result["charge_equivalent"]:
+        assert charge["charge_kg"] == pytest.approx(shot.truth.charge_kg, rel=0.10)
+    assert result["charge_combined"]["charge_kg"] == pytest.approx(shot.truth.charge_kg, rel=0.05)
+    assert result["detonation_source"] == "flash"
+    # The raw form has its own time origin per camera; the master's flash still
+    # lands on the master timeline the clocks map everything onto.
+    assert set(result["cameras"]) == {"left", "middle", "right"}
