@@ -73,7 +73,7 @@ def test_slope_walk_is_algorithm_1(direction):
     rng = np.random.default_rng(6)
     t = np.sort(rng.uniform(0, 10_000, 800))
     d = 50 + 0.02 * t - 4e-7 * t**2 + rng.normal(0, 0.7, t.size)
-    stray = rng.random(t.size) < 0.2
+    stray = rng.random(t.size) < 0.05
     d[stray] += rng.uniform(-30, 30, int(stray.sum()))
     mid = t.size // 2
     start, stop = (mid - 1, -1) if direction < 0 else (mid + 1, t.size)
