@@ -24,7 +24,13 @@ from pydantic import BaseModel, Field
 
 from fieldrig.errors import FieldrigError
 from fieldrig.events import EVENT_DTYPE
-from fieldrig.live.acquisition import CameraState, CameraWorker, ClockFollower, TrackedClock
+from fieldrig.live.acquisition import (
+    CameraState,
+    CameraWorker,
+    ClockFollower,
+    SharedTimebase,
+    TrackedClock,
+)
 from fieldrig.live.adapters import CameraAdapter, CameraError
 from fieldrig.live.bus import PacketBus
 from fieldrig.live.controller import ControllerError, ControllerStatus, ShotController
@@ -181,7 +187,7 @@ class LiveRig:
         self.last_sync: SyncReport | None = None
         self.started_at = time.time()
         self.clocks = clock_factory or TrackedClocks(station)
-        self.workers = {name: CameraWorker(adapter, self.bus, self.clocks(adapter.camera, station),
+        self.workers = {name: CameraWorker(adapter, self.bus, self._clock_for(adapter),
                                            self._camera_state)
                         for name, adapter in adapters.items()}
         self.open_errors: dict[str, str] = {}
@@ -200,6 +206,12 @@ class LiveRig:
         self.extractor = extractor_factory(self) if extractor_factory else None
         self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
         controller.set_fire_listener(self._on_fire)
+
+    def _clock_for(self, adapter: CameraAdapter) -> ClockFollower:
+        # An adapter whose times are already master times (a replayed shot file) keeps them.
+        if adapter.sync.mode == "master" and adapter.camera.role != "master":
+            return SharedTimebase("identity")
+        return self.clocks(adapter.camera, self.station)
 
     # --- life cycle -----------------------------------------------------------------
     def start(self) -> None:
