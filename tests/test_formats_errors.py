@@ -196,3 +196,10 @@ def test_encoder_rejects_what_it_cannot_encode(tmp_path):
     encoder.encode(events)
     with pytest.raises(FormatError, match="already encoded"):
         encoder.encode(events[:1])
+
+
+def test_encoder_rejects_negative_times(tmp_path):
+    events = np.zeros(2, EVENT_DTYPE)
+    events["t"] = [-5, 3]
+    with pytest.raises(FormatError, match="negative time"):
+        write_evt3(tmp_path / "x.raw", events, width=1280, height=720)

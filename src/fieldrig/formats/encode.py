@@ -22,12 +22,15 @@ EVT3_WRAP_US = 1 << 24
 EVT3_WORD_DTYPE = np.dtype("<u2")
 
 
-def _check_sorted(times: np.ndarray, what: str, after: int) -> None:
+def _check_sorted(times: np.ndarray, what: str, after: int | None) -> None:
     if times.size == 0:
         return
-    if times[0] < after:
+    if after is not None and times[0] < after:
         raise FormatError(f"{what} are not time-sorted: {what}[0] at t={int(times[0])} us "
                           f"comes after t={after} us already encoded")
+    if times[0] < 0:
+        raise FormatError(f"{what}[0] has a negative time ({int(times[0])} us): "
+                          "pass times relative to the recording epoch")
     backward = np.flatnonzero(np.diff(times) < 0)
     if backward.size:
         index = int(backward[0]) + 1
@@ -55,7 +58,7 @@ class Evt3Encoder:
         self.width = width
         self.height = height
         self._state = np.full(k.ENC_STATE_SIZE, -1, np.int64)
-        self._last_time = 0
+        self._last_time: int | None = None
 
     def header(self, entries: Mapping[str, str] | None = None) -> bytes:
         """The ``%`` header for this encoder's geometry, ending with ``% end``."""
