@@ -60,7 +60,7 @@ def poisson(mean: float, key: np.uint64) -> int:
     return k
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def stream_keys(base, rows, n_cols):
     """Independent stream keys for a grid (row r, column c) -> index r * n_cols + c.
 
@@ -74,7 +74,7 @@ def stream_keys(base, rows, n_cols):
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def burst_events(x, y, on_start, on_width, n_on, off_start, off_width, n_off,
                  jitter_us, keys, t_min, t0, t1):
     """Events of per-pixel bursts whose (integer master) time falls in [t0, t1).
@@ -124,7 +124,7 @@ def burst_events(x, y, on_start, on_width, n_on, off_start, off_width, n_off,
     return ox[:m], oy[:m], op[:m], ot[:m]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def poisson_events(x, y, start, rate_per_us, keys, slot_us, t0, t1):
     """Events of per-pixel Poisson processes, active from ``start[i]``, in [t0, t1).
 
@@ -167,14 +167,14 @@ def poisson_events(x, y, start, rate_per_us, keys, slot_us, t0, t1):
     return ox[:m], oy[:m], op[:m], ot[:m]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def count_times(t, t0, counts):
     """Add the events of one part to the histogram ``counts[t - t0 + 1]`` of a window."""
     for i in range(len(t)):
         counts[t[i] - t0 + 1] += 1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def scatter_sorted(x, y, p, t, t0, next_slot, out_x, out_y, out_p, out_t):
     """Counting sort, second half: place one part's events at ``next_slot[t - t0]``.
 

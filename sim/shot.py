@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,10 +55,17 @@ def simulate_shot(station: Station, config: SimConfig | None = None, duration_ms
     fire = rig.detonation_time_us
     t0 = fire - round(pre_trigger_ms * 1000)
     t1 = t0 + round(duration_ms * 1000)
-    events, triggers = {}, {}
-    for camera in station.cameras:
-        events[camera], triggers[camera] = rig.window(camera, t0, t1)
+    def one_camera(camera: str) -> tuple[np.ndarray, np.ndarray]:
+        result = rig.window(camera, t0, t1)
         if progress is not None:
             progress(camera)
+        return result
+
+    # Cameras are independent and the kernels release the GIL: one thread per core.
+    names = list(station.cameras)
+    with ThreadPoolExecutor(max_workers=max(1, min(len(names), os.cpu_count() or 1))) as pool:
+        results = list(pool.map(one_camera, names))
+    events = {name: r[0] for name, r in zip(names, results, strict=True)}
+    triggers = {name: r[1] for name, r in zip(names, results, strict=True)}
     return SimulatedShot(station=station, config=rig.config, events=events, triggers=triggers,
                          truth=rig.truth, t0_us=t0, t1_us=t1)
