@@ -56,6 +56,7 @@ class Front:
 
     def max_radius(self) -> float:
         """Largest radius physics tabulates for this charge, with a margin."""
+        # physics has no public accessor for its table's range; arrival_time raises past it
         delta, _ = physics._scaled_arrival_table()
         return MAX_RADIUS_FRACTION * float(delta[-1]) * float(np.cbrt(self.charge_kg))
 
@@ -138,7 +139,7 @@ def limb_radius(camera: Camera, front: Front, alpha_deg: np.ndarray, t_after_us:
 
     lo = np.zeros(alpha.shape)
     hi = np.full(alpha.shape, max_distance_px)
-    for _ in range(60):
+    for _ in range(42):  # 4000 px / 2^42: far below a micro-pixel
         mid = 0.5 * (lo + hi)
         limb = symmetric_at(mid)
         inside = np.nan_to_num(limb.symmetric_radius, nan=np.inf) < target
