@@ -174,13 +174,11 @@ def _fit_camera(fronts: CameraFronts, events: np.ndarray, distances_m: Sequence[
         angle.v_mps = psi.velocity(grid).tolist()
         for distance in distances_m:
             args = (distance, config.local_degree, config.local_half_width_m, config.outlier_sigma)
-            nominal = velocity_at(psi, t, r, inlier, *args, **quantile)
+            nominal = velocity_at(psi, t, r, *args, **quantile)
             if nominal is None:
                 continue
-            low = velocity_at(psi_low, t, r_low, inlier, *args, iterations=1,
-                              check_coverage=False, **quantile)
-            high = velocity_at(psi_high, t, r_high, inlier, *args, iterations=1,
-                               check_coverage=False, **quantile)
+            low = velocity_at(psi_low, t, r_low, *args, check_coverage=False, **quantile)
+            high = velocity_at(psi_high, t, r_high, *args, check_coverage=False, **quantile)
             angle.velocity_at.append(SectorVelocity(
                 distance_m=distance, velocity_mps=nominal[0], t_us=nominal[1],
                 low_mps=None if low is None else low[0],

@@ -43,7 +43,7 @@ class MeasureConfig(BaseModel):
     """d resolution of the d-t histogram (one pixel: the sensor's own resolution)."""
     t_bin_us: int = Field(default=20, gt=0)
     """t resolution of the d-t histogram and of the density window."""
-    window_radius_m: tuple[float, float] = (3.0, 11.5)
+    window_radius_m: tuple[float, float] = (2.7, 11.5)
     """Front radii the two annular monitoring windows are placed at (clipped to the
     sector's visible extent): the inner one starts the ROI, the outer one ends it."""
     window_width_px: float = Field(default=12.0, gt=0)
@@ -73,7 +73,7 @@ class MeasureConfig(BaseModel):
     """Distance (pixels along d) after which the reference slope is re-based."""
 
     # --- radius fits and velocity (III.D.1)
-    psi_degree: int = Field(default=4, ge=1, le=8)
+    psi_degree: int = Field(default=5, ge=1, le=8)
     """Degree of the polynomial Psi(t) fitted to a sector's whole r(t)."""
     local_degree: int = Field(default=3, ge=1, le=5)
     """Degree of the local Psi refitted around each --at distance for its velocity."""

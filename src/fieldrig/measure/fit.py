@@ -82,28 +82,29 @@ def robust_polyfit(t_us: np.ndarray, r_m: np.ndarray, degree: int, outlier_sigma
     return psi, inlier
 
 
-def velocity_at(psi: Psi, t_us: np.ndarray, r_m: np.ndarray, inlier: np.ndarray, radius_m: float,
-                degree: int, half_width_m: float, outlier_sigma: float,
-                iterations: int = 8, quantile: float = 0.5, quantile_iterations: int = 0,
+def velocity_at(psi: Psi, t_us: np.ndarray, r_m: np.ndarray, radius_m: float, degree: int,
+                half_width_m: float, outlier_sigma: float, iterations: int = 8,
+                quantile: float = 0.5, quantile_iterations: int = 0,
                 check_coverage: bool = True) -> tuple[float, float] | None:
     """(velocity m/s, time us) where the front reaches ``radius_m``, from a local Psi.
 
-    None when the sector's inliers do not cover ``radius_m +- half_width_m`` on both
-    sides (with 3/4 of the half-width at least), so every velocity is interpolated.
-    ``iterations`` = 1 refits without further rejection (for the Eq. 21 bounds,
-    which keep the nominal fit's inliers, and skip the coverage check: their radii
-    are shifted by design).
+    The local fit takes every front event within ``half_width_m`` of ``radius_m``
+    and rejects its own outliers (the global Psi, a single polynomial over the
+    whole range, may reject good events at the ends where it cannot follow them).
+    None when the events do not cover ``radius_m +- 3/4 half_width_m`` (1st and
+    99th percentiles), so every velocity is interpolated, never extrapolated;
+    ``check_coverage=False`` skips that (for the Eq. 21 bounds, whose radii are
+    shifted by design).
     """
-    t_guess = psi.time_at(radius_m)
-    if t_guess is None:
+    if psi.time_at(radius_m) is None:
         return None
-    r_in = r_m[inlier]
-    if check_coverage and (r_in.min() > radius_m - 0.75 * half_width_m
-                           or r_in.max() < radius_m + 0.75 * half_width_m):
-        return None
-    near = inlier & (np.abs(r_m - radius_m) <= half_width_m)
+    near = np.abs(r_m - radius_m) <= half_width_m
     if near.sum() < 4 * (degree + 1):
         return None
+    if check_coverage:
+        lo, hi = np.percentile(r_m[near], [1.0, 99.0])
+        if lo > radius_m - 0.75 * half_width_m or hi < radius_m + 0.75 * half_width_m:
+            return None
     local, _ = robust_polyfit(t_us[near], r_m[near], degree, outlier_sigma,
                               iterations=iterations, quantile=quantile,
                               quantile_iterations=quantile_iterations)
