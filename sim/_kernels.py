@@ -13,6 +13,7 @@ import numba
 import numpy as np
 
 GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+COUNT_SALT = np.uint64(0xC2B2AE3D27D4EB4F)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
 _UNIT = 1.0 / 9007199254740992.0  # 2^-53
@@ -58,6 +59,19 @@ def poisson(mean: float, key: np.uint64) -> int:
         p *= mean / k
         cdf += p
     return k
+
+
+@numba.njit(cache=True, nogil=True)
+def poisson_counts(means, keys):
+    """One Poisson draw per key, key i with mean ``means[i % len(means)]``.
+
+    The keys are salted so the draws are independent of the jitter the same keys drive.
+    """
+    out = np.empty(len(keys), np.int32)
+    n = len(means)
+    for i in range(len(keys)):
+        out[i] = poisson(means[i % n], mix(keys[i] ^ COUNT_SALT))
+    return out
 
 
 @numba.njit(cache=True, nogil=True)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
+from scipy.special import erf
 
 from fieldrig import physics
 from fieldrig.events import EVENT_DTYPE
@@ -134,7 +135,7 @@ class SensorModel:
         self._flash = self._flash_bursts(rng) if config.flash else None
         self._cloud = self._cloud_pixels() if config.cloud else None
         self._hot = self._hot_pixels(rng)
-        self.led_pixels, self._led_counts = self._led_blob(led_position_m)
+        self.led_pixels, self._led_means = self._led_blob(led_position_m)
         self.led_period_us = led_period_us
 
     # -- per-pixel set-up ------------------------------------------------------
@@ -197,23 +198,31 @@ class SensorModel:
                              _keys(self.key ^ _HOT, count))
 
     def _led_blob(self, led_position_m: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """Blob pixels (n, 2) as (x, y) and events per edge (brighter in the middle)."""
-        none = np.zeros((0, 2), np.uint16), np.zeros(0, np.int32)
+        """Blob pixels (n, 2) as (x, y) and the mean events per edge of each.
+
+        A Gaussian spot integrated over each pixel's area, with no hard edge: the
+        means' centroid is the projected LED, and per-edge Poisson draws around them
+        keep it there on average (integer counts fixed per pixel would not).
+        """
+        none = np.zeros((0, 2), np.uint16), np.zeros(0, np.float64)
         if led_position_m is None or not self.config.led:
             return none
         u, v, z = self.camera.project(led_position_m)
         if z <= 0:
             return none
-        r = self.config.led_blob_px
-        span = np.arange(-int(np.ceil(r)) - 1, int(np.ceil(r)) + 2)
-        px = np.round(u) + span[None, :]
-        py = np.round(v) + span[:, None]
-        px, py = np.broadcast_arrays(px, py)
-        dist2 = (px - u) ** 2 + (py - v) ** 2
-        keep = (dist2 <= r * r) & self.camera.in_frame(px, py)
-        weight = np.exp(-dist2[keep] / (r * r))
-        counts = np.maximum(1, np.rint(self.config.led_events_per_edge * weight)).astype(np.int32)
-        return np.stack([px[keep], py[keep]], axis=1).astype(np.uint16), counts
+        sigma = self.config.led_blob_px / np.sqrt(2.0)
+        reach = int(np.ceil(3 * sigma)) + 1
+        span = np.arange(-reach, reach + 1)
+        px, py = np.broadcast_arrays(np.round(u) + span[None, :], np.round(v) + span[:, None])
+        scale = sigma * np.sqrt(2.0)
+
+        def pixel_share(centre: np.ndarray, at: float) -> np.ndarray:
+            return 0.5 * (erf((centre + 0.5 - at) / scale) - erf((centre - 0.5 - at) / scale))
+
+        share = pixel_share(px, u) * pixel_share(py, v)
+        means = self.config.led_events_per_edge * share / share.max()
+        keep = (means >= 1e-3) & self.camera.in_frame(px, py)
+        return np.stack([px[keep], py[keep]], axis=1).astype(np.uint16), means[keep]
 
     # -- windows -----------------------------------------------------------------
     def events(self, t0: int, t1: int, detonation_us: int | None, led_epoch_us: float) -> np.ndarray:
@@ -235,7 +244,7 @@ class SensorModel:
         return _sorted_events(parts, t0, t1)
 
     def _led_events(self, t0: int, t1: int, epoch_us: float) -> tuple[np.ndarray, ...]:
-        n_pix = len(self._led_counts)
+        n_pix = len(self._led_means)
         if n_pix == 0:
             return _NO_EVENTS
         period = self.led_period_us
@@ -246,11 +255,11 @@ class SensorModel:
         edges = np.arange(e0, e1, dtype=np.int64)
         base = epoch_us + edges * (period / 2) + self.config.led_latency_us
         rising = (edges % 2 == 0)[:, None]
-        counts = np.broadcast_to(self._led_counts[None, :], (len(edges), n_pix))
+        keys = _kernels.stream_keys(np.uint64(self.key ^ _LED), edges, n_pix)
+        counts = _kernels.poisson_counts(self._led_means, keys).reshape(len(edges), n_pix)
         zero = np.zeros_like(counts)
         start = np.repeat(base, n_pix)
         width = np.full(start.shape, LED_ON_WIDTH_US)
-        keys = _kernels.stream_keys(np.uint64(self.key ^ _LED), edges, n_pix)
         bursts = Bursts(np.tile(self.led_pixels[:, 0], len(edges)),
                         np.tile(self.led_pixels[:, 1], len(edges)),
                         start, width, np.where(rising, counts, zero).ravel().astype(np.int32),

@@ -9,6 +9,7 @@ import os
 import time
 
 import pytest
+
 from fieldrig.drivers.pulsebox import AsyncPulseBox, BoxState, PulseBox, PulseBoxError
 from fieldrig.sim.pulsebox import SimPulseBox
 

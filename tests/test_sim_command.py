@@ -6,10 +6,10 @@ import json
 
 import numpy as np
 import pytest
-from fieldrig.sim import ShotTruth
 
 from fieldrig.cli import main
 from fieldrig.recording import ShotReader
+from fieldrig.sim import ShotTruth
 from fieldrig.station import Station
 
 from .test_sim_rig import small_station

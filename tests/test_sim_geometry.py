@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from fieldrig.sim import SimConfig, SimRig
 from scipy import ndimage
 
 from fieldrig import physics
+from fieldrig.sim import SimConfig, SimRig
 
 pytestmark = pytest.mark.filterwarnings("ignore:invalid value encountered in subtract")
 """np.gradient of the crossing-time map meets inf (never reached) pixels: NaN there."""

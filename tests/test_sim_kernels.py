@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from fieldrig.sim import _kernels
 
 M64 = (1 << 64) - 1

@@ -6,12 +6,12 @@ import itertools
 
 import numpy as np
 import pytest
-from fieldrig.sim import SimConfig, SimError, SimRig, resolve_config
 
 from fieldrig import physics
 from fieldrig.clock import ClockModel
 from fieldrig.events import EVENT_DTYPE, TRIGGER_DTYPE
 from fieldrig.pulsebox.train import PulseTrain
+from fieldrig.sim import SimConfig, SimError, SimRig, resolve_config
 from fieldrig.station import Station, parse_station
 
 FIRE = 1_000_000
@@ -141,7 +141,10 @@ def test_led_blinks_at_its_pixel_and_rate(small):
     cam = small.cameras["middle"]
     u, v, _ = cam.project(np.asarray(small.led.position_m))
     events, _ = rig.window("middle", 0, 20_000)
-    assert np.hypot(events["x"] - u, events["y"] - v).max() <= rig.config.led_blob_px + 0.01
+    # A Gaussian spot (sigma = blob / sqrt 2) cut at 3 sigma past the centre pixel
+    assert np.hypot(events["x"] - u, events["y"] - v).max() <= 3 * rig.config.led_blob_px
+    centroid = np.array([events["x"].mean(), events["y"].mean()])
+    assert np.abs(centroid - [u, v]).max() < 0.1
     period = 1e6 / small.led.flicker_hz
     phase = (events["t"] - rig.led_epoch_us + period / 4) % period - period / 4
     on, off = phase[events["p"] == 1], phase[events["p"] == 0]
@@ -152,7 +155,8 @@ def test_led_blinks_at_its_pixel_and_rate(small):
     # One ON burst per period: 20 bursts in 20 ms, each the blob's count
     bursts = np.unique(events["t"][events["p"] == 1] // int(period))
     assert len(bursts) == 20
-    assert (events["p"] == 1).sum() == 20 * rig.sensor("middle")._led_counts.sum()
+    expected = 20 * rig.sensor("middle")._led_means.sum()
+    assert abs((events["p"] == 1).sum() - expected) < 4 * np.sqrt(expected)
 
 
 def test_fault_injection(small):

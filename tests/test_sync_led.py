@@ -142,22 +142,16 @@ def test_simulated_residual_offsets_reported_and_failed(station: Station, residu
             assert row.status == ("FAIL" if injected >= 10 else "PASS"), (name, row)
             assert abs(row.flicker_period_error_pct) < 0.1
         for name in station.cameras:
-            sensor = rig.sensor(name)
-            weights = sensor._led_counts.astype(float)
-            blob = (sensor.led_pixels * weights[:, None]).sum(axis=0) / weights.sum()
             row = report.cameras[name]
-            # Eq. 11 recovers the blob the simulator draws to well under 0.1 px; that
-            # blob's own centroid sits up to 0.18 px off the projected LED (see docs/sync.md).
-            assert np.abs(np.subtract(row.led_px, blob)).max() < 0.02, name
-            assert np.abs(np.subtract(row.led_px, row.expected_px)).max() < 0.25, name
+            # The acceptance target: the marker within 0.1 px of the projected LED.
+            assert np.abs(np.subtract(row.led_px, row.expected_px)).max() < 0.1, name
 
 
 def test_sync_check_command_on_a_shot_with_a_disconnected_trigger(station: Station, tmp_path):
-    from fieldrig.sim import SimConfig
-    from fieldrig.sim.rig import SimRig
-
     from fieldrig.cli import main
     from fieldrig.recording import ShotWriter
+    from fieldrig.sim import SimConfig
+    from fieldrig.sim.rig import SimRig
 
     rig = SimRig(station, SimConfig(seed=4, faults={"disconnected_trigger": ["left"],
                                                      "missed_pulses": {"right": 0.05}}))

@@ -52,8 +52,8 @@ def run(args: argparse.Namespace) -> int:
                                args.t0_us)
         events = {cam: reader.events(cam, t0, t1) for cam in reader.cameras}
         clocks = {cam: reader.clock(cam) for cam in reader.cameras}
-        # Trigger edges are kept as the camera stamped them: refitting them says which
-        # cameras have no or too few pulses, whatever clock the recorder applied.
+        # Refitting the recorded edges (master timeline, docs/recording.md) names the
+        # cameras with no or too few pulses, whatever clock the recorder applied.
         clock_fit = fit_clock_report(station, {cam: reader.triggers(cam) for cam in reader.cameras})
     report = sync_check(station, events, clocks, threshold_us=args.threshold_us,
                         clock_fit=clock_fit)
