@@ -125,7 +125,7 @@ def residual_rigs(station: Station):
 
 
 def test_simulated_residual_offsets_reported_and_failed(station: Station, residual_rigs):
-    for rig, residual, windows in residual_rigs:
+    for _rig, residual, windows in residual_rigs:
         fit = fit_clock_report(station, {name: w[1] for name, w in windows.items()})
         assert fit.ok, fit.failures
         events = {}
