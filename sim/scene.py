@@ -56,9 +56,7 @@ class Front:
 
     def max_radius(self) -> float:
         """Largest radius physics tabulates for this charge, with a margin."""
-        # physics has no public accessor for its table's range; arrival_time raises past it
-        delta, _ = physics._scaled_arrival_table()
-        return MAX_RADIUS_FRACTION * float(delta[-1]) * float(np.cbrt(self.charge_kg))
+        return MAX_RADIUS_FRACTION * physics.max_tabulated_radius(self.charge_kg)
 
     def arrival_us(self, radius_m: np.ndarray) -> np.ndarray:
         """Time after detonation (us) at which R reaches ``radius_m``; inf beyond range."""

@@ -111,6 +111,12 @@ def _scaled_arrival_table(delta_max: float = 40.0, n: int = 200_001) -> tuple[np
     return delta, tau
 
 
+def max_tabulated_radius(charge_kg: float) -> float:
+    """Largest radius (m) :func:`arrival_time` and :func:`radius_at` cover for a charge."""
+    delta, _ = _scaled_arrival_table()
+    return float(delta[-1] * np.cbrt(charge_kg))
+
+
 def arrival_time(radius_m: np.ndarray | float, charge_kg: float) -> np.ndarray:
     """Time (s) after detonation at which the front reaches ``radius_m``.
 
