@@ -31,7 +31,7 @@ from fieldrig.measure.result import (
     SectorVelocity,
     VelocityAt,
 )
-from fieldrig.measure.uncertainty import bounds_of, sector_bounds_table
+from fieldrig.measure.uncertainty import bounds_of, sector_bounds_table, velocity_bound
 from fieldrig.station import Station
 
 DEFAULT_DISTANCES_M = (4.0, 6.0, 8.0)
@@ -52,8 +52,8 @@ class SectorFit:
     r_m: np.ndarray
     inlier: np.ndarray
     psi: Psi
-    psi_low: Psi
-    psi_high: Psi
+    bounds_table: tuple[np.ndarray, np.ndarray, np.ndarray]
+    """(r, r_low, r_high) along the sector (Eq. 21)."""
 
 
 @dataclass
@@ -156,33 +156,30 @@ def _fit_camera(fronts: CameraFronts, events: np.ndarray, distances_m: Sequence[
                     "quantile_iterations": config.quantile_iterations}
         psi, inlier = robust_polyfit(t, r, config.psi_degree, config.outlier_sigma, **quantile)
         table = sector_bounds_table(polar, sector.sector, config, float(sector.d_px.max()) + 2)
-        r_low, r_high = bounds_of(r, table)
-        psi_low, _ = robust_polyfit(t, r_low, config.psi_degree, config.outlier_sigma,
-                                    mask=inlier, iterations=1, **quantile)
-        psi_high, _ = robust_polyfit(t, r_high, config.psi_degree, config.outlier_sigma,
-                                     mask=inlier, iterations=1, **quantile)
-        fits.append(SectorFit(sector, t, r, inlier, psi, psi_low, psi_high))
+        fits.append(SectorFit(sector, t, r, inlier, psi, table))
         grid = np.linspace(psi.t_lo_us, psi.t_hi_us, CURVE_SAMPLES)
+        radius = psi.radius(grid)
+        r_low, r_high = bounds_of(radius, table)
         angle.inliers = psi.inliers
         angle.residual_rms_m = psi.residual_rms_m
         angle.psi_coefficients = list(psi.coefficients)
         angle.psi_t_mid_us, angle.psi_t_scale_us = psi.t_mid_us, psi.t_scale_us
         angle.t_us = grid.tolist()
-        angle.r_m = psi.radius(grid).tolist()
-        angle.r_low_m = psi_low.radius(grid).tolist()
-        angle.r_high_m = psi_high.radius(grid).tolist()
+        angle.r_m = radius.tolist()
+        angle.r_low_m = r_low.tolist()
+        angle.r_high_m = r_high.tolist()
         angle.v_mps = psi.velocity(grid).tolist()
         for distance in distances_m:
-            args = (distance, config.local_degree, config.local_half_width_m, config.outlier_sigma)
-            nominal = velocity_at(psi, t, r, *args, **quantile)
+            nominal = velocity_at(psi, t, r, distance, config.local_degree,
+                                  config.local_half_width_m, config.outlier_sigma, **quantile)
             if nominal is None:
                 continue
-            low = velocity_at(psi_low, t, r_low, *args, check_coverage=False, **quantile)
-            high = velocity_at(psi_high, t, r_high, *args, check_coverage=False, **quantile)
+
+            v, t_at = nominal
             angle.velocity_at.append(SectorVelocity(
-                distance_m=distance, velocity_mps=nominal[0], t_us=nominal[1],
-                low_mps=None if low is None else low[0],
-                high_mps=None if high is None else high[0]))
+                distance_m=distance, velocity_mps=v, t_us=t_at,
+                low_mps=velocity_bound(table[1], table[0], distance, psi, v, t_at),
+                high_mps=velocity_bound(table[2], table[0], distance, psi, v, t_at)))
     return fits, angles
 
 

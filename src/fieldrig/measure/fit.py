@@ -61,7 +61,7 @@ class Psi:
 
 
 def robust_polyfit(t_us: np.ndarray, r_m: np.ndarray, degree: int, outlier_sigma: float,
-                   mask: np.ndarray | None = None, iterations: int = 8, quantile: float = 0.5,
+                   mask: np.ndarray | None = None, iterations: int = 5, quantile: float = 0.5,
                    quantile_iterations: int = 0) -> tuple[Psi, np.ndarray]:
     """Least squares with iterated rejection of residuals beyond ``outlier_sigma``
     robust standard deviations (1.4826 MAD), then optionally moved to the
@@ -83,7 +83,7 @@ def robust_polyfit(t_us: np.ndarray, r_m: np.ndarray, degree: int, outlier_sigma
 
 
 def velocity_at(psi: Psi, t_us: np.ndarray, r_m: np.ndarray, radius_m: float, degree: int,
-                half_width_m: float, outlier_sigma: float, iterations: int = 8,
+                half_width_m: float, outlier_sigma: float, iterations: int = 5,
                 quantile: float = 0.5, quantile_iterations: int = 0,
                 check_coverage: bool = True) -> tuple[float, float] | None:
     """(velocity m/s, time us) where the front reaches ``radius_m``, from a local Psi.

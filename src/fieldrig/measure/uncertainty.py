@@ -14,6 +14,7 @@ import numpy as np
 
 from fieldrig.measure import _kernels
 from fieldrig.measure.config import MeasureConfig
+from fieldrig.measure.fit import Psi
 from fieldrig.measure.polar import PolarMap
 
 
@@ -36,3 +37,20 @@ def bounds_of(radius_m: np.ndarray, table: tuple[np.ndarray, ...]) -> tuple[np.n
     """Eq. 21 bounds of each radius, interpolated from a sector's table."""
     r, lo, hi = table
     return np.interp(radius_m, r, lo), np.interp(radius_m, r, hi)
+
+
+def velocity_bound(bound: np.ndarray, table_r: np.ndarray, distance_m: float, psi: Psi,
+                   velocity_mps: float, t_us: float) -> float:
+    """The velocity at ``distance_m`` if every radius were its Eq. 21 bound.
+
+    With the bound g(r) (one column of the table), the bound front is at
+    ``distance_m`` when the nominal front is at r* = g^-1(distance), and moves at
+    g'(r*) v(r*). v(r*) is the measured ``velocity_mps`` (at ``t_us``) scaled by
+    the sector's Psi from there to r* (the two radii are a few percent apart).
+    """
+    r_star = float(np.interp(distance_m, bound, table_r))
+    t_star = psi.time_at(r_star)
+    v_star = velocity_mps if t_star is None else \
+        velocity_mps * float(psi.velocity(t_star) / psi.velocity(t_us))
+    slope = float(np.interp(r_star, table_r, np.gradient(bound, table_r)))
+    return slope * v_star
