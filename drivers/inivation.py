@@ -10,7 +10,6 @@ from __future__ import annotations
 from typing import Any
 
 from fieldrig.drivers._nd import NdCamera, check_biases
-
 from fieldrig.live.adapters import AdapterEnvironment, CameraAdapter, CameraError, CameraSettings
 from fieldrig.station import Camera
 

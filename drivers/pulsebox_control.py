@@ -10,7 +10,6 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from fieldrig.drivers.pulsebox import BoxState, PulseBox, PulseBoxError
-
 from fieldrig.live.controller import ControllerError, ControllerStatus
 from fieldrig.pulsebox.protocol import Notification
 

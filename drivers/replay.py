@@ -16,8 +16,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-from fieldrig.drivers._pacing import PaceClock
 
+from fieldrig.drivers._pacing import PaceClock
 from fieldrig.events import Packet, PacketStatus, empty_events, empty_triggers
 from fieldrig.live.adapters import (
     AdapterEnvironment,

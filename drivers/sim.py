@@ -13,8 +13,8 @@ import threading
 from typing import Any
 
 import numpy as np
-from fieldrig.drivers._pacing import PaceClock
 
+from fieldrig.drivers._pacing import PaceClock
 from fieldrig.events import Packet, PacketStatus
 from fieldrig.live.adapters import (
     AdapterEnvironment,

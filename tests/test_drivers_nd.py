@@ -10,12 +10,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+
 from fieldrig.drivers import _nd
 from fieldrig.drivers.inivation import configuration as inivation_configuration
 from fieldrig.drivers.inivation import inivation_camera
 from fieldrig.drivers.prophesee import configuration as prophesee_configuration
 from fieldrig.drivers.prophesee import prophesee_camera
-
 from fieldrig.live.adapters import AdapterEnvironment, CameraError, CameraSettings, DeviceNotFound
 
 nd = pytest.importorskip("neuromorphic_drivers")

@@ -6,8 +6,8 @@ import itertools
 
 import numpy as np
 import pytest
-from fieldrig.drivers.replay import replay_camera
 
+from fieldrig.drivers.replay import replay_camera
 from fieldrig.events import EVENT_DTYPE, TRIGGER_DTYPE
 from fieldrig.live.adapters import AdapterEnvironment, CameraError, settings_of
 

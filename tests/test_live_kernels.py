@@ -41,8 +41,8 @@ def naive_accumulate(hist, x, y, t, cell_lut, t0, t_bin):
     out = hist.astype(np.int64).copy()
     cell = cell_lut[y, x]
     kt = (t - t0) // t_bin
-    ok = (t >= t0) & (kt < hist.shape[1]) & (cell >= 0)
-    np.add.at(out, (cell[ok], kt[ok]), 1)
+    ok = (t >= t0) & (kt < hist.shape[0]) & (cell >= 0)
+    np.add.at(out, (kt[ok], cell[ok]), 1)
     return np.minimum(out, 65535), int(ok.sum())
 
 
@@ -56,8 +56,8 @@ def test_accumulate_dt_matches_reference():
     x = rng.integers(0, width, n).astype(np.uint16)
     y = rng.integers(0, height, n).astype(np.uint16)
     t = np.sort(rng.integers(900, 12_000, n)).astype(np.int64)
-    hist = np.zeros((cells, n_t), np.uint16)
-    hist[3, 4] = 65534  # saturates instead of wrapping
+    hist = np.zeros((n_t, cells), np.uint16)
+    hist[4, 3] = 65534  # saturates instead of wrapping
     expected, count = naive_accumulate(hist, x, y, t, cell_lut, 1000, 200)
     added = accumulate_dt(hist, x, y, t, cell_lut, np.int64(1000), np.int64(200))
     np.testing.assert_array_equal(hist, expected)
@@ -67,7 +67,7 @@ def test_accumulate_dt_matches_reference():
 def naive_leading_edge(hist, n_t, min_count, fraction):
     out = np.full(n_t, -1)
     for kt in range(n_t):
-        column = hist[:, kt]
+        column = hist[kt]
         above = np.flatnonzero(column >= max(min_count, fraction * column.max()))
         if above.size:
             out[kt] = above.max()
@@ -79,9 +79,9 @@ def test_leading_edge_matches_reference(seed):
     from fieldrig.live._kernels import leading_edge
 
     rng = np.random.default_rng(seed)
-    hist = rng.poisson(0.5, (120, 40)).astype(np.uint16)
+    hist = rng.poisson(0.5, (40, 120)).astype(np.uint16)
     for kt in range(40):  # a front moving outwards, with its band
-        hist[20 + 2 * kt: 24 + 2 * kt, kt] += 30
+        hist[kt, 20 + 2 * kt: 24 + 2 * kt] += 30
     got = leading_edge(hist, 35, 4, 0.2)
     np.testing.assert_array_equal(got, naive_leading_edge(hist, 35, 4, 0.2))
     np.testing.assert_array_equal(got[:35], 23 + 2 * np.arange(35))

@@ -6,8 +6,8 @@ import time
 
 import numpy as np
 import pytest
-from fieldrig.drivers.sim import sim_camera, sim_session
 
+from fieldrig.drivers.sim import sim_camera, sim_session
 from fieldrig.live.acquisition import CameraState, SharedTimebase
 from fieldrig.live.adapters import AdapterEnvironment, build_adapters
 from fieldrig.live.rig import ArmRefused, LiveRig, RigSettings, clock_check
@@ -135,3 +135,36 @@ def test_disarm_while_recording_keeps_what_was_recorded(rig):
     summary = rig.shots()[0]
     assert summary["ended_by"] == "disarmed" and summary["cameras"]["left"]["events"] > 0
     assert MemoryWriter.instances[-1].closed
+
+
+class SlowDisk(MemoryWriter):
+    def append(self, camera, events, triggers):
+        time.sleep(0.01)
+        super().append(camera, events, triggers)
+
+
+def test_recorder_drops_are_counted_in_the_file_and_summary(station, tmp_path):
+    env = AdapterEnvironment(station, speed=SPEED)
+    session = sim_session(env, rig=UniformRig(station))
+    adapters = build_adapters(station, env, {"sim": sim_camera})
+    MemoryWriter.instances.clear()
+    live = LiveRig(station, adapters, FakeController(session.clock.now_us), SlowDisk,
+                   RigSettings(shots_dir=tmp_path, min_free_bytes=0, assumed_rate_ev_s=1.0,
+                               recorder_queue_events=300),
+                   clock_factory=lambda camera, station: SharedTimebase(), sync_check=clock_check)
+    live.start()
+    try:
+        wait_for(lambda: all(w.stats.packets > 3 for w in live.workers.values()))
+        shot_id = live.arm(ShotWindow(pre_trigger_ms=10, post_trigger_ms=300), "alice")
+        time.sleep(0.02)
+        live.fire("alice")
+        wait_for(lambda: live.shots_finalized == 1, what="shot end")
+    finally:
+        live.stop()
+    summary = live.shot_summary(shot_id)
+    writer = MemoryWriter.instances[-1]
+    dropped = {c: summary["cameras"][c]["recorder_dropped"] for c in ("left", "middle", "right")}
+    assert sum(dropped.values()) > 0
+    assert writer.dropped == {c: n for c, n in dropped.items() if n}
+    for camera in dropped:  # nothing vanished: recorded + counted covers the window
+        assert summary["cameras"][camera]["events"] + dropped[camera] >= 31_000 - 50

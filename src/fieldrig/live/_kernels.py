@@ -17,13 +17,15 @@ def local_to_master_inplace(t: np.ndarray, offset_us: float, drift: float, refer
 @numba.njit(cache=True, nogil=True)
 def accumulate_dt(hist: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray,
                   cell_lut: np.ndarray, t0: np.int64, t_bin_us: np.int64) -> int:
-    """Add events to the d-t histograms of every sector, ``hist[cell, t_bin]``.
+    """Add events to the d-t histograms of every sector, ``hist[t_bin, cell]``.
 
-    ``cell_lut[y, x]`` is the pixel's row of ``hist`` (sector * n_d + distance bin;
-    -1 for none), so each event costs one lookup. Events before ``t0`` or past the
-    last time bin are left out; counts saturate at 65535. Returns the events added.
+    ``cell_lut[y, x]`` is the pixel's column of ``hist`` (sector * n_d + distance bin;
+    -1 for none), so each event costs one lookup. Time-major: a packet spans a few
+    time bins, so its increments stay within a few cache-friendly rows. Events before
+    ``t0`` or past the last time bin are left out; counts saturate at 65535. Returns
+    the events added.
     """
-    n_t = hist.shape[1]
+    n_t = hist.shape[0]
     added = 0
     for i in range(t.shape[0]):
         if t[i] < t0:
@@ -34,25 +36,25 @@ def accumulate_dt(hist: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray,
         cell = cell_lut[y[i], x[i]]
         if cell < 0:
             continue
-        if hist[cell, kt] < 65535:
-            hist[cell, kt] += 1
+        if hist[kt, cell] < 65535:
+            hist[kt, cell] += 1
         added += 1
     return added
 
 
 @numba.njit(cache=True, nogil=True)
 def leading_edge(hist: np.ndarray, n_t: int, min_count: int, fraction: float) -> np.ndarray:
-    """Per time column of one sector's ``hist[d, t]`` (first ``n_t`` columns): the outermost
-    d bin whose count reaches ``max(min_count, fraction * column max)``; -1 where none does."""
+    """Per time bin of one sector's ``hist[t, d]`` (first ``n_t`` rows): the outermost
+    d bin whose count reaches ``max(min_count, fraction * the row's max)``; -1 where none does."""
     out = np.full(n_t, -1, np.int64)
     for kt in range(n_t):
         peak = 0
-        for kd in range(hist.shape[0]):
-            if hist[kd, kt] > peak:
-                peak = hist[kd, kt]
+        for kd in range(hist.shape[1]):
+            if hist[kt, kd] > peak:
+                peak = hist[kt, kd]
         threshold = max(float(min_count), fraction * peak)
-        for kd in range(hist.shape[0] - 1, -1, -1):
-            if hist[kd, kt] >= threshold:
+        for kd in range(hist.shape[1] - 1, -1, -1):
+            if hist[kt, kd] >= threshold:
                 out[kt] = kd
                 break
     return out

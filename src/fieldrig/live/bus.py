@@ -14,6 +14,7 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -68,6 +69,8 @@ class Subscription:
         self._dropped_by_camera: dict[str, int] = {}
         self._closed = False
         self._last_drop_log = 0.0
+        self.on_drop: Callable[[Packet], None] | None = None
+        """Called (from the producer's thread) with each packet dropped here."""
 
     def put(self, packet: Packet, published_ns: int | None = None) -> bool:
         """Queue ``packet``; False (and counted) when the queue has no room for it."""
@@ -76,17 +79,20 @@ class Subscription:
             if self._closed:
                 return False
             # An empty queue always takes one packet, however large: progress over bounds.
-            if self._queue and self._queued + n > self.max_events:
+            dropped = bool(self._queue) and self._queued + n > self.max_events
+            if dropped:
                 self._dropped += n
                 self._dropped_packets += 1
                 self._dropped_by_camera[packet.camera] = self._dropped_by_camera.get(packet.camera, 0) + n
                 self._log_drop()
-                return False
-            self._queue.append(Delivery(packet, published_ns or time.monotonic_ns()))
-            self._queued += n
-            self._high_water = max(self._high_water, self._queued)
-            self._cond.notify()
-            return True
+            else:
+                self._queue.append(Delivery(packet, published_ns or time.monotonic_ns()))
+                self._queued += n
+                self._high_water = max(self._high_water, self._queued)
+                self._cond.notify()
+        if dropped and self.on_drop is not None:
+            self.on_drop(packet)
+        return not dropped
 
     def _log_drop(self) -> None:
         now = time.monotonic()

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from fieldrig.events import Packet
+from fieldrig.events import EVENT_DTYPE, Packet
 from fieldrig.live._kernels import accumulate_dt, leading_edge
 from fieldrig.live.bus import BusClosed
 from fieldrig.live.shot import ShotState
@@ -81,8 +81,10 @@ class _ShotTrack:
         self.fire_us = fire_us
         self.start_us = start_us
         self.n_t = n_t
-        self.hist = {name: np.zeros((tab.sector_count * tab.n_d, n_t), np.uint16)
+        self.hist = {name: np.zeros((n_t, tab.sector_count * tab.n_d), np.uint16)
                      for name, tab in tables.items()}
+        self.edges = {name: np.full((tab.sector_count, n_t), -1, np.int64) for name, tab in tables.items()}
+        self.columns_done = dict.fromkeys(tables, 0)
         self.newest_us = dict.fromkeys(tables, start_us)
         self.events = dict.fromkeys(tables, 0)
         self.estimate: dict[str, Any] | None = None
@@ -119,11 +121,12 @@ class LiveExtractor:
 
     def _warm_up(self) -> None:
         """Compile (or load from cache) the kernels before any shot can be armed."""
-        empty = np.zeros(1, np.int64)
+        # The same array layouts as in a shot (fields of packets, sector blocks of the histogram).
+        events = np.zeros(1, EVENT_DTYPE)
         tab = next(iter(self.tables.values()))
-        accumulate_dt(np.zeros((1, 1), np.uint16), empty.astype(np.uint16), empty.astype(np.uint16),
-                      empty, tab.cell_lut, np.int64(1), np.int64(T_BIN_US))
-        leading_edge(np.zeros((2, 2), np.uint16), 2, MIN_CELL_EVENTS, EDGE_FRACTION)
+        accumulate_dt(np.zeros((1, 1), np.uint16), events["x"], events["y"], events["t"],
+                      tab.cell_lut, np.int64(1), np.int64(T_BIN_US))
+        leading_edge(np.zeros((2, 4), np.uint16)[:, 0:2], 2, MIN_CELL_EVENTS, EDGE_FRACTION)
 
     def start(self) -> None:
         self._thread.start()
@@ -183,40 +186,51 @@ class LiveExtractor:
         self._pending_ns.append(published_ns)
 
     # --- fits -------------------------------------------------------------------------
+    def _edges(self, track: _ShotTrack, name: str) -> int:
+        """Bring the camera's leading edges up to its newest complete time column; their count."""
+        tab = self.tables[name]
+        n_t = int(min(track.n_t, max(0, track.newest_us[name] - track.start_us) // T_BIN_US))
+        done = track.columns_done[name]
+        if n_t > done:
+            hist, edges = track.hist[name], track.edges[name]
+            for s in range(tab.sector_count):
+                # Only the new columns: a column is final once the camera has passed it.
+                block = hist[done:n_t, s * tab.n_d:(s + 1) * tab.n_d]
+                edges[s, done:n_t] = leading_edge(block, n_t - done, MIN_CELL_EVENTS, EDGE_FRACTION)
+            track.columns_done[name] = n_t
+        return n_t
+
+    def _front(self, track: _ShotTrack, name: str, s: int, n_t: int) -> tuple[np.ndarray, np.ndarray]:
+        """A sector's leading edge as (t_us, r_m), outside the products cloud."""
+        edge = track.edges[name][s, :n_t]
+        cols = np.flatnonzero(edge >= 0)
+        r = self.tables[name].radius_of_bin[s][edge[cols]]
+        keep = r >= FIT_MIN_RADIUS_M
+        return track.start_us + (cols[keep] + 0.5) * T_BIN_US, r[keep]
+
     def _refit(self, force: bool = False) -> None:
         self._last_fit = time.monotonic()
         track = self._track
         if track is None or not (track.dirty or force):
             return
-        from fieldrig.measure.fit import robust_polyfit
-
         cameras: dict[str, Any] = {}
-        for name, hist in track.hist.items():
+        for name in track.hist:
             tab = self.tables[name]
-            n_t = int(min(track.n_t, max(0, track.newest_us[name] - track.start_us) // T_BIN_US))
+            n_t = self._edges(track, name)
             sectors = []
             for s in range(tab.sector_count):
-                edge = leading_edge(hist[s * tab.n_d:(s + 1) * tab.n_d], n_t, MIN_CELL_EVENTS,
-                                    EDGE_FRACTION)
-                cols = np.flatnonzero(edge >= 0)
-                r = tab.radius_of_bin[s][edge[cols]]
-                keep = r >= FIT_MIN_RADIUS_M
-                if keep.sum() < MIN_POINTS:
+                t, r = self._front(track, name, s, n_t)
+                if t.size < MIN_POINTS:
                     continue
-                t = track.start_us + (cols[keep] + 0.5) * T_BIN_US
-                r = r[keep]
-                psi, inlier = robust_polyfit(t, r, PSI_DEGREE, self.config.outlier_sigma)
-                # Now: a local line through the newest points (the front's current speed).
-                recent = slice(-min(RECENT_POINTS, t.size), None)
-                local, _ = robust_polyfit(t[recent], r[recent], 1, self.config.outlier_sigma)
+                # Now: a line through the newest points gives the front's current speed.
+                slope, intercept = np.polyfit(t[-RECENT_POINTS:], r[-RECENT_POINTS:], 1)
                 t_now = float(t[-1])
-                v_now = float(local.velocity(t_now))
+                v_now = float(slope * 1e6)
                 if not (0.0 < v_now < MAX_PLAUSIBLE_MPS):
                     continue  # a sector whose edge is noise or a reflection
                 sectors.append({"sector": s, "alpha_deg": float(tab.polar.sector_centres_deg[s]),
-                                "r_m": float(local.radius(t_now)), "v_mps": v_now,
-                                "t_us": t_now, "points": int(t.size),
-                                "fit": (psi, t, r, inlier)})
+                                "r_m": float(slope * t_now + intercept), "v_mps": v_now,
+                                "t_us": t_now, "points": int(t.size)})
             radius = float(np.median([x["r_m"] for x in sectors])) if sectors else None
             velocity = float(np.median([x["v_mps"] for x in sectors])) if sectors else None
             newest = track.newest_us[name]
@@ -230,38 +244,45 @@ class LiveExtractor:
         self.fits += 1
         now = time.monotonic_ns()
         with self._lock:
-            self._latest = _public(estimate)
+            self._latest = estimate
             self._latency_s.extend((now - t) / 1e9 for t in self._pending_ns)
         self._pending_ns = []
 
     def _shot_result(self, track: _ShotTrack) -> dict[str, Any]:
+        """Velocity at the comparison distances: Psi and measure's local fit per sector."""
+        from fieldrig.measure.fit import robust_polyfit
         from fieldrig.measure.fit import velocity_at as local_velocity
 
         config = self.config
-        estimate = track.estimate or {"cameras": {}}
+        fronts: dict[str, list[tuple]] = {}
+        for name in track.hist:
+            n_t = self._edges(track, name)
+            fronts[name] = []
+            for s in range(self.tables[name].sector_count):
+                t, r = self._front(track, name, s, n_t)
+                if t.size >= MIN_POINTS:
+                    psi, _ = robust_polyfit(t, r, PSI_DEGREE, config.outlier_sigma)
+                    fronts[name].append((psi, t, r))
         velocity_at = []
         for distance in DISTANCES_M:
             per_camera = {}
             every: list[float] = []
-            for name, cam in estimate["cameras"].items():
-                values = []
-                for sector in cam["sectors"]:
-                    psi, t, r, inlier = sector["fit"]
-                    found = local_velocity(psi, t, r, inlier, distance, config.local_degree,
-                                           config.local_half_width_m, config.outlier_sigma)
-                    if found is not None:
-                        values.append(found[0])
+            for name, sectors in fronts.items():
+                values = [found[0] for psi, t, r in sectors
+                          if (found := local_velocity(psi, t, r, distance, config.local_degree,
+                                                      config.local_half_width_m,
+                                                      config.outlier_sigma)) is not None
+                          and 0.0 < found[0] < MAX_PLAUSIBLE_MPS]
                 if values:
                     per_camera[name] = float(np.median(values))
                     every.extend(values)
             # As offline: the median over every sector and view that reaches the distance.
             velocity_at.append({"distance_m": distance, "per_camera": per_camera, "count": len(every),
                                 "velocity_mps": float(np.median(every)) if every else None})
-        return {"estimate": _public(estimate) if track.estimate else None,
-                "velocity_at": velocity_at, "events": dict(track.events),
+        return {"estimate": track.estimate, "velocity_at": velocity_at, "events": dict(track.events),
                 "method": "leading edge of the per-sector d-t histogram "
-                          f"({D_BIN_PX:g} px x {T_BIN_US} us), Psi degree {PSI_DEGREE}, "
-                          "velocity at a distance from measure's local fit"}
+                          f"({D_BIN_PX:g} px x {T_BIN_US} us); velocity at a distance from Psi "
+                          f"(degree {PSI_DEGREE}) and measure's local fit"}
 
     # --- what others read -------------------------------------------------------------
     def latest(self) -> dict[str, Any] | None:
@@ -304,10 +325,3 @@ class LiveExtractor:
                          "difference_pct": None if lv is None or not ov else 100 * (lv - ov) / ov})
         return rows
 
-
-def _public(estimate: dict[str, Any]) -> dict[str, Any]:
-    """The estimate without the fit objects (JSON for the stream and the summary)."""
-    cameras = {name: {**cam, "sectors": [{k: v for k, v in s.items() if k != "fit"}
-                                         for s in cam["sectors"]]}
-               for name, cam in estimate["cameras"].items()}
-    return {**estimate, "cameras": cameras}

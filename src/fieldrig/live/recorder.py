@@ -108,13 +108,32 @@ class Recorder:
         self._last_flush = 0.0
         self._last_progress = 0.0
         self._camera_t: dict[str, int] = {}
-        self._dropped_at_start: dict[str, int] = {}
+        self._dropped_spans: list[tuple[str, int, int, int]] = []
+        self._drops_lock = threading.Lock()
+        subscription.on_drop = self._on_drop
         self.flushes = 0
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._stop = threading.Event()
 
     def start(self) -> None:
         self._thread.start()
+
+    def _on_drop(self, packet: Packet) -> None:
+        # Only drops while a shot is armed or recording can cost the file anything.
+        if self.machine.state in (ShotState.ARMED, ShotState.TRIGGERED, ShotState.RECORDING):
+            with self._drops_lock:
+                self._dropped_spans.append((packet.camera, packet.t_start, packet.t_end,
+                                            len(packet.events)))
+
+    def _dropped_in_window(self, t0: int, t1: int) -> dict[str, int]:
+        """Events lost on this queue from packets overlapping ``[t0, t1)``, per camera."""
+        with self._drops_lock:
+            spans, self._dropped_spans = self._dropped_spans, []
+        out: dict[str, int] = {}
+        for camera, start, end, n in spans:
+            if end > t0 and start < t1:
+                out[camera] = out.get(camera, 0) + n
+        return out
 
     def stop(self) -> None:
         self._stop.set()
@@ -126,18 +145,20 @@ class Recorder:
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
-                delivery = self.subscription.get(_POLL_S)
+                first = self.subscription.get(_POLL_S)
             except BusClosed:
                 return
+            # Everything queued goes in one batch: large appends write several times faster.
+            batch = ([first] if first else []) + self.subscription.drain()
             try:
-                self._step(delivery.packet if delivery else None)
+                self._step([d.packet for d in batch])
             except (OSError, FieldrigError) as error:  # disk full, file gone: end the shot visibly
                 self._fault(f"writing {self._outcome.path if self._outcome else 'shot file'}: {error}")
             except Exception as error:
                 log.exception("recorder failed")
                 self._fault(f"recorder: {type(error).__name__}: {error}")
 
-    def _step(self, packet: Packet | None) -> None:
+    def _step(self, packets: list[Packet]) -> None:
         machine = self.machine
         with machine.lock:
             state, window, fire_us = machine.state, machine.window, machine.fire_time_us
@@ -150,7 +171,7 @@ class Recorder:
         if state == ShotState.ARMED:
             if self.ring is None:
                 self.ring = PreTriggerRing(int(window.pre_trigger_ms * 1000) + self.ring_margin_us)
-            if packet is not None:
+            for packet in packets:
                 self.ring.push(packet)
             return
         assert fire_us is not None
@@ -161,8 +182,7 @@ class Recorder:
                                    expect={ShotState.TRIGGERED})
             except TransitionRefused:  # disarmed meanwhile; the next step closes the file
                 return
-        if packet is not None:
-            self._write(packet)
+        self._write(packets)
         self._maybe_flush()
         self._maybe_end(window, fire_us)
 
@@ -171,7 +191,6 @@ class Recorder:
         assert shot_id is not None
         path = self.shots_dir / f"{shot_id}.h5"
         self._outcome = ShotOutcome(shot_id, path, window, fire_us)
-        self._dropped_at_start = self.subscription.stats().dropped_by_camera
         self._writer = self.writer_factory(path, self.station, shot_id, window)
         self._writer.set_fire_time(fire_us)
         for camera, clock in self.clocks().items():
@@ -188,24 +207,32 @@ class Recorder:
             if oldest.get(camera, t0) > t0:
                 log.warning("camera %r: pre-trigger ring starts %d us after the window",
                             camera, oldest[camera] - t0)
-            for packet in packets:
-                self._write(packet)
+            self._write(packets)
 
-    def _write(self, packet: Packet) -> None:
+    def _write(self, packets: list[Packet]) -> None:
+        """Clip the packets to the shot window and append them, one append per camera."""
         outcome, writer = self._outcome, self._writer
         assert outcome is not None and writer is not None
         window = outcome.window
         assert outcome.fire_time_us is not None
         t0 = outcome.fire_time_us - int(window.pre_trigger_ms * 1000)
         t1 = outcome.fire_time_us + int(window.post_trigger_ms * 1000)
-        events, triggers = _clip(packet, t0, t1)
-        if len(events) or len(triggers):
-            writer.append(packet.camera, events, triggers)
-        outcome.events[packet.camera] = outcome.events.get(packet.camera, 0) + len(events)
-        outcome.triggers[packet.camera] = outcome.triggers.get(packet.camera, 0) + len(triggers)
-        if packet.t_end > self._camera_t.get(packet.camera, -(1 << 62)):
-            self._camera_t[packet.camera] = packet.t_end
-            self._last_progress = time.monotonic()
+        by_camera: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {}
+        for packet in packets:
+            events, triggers = _clip(packet, t0, t1)
+            parts = by_camera.setdefault(packet.camera, ([], []))
+            parts[0].append(events)
+            parts[1].append(triggers)
+            if packet.t_end > self._camera_t.get(packet.camera, -(1 << 62)):
+                self._camera_t[packet.camera] = packet.t_end
+                self._last_progress = time.monotonic()
+        for camera, (event_parts, trigger_parts) in by_camera.items():
+            events = np.concatenate(event_parts) if len(event_parts) > 1 else event_parts[0]
+            triggers = np.concatenate(trigger_parts) if len(trigger_parts) > 1 else trigger_parts[0]
+            if len(events) or len(triggers):
+                writer.append(camera, events, triggers)
+            outcome.events[camera] = outcome.events.get(camera, 0) + len(events)
+            outcome.triggers[camera] = outcome.triggers.get(camera, 0) + len(triggers)
 
     def _maybe_flush(self) -> None:
         now = time.monotonic()
@@ -235,9 +262,10 @@ class Recorder:
         self._writer, self._outcome = None, None
         if writer is None or outcome is None:
             return
-        dropped_now = self.subscription.stats().dropped_by_camera
-        outcome.dropped = {c: n - self._dropped_at_start.get(c, 0) for c, n in dropped_now.items()
-                           if n > self._dropped_at_start.get(c, 0)}
+        assert outcome.fire_time_us is not None
+        outcome.dropped = self._dropped_in_window(
+            outcome.fire_time_us - int(outcome.window.pre_trigger_ms * 1000),
+            outcome.fire_time_us + int(outcome.window.post_trigger_ms * 1000))
         outcome.ended_by, outcome.fault = ended_by, fault
         try:
             for camera, n in outcome.dropped.items():

@@ -65,6 +65,9 @@ class RigSettings(BaseModel):
     """Disk space kept free beyond the shot's estimated size."""
     assumed_rate_ev_s: float = Field(default=20e6, gt=0)
     """Per-camera rate assumed for the disk estimate when the measured rate is lower."""
+    sync_valid_s: float = Field(default=300.0, ge=0)
+    """A passed sync check this recent stands at arming (with the clocks still locked);
+    an older or failed one is run again, which takes the check's span of data."""
 
 
 class SyncReport(BaseModel):
@@ -185,6 +188,7 @@ class LiveRig:
         self.sync_check_fn = sync_check
         self.analyzer = analyzer
         self.last_sync: SyncReport | None = None
+        self._last_sync_at = 0.0
         self.started_at = time.time()
         self.clocks = clock_factory or TrackedClocks(station)
         self.workers = {name: CameraWorker(adapter, self.bus, self._clock_for(adapter),
@@ -265,8 +269,7 @@ class LiveRig:
         status = self.controller.status()
         if not status.connected:
             problems.append(f"pulse controller not connected: {status.detail}")
-        report = self.sync_check_fn(self)
-        self.last_sync = report
+        report = self._sync_for_arming()
         if not report.ok:
             problems.append(f"sync check failed: {report.detail}")
         need = self.shot_bytes_estimate(window)
@@ -275,6 +278,16 @@ class LiveRig:
             problems.append(f"disk at {self.settings.shots_dir} has {free / 1e6:.0f} MB free; the shot "
                             f"needs about {need / 1e6:.0f} MB plus {self.settings.min_free_bytes / 1e6:.0f} MB reserve")
         return problems
+
+    def _sync_for_arming(self) -> SyncReport:
+        last, at = self.last_sync, self._last_sync_at
+        if last is not None and last.ok and time.monotonic() - at <= self.settings.sync_valid_s:
+            clocks = clock_check(self)
+            if clocks.ok:
+                return last
+            self.last_sync = clocks
+            return clocks
+        return self.sync_check()
 
     def shot_bytes_estimate(self, window: ShotWindow) -> int:
         seconds = (window.pre_trigger_ms + window.post_trigger_ms) / 1000
@@ -327,6 +340,7 @@ class LiveRig:
 
     def sync_check(self) -> SyncReport:
         self.last_sync = self.sync_check_fn(self)
+        self._last_sync_at = time.monotonic()
         return self.last_sync
 
     def _on_fire(self, t_master_us: int) -> None:

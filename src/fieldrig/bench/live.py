@@ -1,0 +1,268 @@
+"""``fieldrig bench --only live``: the daemon's live path against the issue's targets.
+
+- the simulated three-camera rig (default scene) paced in real time: how much of
+  real time it keeps, recorder drops, live skips, arrival-to-estimate latency;
+- the highest sustained rate through recorder (real SWMR file) and live extractor
+  with zero recorder drops, from a synthetic source at fixed rates per camera;
+- the arm round trip over HTTP while 10 clients read the live stream.
+
+Numbers on a shared 2-core machine are depressed by whatever else runs.
+"""
+
+from __future__ import annotations
+
+import socket
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fieldrig.bench import BenchResult
+from fieldrig.events import EVENT_DTYPE, Packet, empty_triggers
+
+NAME = "live"
+PACKET_US = 1000
+
+
+def _wait(predicate, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+# --- the simulated rig in real time ------------------------------------------------------
+def _sim_realtime(quick: bool) -> list[BenchResult]:
+    from fieldrig.commands.serve import compose_rig
+    from fieldrig.live.shot import ShotWindow
+    from fieldrig.service.settings import ServiceSettings
+    from fieldrig.sim import default_station_path
+    from fieldrig.station import load_station
+
+    station = load_station(default_station_path())
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = ServiceSettings(station=default_station_path(), shots_dir=Path(tmp), speed=1.0)
+        rig = compose_rig(station, settings)
+        rig.start()
+        try:
+            _wait(lambda: all(w.stats.clock_locked and w.stats.packets for w in rig.workers.values()), 60)
+            session = rig.environment.shared["sim"]
+            measure_s = 3.0 if quick else 8.0
+            start_wall, start_t = time.monotonic(), {n: w.stats.last_t_master_us or 0
+                                                      for n, w in rig.workers.items()}
+            time.sleep(measure_s / 2)
+            shot_id = rig.arm(ShotWindow(label="bench", post_trigger_ms=60), "bench")
+            time.sleep(0.1)
+            rig.fire("bench")
+            done = _wait(lambda: rig.shot_summary(shot_id) is not None, 300)
+            time.sleep(max(0.0, measure_s - (time.monotonic() - start_wall)))
+            wall = time.monotonic() - start_wall
+            kept = min(((w.stats.last_t_master_us or 0) - start_t[n]) / 1e6 / wall
+                       for n, w in rig.workers.items())
+            lag_ms = max(session.clock.now_us() - (w.stats.last_t_master_us or 0)
+                         for w in rig.workers.values()) / 1000
+            summary = rig.shot_summary(shot_id) or {}
+            live = summary.get("live") or {}
+            recorder_drops = sum(c["recorder_dropped"] for c in summary.get("cameras", {}).values())
+            shot_events = sum(c["events"] for c in summary.get("cameras", {}).values())
+        finally:
+            rig.stop()
+    note = (f"shot of 80 ms held {shot_events / 1e6:.1f} M events; lag at end {lag_ms:.0f} ms"
+            + ("" if done else "; shot did not finish"))
+    p99 = live.get("latency_p99_s")
+    return [
+        BenchResult(NAME, "sim 3-camera rig: share of real time kept", kept, "x real time",
+                    target=1.0, note=note),
+        BenchResult(NAME, "sim rig shot: recorder drops", float(recorder_drops), "events",
+                    note="target 0: " + ("met" if recorder_drops == 0 else "NOT met")),
+        BenchResult(NAME, "sim rig shot: live events skipped", float(live.get("skipped_events", 0)),
+                    "events", note="the live extractor may skip; it says how much"),
+        BenchResult(NAME, "sim rig shot: live latency p99", (p99 or float("nan")) * 1000, "ms",
+                    note="target <= 50 ms: " + ("met" if p99 is not None and p99 <= 0.05 else "NOT met")),
+    ]
+
+
+# --- sustained throughput ---------------------------------------------------------------
+class _Synthetic:
+    """Acquire logic and data source emitting ``rate`` events/s in 1 ms packets (wall paced)."""
+
+    def __init__(self, camera, rate_ev_s: float, seed: int) -> None:
+        self.camera = camera
+        n = max(1, int(rate_ev_s * PACKET_US / 1e6))
+        rng = np.random.default_rng(seed)
+        self.template = np.zeros(n, EVENT_DTYPE)
+        self.template["x"] = rng.integers(0, camera.width, n)
+        self.template["y"] = rng.integers(0, camera.height, n)
+        self.template["p"] = rng.integers(0, 2, n)
+        self.template["t"] = np.sort(rng.integers(0, PACKET_US, n))
+        self.k = 0
+        self.started_at = 0.0
+        self.behind_max = 0
+
+    def open(self) -> None: ...
+    def configure(self, settings) -> None: ...
+    def start(self) -> None:
+        self.started_at = time.monotonic()
+    def stop(self) -> None: ...
+    def close(self) -> None: ...
+
+    def read(self, timeout_s: float) -> Packet | None:
+        due = self.started_at + (self.k + 1) * PACKET_US / 1e6
+        delay = due - time.monotonic()
+        if delay > 0:
+            time.sleep(min(delay, timeout_s))
+            if time.monotonic() < due:
+                return None
+        behind = int((time.monotonic() - self.started_at) * 1e6 / PACKET_US) - self.k
+        self.behind_max = max(self.behind_max, behind)
+        events = self.template.copy()
+        events["t"] += self.k * PACKET_US
+        t0 = self.k * PACKET_US
+        self.k += 1
+        return Packet(self.camera.name, events, empty_triggers(), t0, t0 + PACKET_US)
+
+
+def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
+    from fieldrig.live.acquisition import SharedTimebase
+    from fieldrig.live.adapters import CameraAdapter, StaticSync
+    from fieldrig.live.controller import ControllerStatus
+    from fieldrig.live.extractor import LiveExtractor
+    from fieldrig.live.rig import LiveRig, RigSettings, clock_check
+    from fieldrig.live.shot import ShotWindow
+    from fieldrig.sim import default_station_path
+    from fieldrig.station import load_station
+
+    station = load_station(default_station_path())
+    sources = {c.name: _Synthetic(c, rate_ev_s, i) for i, c in enumerate(station.camera)}
+    adapters = {n: CameraAdapter(s.camera, s, StaticSync("master"), s) for n, s in sources.items()}
+
+    class Controller:
+        listener = None
+
+        def arm(self): ...
+        def disarm(self): ...
+        def recover(self): ...
+        def close(self): ...
+        def fire(self): self.listener(sources[station.master.name].k * PACKET_US)
+        def set_fire_listener(self, listener): self.listener = listener
+        def status(self): return ControllerStatus(connected=True, can_fire=True, detail="bench")
+
+    rig = LiveRig(station, adapters, Controller(), settings=RigSettings(shots_dir=tmp, min_free_bytes=0),
+                  clock_factory=lambda camera, station: SharedTimebase(), sync_check=clock_check,
+                  extractor_factory=LiveExtractor)
+    rig.start()
+    try:
+        _wait(lambda: all(w.stats.packets for w in rig.workers.values()), 30)
+        shot_id = rig.arm(ShotWindow(label=f"rate{rate_ev_s / 1e6:g}", pre_trigger_ms=20,
+                                     post_trigger_ms=seconds * 1000), "bench")
+        rig.fire("bench")
+        started = time.monotonic()
+        _wait(lambda: rig.shot_summary(shot_id) is not None, seconds * 20 + 60)
+        wall = time.monotonic() - started
+        summary = rig.shot_summary(shot_id) or {"cameras": {}}
+        live = rig.extractor.stats()
+    finally:
+        rig.stop()
+    for path in tmp.glob("*"):
+        path.unlink()
+    events = sum(c["events"] for c in summary["cameras"].values())
+    return {"drops": sum(c["recorder_dropped"] for c in summary["cameras"].values()),
+            "events": events, "wall": wall, "skipped": live["skipped_events"],
+            "behind_ms": max(s.behind_max for s in sources.values()) * PACKET_US / 1000,
+            "p99": live["latency_p99_s"]}
+
+
+def _throughput(quick: bool) -> list[BenchResult]:
+    rates = [5e6, 10e6, 20e6] if quick else [5e6, 10e6, 20e6, 30e6]
+    seconds = 1.0 if quick else 2.0
+    best, rows = 0.0, []
+    with tempfile.TemporaryDirectory() as tmp:
+        for rate in rates:
+            run = _sustained(rate, seconds, Path(tmp))
+            # Sustained: nothing dropped and the source stayed within 50 ms of its schedule.
+            ok = run["drops"] == 0 and run["behind_ms"] <= 50
+            rows.append(f"{3 * rate / 1e6:g} M/s: drops {run['drops']}, source behind "
+                        f"{run['behind_ms']:.0f} ms, live skipped {run['skipped'] / 1e6:.1f} M")
+            if ok:
+                best = 3 * rate / 1e6
+            else:
+                break
+    return [BenchResult(NAME, "recorder + live extractor, 3 cameras, zero recorder drops", best,
+                        target=60.0, note="; ".join(rows))]
+
+
+# --- arm round trip under 10 live clients -------------------------------------------------
+def _arm_latency(quick: bool) -> list[BenchResult]:
+    import httpx
+    import uvicorn
+
+    from fieldrig.commands.serve import compose_rig
+    from fieldrig.service.app import create_app
+    from fieldrig.service.auth import hash_token
+    from fieldrig.service.settings import ServiceSettings
+    from fieldrig.sim import default_station_path
+    from fieldrig.station import load_station
+
+    token = "bench-operator"
+    with tempfile.TemporaryDirectory() as tmp:
+        tokens = Path(tmp) / "tokens.toml"
+        tokens.write_text(f'[[token]]\nname = "bench"\nrole = "operator"\nsha256 = "{hash_token(token)}"\n')
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        settings = ServiceSettings(station=default_station_path(), port=port, tokens_file=tokens,
+                                   shots_dir=Path(tmp) / "shots")
+        station = load_station(default_station_path())
+        app = create_app(lambda s: compose_rig(station, s), settings)
+        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+        thread = threading.Thread(target=server.run, daemon=True)
+        thread.start()
+        headers = {"Authorization": f"Bearer {token}"}
+        base = f"http://127.0.0.1:{port}"
+        stop = threading.Event()
+        received = [0] * 10
+
+        def reader(i: int) -> None:
+            with httpx.Client(base_url=base, timeout=30) as c, \
+                    c.stream("GET", "/api/v1/live", headers=headers) as reply:
+                for line in reply.iter_lines():
+                    received[i] += line.startswith("data: ")
+                    if stop.is_set():
+                        return
+
+        try:
+            _wait(lambda: server.started, 120)
+            with httpx.Client(base_url=base, timeout=30) as client:
+                _wait(lambda: client.get("/healthz").status_code == 200, 120)
+                rig = app.state.rig
+                _wait(lambda: all(w.stats.clock_locked for w in rig.workers.values()), 60)
+                check = client.post("/api/v1/sync-check", headers=headers).json()
+                readers = [threading.Thread(target=reader, args=(i,), daemon=True) for i in range(10)]
+                for r in readers:
+                    r.start()
+                _wait(lambda: all(received), 30)
+                times = []
+                for _ in range(20 if quick else 50):
+                    started = time.perf_counter()
+                    reply = client.post("/api/v1/arm", json={"label": "bench"}, headers=headers)
+                    times.append(time.perf_counter() - started)
+                    if reply.status_code != 200:
+                        raise RuntimeError(f"arm refused: {reply.text}")
+                    client.post("/api/v1/disarm", headers=headers)
+                stop.set()
+        finally:
+            server.should_exit = True
+            thread.join(30)
+    p99 = float(np.percentile(times, 99)) * 1000
+    return [BenchResult(NAME, "arm round trip p99, 10 live clients", p99, "ms",
+                        note=f"median {np.median(times) * 1000:.1f} ms; target <= 50 ms: "
+                             f"{'met' if p99 <= 50 else 'NOT met'}; sync check {'passed' if check['ok'] else 'failed'} "
+                             "before (arming reuses a recent pass)")]
+
+
+def run(quick: bool) -> list[BenchResult]:
+    return _throughput(quick) + _arm_latency(quick) + _sim_realtime(quick)
