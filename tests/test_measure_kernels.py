@@ -162,3 +162,25 @@ def test_is_sorted():
     assert _kernels.is_sorted(np.array([1, 1, 2, 5]))
     assert not _kernels.is_sorted(np.array([1, 3, 2]))
     assert _kernels.is_sorted(np.array([], np.int64))
+
+
+def test_census_is_counts_rate_and_order(events):
+    counts, rate, ordered = _kernels.census(events["x"], events["y"], events["t"], 64, 36,
+                                            100, 37, 400)
+    np.testing.assert_array_equal(counts, naive.pixel_counts(events["x"], events["y"], events["t"],
+                                                             -10**9, 10**9, 64, 36))
+    np.testing.assert_array_equal(rate, naive.rate_histogram(events["t"], 100, 37, 400))
+    assert ordered
+    shuffled = events[::-1]
+    assert not _kernels.census(shuffled["x"], shuffled["y"], shuffled["t"], 64, 36, 0, 10, 5)[2]
+
+
+@pytest.mark.parametrize("first_k", [1, 3])
+def test_first_events_by_sector_equals_the_two_pass_split(events, first_k):
+    rng = np.random.default_rng(11)
+    sectors = rng.integers(-1, 5, (36, 64)).astype(np.int16)
+    args = (events["x"], events["y"], events["t"], sectors, 0, 18_000, 5, first_k)
+    one_pass = _kernels.first_events_by_sector(*args)
+    two_pass = _kernels.sector_split(*args)
+    np.testing.assert_array_equal(one_pass[0], two_pass[0])
+    np.testing.assert_array_equal(one_pass[1], two_pass[1])

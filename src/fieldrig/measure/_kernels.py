@@ -330,3 +330,62 @@ def is_sorted(t: np.ndarray) -> bool:
         if t[i] < t[i - 1]:
             return False
     return True
+
+
+@numba.njit(cache=True)
+def census(x: np.ndarray, y: np.ndarray, t: np.ndarray, width: int, height: int, t0: int,
+           bin_us: int, n_bins: int) -> tuple[np.ndarray, np.ndarray, bool]:
+    """One pass over a camera's events: events per pixel (height, width), events per
+    time bin from ``t0`` (the frame-wide rate), and whether ``t`` is in order."""
+    counts = np.zeros((height, width), np.int32)
+    rate = np.zeros(n_bins, np.int64)
+    ordered = True
+    previous = t[0] if t.size else 0
+    for i in range(t.size):
+        ti = t[i]
+        if ti < previous:
+            ordered = False
+        previous = ti
+        if x[i] < width and y[i] < height:
+            counts[y[i], x[i]] += 1
+        k = (ti - t0) // bin_us
+        if 0 <= k < n_bins:
+            rate[k] += 1
+    return counts, rate, ordered
+
+
+@numba.njit(cache=True)
+def first_events_by_sector(x: np.ndarray, y: np.ndarray, t: np.ndarray,
+                           sector_of_pixel: np.ndarray, t_min: int, t_max: int,
+                           n_sectors: int, first_k: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`sector_split` for ``first_k`` >= 1 in one pass over the events.
+
+    At most ``first_k`` events per pixel survive, so the survivors (in time order)
+    fit in ``first_k`` x pixels; a counting sort of those groups them by sector.
+    """
+    height, width = sector_of_pixel.shape
+    seen = np.zeros((height, width), np.int32)
+    kept = np.empty(first_k * height * width, np.int64)
+    kept_sector = np.empty(first_k * height * width, np.int16)
+    n = 0
+    for i in range(x.size):
+        if t[i] < t_min or t[i] >= t_max or x[i] >= width or y[i] >= height:
+            continue
+        s = sector_of_pixel[y[i], x[i]]
+        if s < 0 or seen[y[i], x[i]] >= first_k:
+            continue
+        seen[y[i], x[i]] += 1
+        kept[n] = i
+        kept_sector[n] = s
+        n += 1
+    counts = np.zeros(n_sectors + 1, np.int64)
+    for j in range(n):
+        counts[kept_sector[j] + 1] += 1
+    offsets = np.cumsum(counts)
+    fill = offsets[:-1].copy()
+    index = np.empty(n, np.int64)
+    for j in range(n):
+        s = kept_sector[j]
+        index[fill[s]] = kept[j]
+        fill[s] += 1
+    return offsets, index

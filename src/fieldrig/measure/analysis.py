@@ -91,7 +91,7 @@ def analyze(station: Station, events: Mapping[str, np.ndarray], *,
     hint = None if detonation_hint_us is None else int(detonation_hint_us)
     for name, camera_events in events.items():
         camera_events = as_events(np.asarray(camera_events))
-        if not _kernels.is_sorted(camera_events["t"]):
+        if not _kernels.is_sorted(camera_events["t"]):  # extraction needs time order
             camera_events = camera_events[np.argsort(camera_events["t"], kind="stable")]
         measurement.events[name] = camera_events
         start = time.perf_counter()

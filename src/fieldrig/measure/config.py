@@ -24,7 +24,7 @@ class MeasureConfig(BaseModel):
 
     # --- cleaning before the d-t diagram
     hot_pixel_events: int = Field(default=40, ge=2)
-    """A pixel with more events than this in the analysed window is hot and dropped.
+    """A pixel with more events than this in the recording is hot and dropped.
     A passing front fires a pixel a handful of times."""
     first_events_per_pixel: int = Field(default=1, ge=0)
     """Only each pixel's first events after the flash enter the d-t diagrams (0: all,

@@ -84,47 +84,61 @@ class CameraFronts:
     sectors: list[SectorFront] = field(default_factory=list)
 
 
-def find_flash(t: np.ndarray, config: MeasureConfig, after_us: int | None = None) -> int | None:
-    """Onset of the firelight flash: the first rate bin far above the median rate.
+def flash_onset(rate: np.ndarray, t0: int, config: MeasureConfig) -> int | None:
+    """Onset of the firelight flash in a frame-wide rate histogram (bins of
+    ``config.flash_bin_us`` from ``t0``): the first bin above ``flash_factor`` times
+    the median rate, provided the burst is the recording's largest.
 
     The flash lights the whole frame for a few hundred microseconds, far more events
-    per bin than the front or the noise ever give. ``after_us`` limits the search.
+    per bin than the front or the noise ever give.
     """
-    if t.size == 0:
+    if rate.size < 3:
         return None
-    t0 = int(t.min()) if after_us is None else max(int(t.min()), int(after_us))
-    n_bins = int((int(t.max()) - t0) // config.flash_bin_us + 1)
-    if n_bins < 3:
-        return None
-    rate = _kernels.rate_histogram(t, t0, config.flash_bin_us, n_bins)
     baseline = max(float(np.median(rate)), 1.0)
     above = np.flatnonzero(rate > config.flash_factor * baseline)
     if above.size == 0:
         return None
-    # The flash is a frame-wide burst: demand it dominates everything after it too.
     first = int(above[0])
     if rate[first:].max() < 0.5 * rate.max():
         return None
     return t0 + first * config.flash_bin_us
 
 
+def find_flash(t: np.ndarray, config: MeasureConfig, after_us: int | None = None) -> int | None:
+    """:func:`flash_onset` of event times ``t``, searching from ``after_us`` on."""
+    if t.size == 0:
+        return None
+    t0 = int(t.min()) if after_us is None else max(int(t.min()), int(after_us))
+    n_bins = int((int(t.max()) - t0) // config.flash_bin_us + 1)
+    return flash_onset(_kernels.rate_histogram(t, t0, config.flash_bin_us, n_bins), t0, config)
+
+
 def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
                    detonation_hint_us: int | None = None) -> CameraFronts:
-    """Front events of every sector of one camera (events on the master timeline)."""
+    """Front events of every sector of one camera (events on the master timeline, in
+    time order)."""
     x, y, t = events["x"], events["y"], events["t"]
-    search_from = None if detonation_hint_us is None else detonation_hint_us - 5_000
-    flash = find_flash(t, config, search_from)
-    start = flash if flash is not None else detonation_hint_us
-    t_min = int(t.min()) if t.size else 0
-    if start is not None:
-        t_min = max(t_min, int(start) + config.flash_skip_us)
-    t_max = int(t.max()) + 1 if t.size else 0
     cam = polar.camera
-    counts = _kernels.pixel_counts(x, y, t, t_min, t_max, cam.width, cam.height)
+    t_first = int(t[0]) if t.size else 0
+    t_max = int(t[-1]) + 1 if t.size else 0
+    search_from = t_first if detonation_hint_us is None else max(t_first,
+                                                                 int(detonation_hint_us) - 5_000)
+    n_bins = max((t_max - search_from) // config.flash_bin_us + 1, 0)
+    # Hot pixels are counted over the whole recording: pre-trigger noise and the
+    # flash add a few events per pixel, a hot pixel hundreds.
+    counts, rate, _ = _kernels.census(x, y, t, cam.width, cam.height, search_from,
+                                      config.flash_bin_us, n_bins)
+    flash = flash_onset(rate, search_from, config)
+    start = flash if flash is not None else detonation_hint_us
+    t_min = t_first if start is None else max(t_first, int(start) + config.flash_skip_us)
     hot = counts > config.hot_pixel_events
     sector_lut = np.where(hot, -1, polar.sector).astype(np.int16)
-    offsets, index = _kernels.sector_split(x, y, t, sector_lut, t_min, t_max,
-                                           config.sector_count, config.first_events_per_pixel)
+    if config.first_events_per_pixel > 0:
+        offsets, index = _kernels.first_events_by_sector(
+            x, y, t, sector_lut, t_min, t_max, config.sector_count, config.first_events_per_pixel)
+    else:
+        offsets, index = _kernels.sector_split(x, y, t, sector_lut, t_min, t_max,
+                                               config.sector_count, 0)
     result = CameraFronts(camera=cam.name, polar=polar, flash_onset_us=flash, t_min_us=t_min,
                           t_max_us=t_max, hot_pixels=int(hot.sum()))
     for s, alpha in enumerate(polar.sector_centres_deg):
