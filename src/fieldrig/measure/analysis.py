@@ -134,7 +134,7 @@ def analyze(station: Station, events: Mapping[str, np.ndarray], *,
 
         start = time.perf_counter()
         result.motion_field = reconstruct(measurement)
-        timings["motion_field"] = time.perf_counter() - start
+        result.timings_s["motion_field"] = time.perf_counter() - start
     return measurement
 
 
