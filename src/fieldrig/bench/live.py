@@ -55,6 +55,9 @@ def _sim_realtime(quick: bool) -> list[BenchResult]:
             start_wall, start_t = time.monotonic(), {n: w.stats.last_t_master_us or 0
                                                       for n, w in rig.workers.items()}
             time.sleep(measure_s / 2)
+            idle_wall = time.monotonic() - start_wall
+            idle_kept = min(((w.stats.last_t_master_us or 0) - start_t[n]) / 1e6 / idle_wall
+                            for n, w in rig.workers.items())
             shot_id = rig.arm(ShotWindow(label="bench", post_trigger_ms=60), "bench")
             time.sleep(0.1)
             rig.fire("bench")
@@ -75,14 +78,17 @@ def _sim_realtime(quick: bool) -> list[BenchResult]:
             + ("" if done else "; shot did not finish"))
     p99 = live.get("latency_p99_s")
     return [
-        BenchResult(NAME, "sim 3-camera rig: share of real time kept", kept, "x real time",
-                    target=1.0, note=note),
+        BenchResult(NAME, "sim 3-camera rig, idle: share of real time kept", idle_kept, "x real time",
+                    target=1.0, note="before arming (background, hot pixels, LED)"),
+        BenchResult(NAME, "sim 3-camera rig, with a shot: share of real time kept", kept,
+                    "x real time", target=1.0, note=note),
         BenchResult(NAME, "sim rig shot: recorder drops", float(recorder_drops), "events",
-                    note="target 0: " + ("met" if recorder_drops == 0 else "NOT met")),
+                    target=0.0, lower_is_better=True),
         BenchResult(NAME, "sim rig shot: live events skipped", float(live.get("skipped_events", 0)),
                     "events", note="the live extractor may skip; it says how much"),
         BenchResult(NAME, "sim rig shot: live latency p99", (p99 or float("nan")) * 1000, "ms",
-                    note="target <= 50 ms: " + ("met" if p99 is not None and p99 <= 0.05 else "NOT met")),
+                    target=50.0, lower_is_better=True,
+                    note="event arrival on the bus to the estimate that includes it"),
     ]
 
 
@@ -258,10 +264,11 @@ def _arm_latency(quick: bool) -> list[BenchResult]:
             server.should_exit = True
             thread.join(30)
     p99 = float(np.percentile(times, 99)) * 1000
-    return [BenchResult(NAME, "arm round trip p99, 10 live clients", p99, "ms",
-                        note=f"median {np.median(times) * 1000:.1f} ms; target <= 50 ms: "
-                             f"{'met' if p99 <= 50 else 'NOT met'}; sync check {'passed' if check['ok'] else 'failed'} "
-                             "before (arming reuses a recent pass)")]
+    return [BenchResult(NAME, "arm round trip p99, 10 live clients", p99, "ms", target=50.0,
+                        lower_is_better=True,
+                        note=f"median {np.median(times) * 1000:.1f} ms; sync check "
+                             f"{'passed' if check['ok'] else 'failed'} before (arming reuses a recent "
+                             "pass); default scene simulated meanwhile")]
 
 
 def run(quick: bool) -> list[BenchResult]:

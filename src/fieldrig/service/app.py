@@ -26,6 +26,7 @@ def create_app(build_rig: RigBuilder, settings: ServiceSettings | None = None) -
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         resolved = settings or get_settings()
         app.state.settings = resolved
+        app.state.live_snapshot = live.SharedSnapshot()
         app.state.tokens = TokenStore.load(resolved.tokens_file) if resolved.tokens_file else None
         if app.state.tokens is None:
             log.warning("no tokens file: every /api/v1 request will be refused (401)")

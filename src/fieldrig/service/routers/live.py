@@ -35,18 +35,30 @@ def live_snapshot(rig: LiveRig) -> dict[str, Any]:
     return {"shot": shot, "cameras": cameras, "dropped": drops, "estimates": estimates}
 
 
+class SharedSnapshot:
+    """One serialised snapshot per tick, shared by every client (the loop stays light)."""
+
+    def __init__(self) -> None:
+        self.tick = -1
+        self.body = "{}"
+
+    def body_at(self, rig: LiveRig, tick: int) -> str:
+        if tick != self.tick:
+            self.tick, self.body = tick, json.dumps(live_snapshot(rig), default=str)
+        return self.body
+
+
 async def _events(request: Request, rig: LiveRig, hz: float) -> AsyncIterator[bytes]:
+    shared: SharedSnapshot = request.app.state.live_snapshot
     period = 1.0 / hz
-    start = time.monotonic()
-    sent = 0
+    sent = None
     while not await request.is_disconnected():
-        tick = int((time.monotonic() - start) / period)
-        skipped = max(0, tick - sent)
-        sent = tick + 1
-        payload = live_snapshot(rig)
-        payload["seq"], payload["skipped"] = tick, skipped
-        yield f"event: live\ndata: {json.dumps(payload, default=str)}\n\n".encode()
-        await asyncio.sleep(max(0.0, start + sent * period - time.monotonic()))
+        tick = int(time.monotonic() / period)  # a common clock: clients share each tick's body
+        skipped = 0 if sent is None else max(0, tick - sent - 1)
+        sent = tick
+        body = shared.body_at(rig, tick)
+        yield f'event: live\ndata: {{"seq": {tick}, "skipped": {skipped}, {body[1:]}\n\n'.encode()
+        await asyncio.sleep(max(0.0, (tick + 1) * period - time.monotonic()))
 
 
 @router.get("/live", response_class=StreamingResponse,
