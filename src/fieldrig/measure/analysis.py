@@ -154,7 +154,9 @@ def _fit_camera(fronts: CameraFronts, events: np.ndarray, distances_m: Sequence[
         t = sector.t_us[sector.front].astype(float)
         quantile = {"quantile": config.front_quantile,
                     "quantile_iterations": config.quantile_iterations}
-        psi, inlier = robust_polyfit(t, r, config.psi_degree, config.outlier_sigma, **quantile)
+        # The global Psi draws the curves; a few thousand events pin a quintic.
+        psi, inlier = robust_polyfit(t, r, config.psi_degree, config.outlier_sigma,
+                                     max_points=config.psi_max_points, **quantile)
         table = sector_bounds_table(polar, sector.sector, config, float(sector.d_px.max()) + 2)
         fits.append(SectorFit(sector, t, r, inlier, psi, table))
         grid = np.linspace(psi.t_lo_us, psi.t_hi_us, CURVE_SAMPLES)

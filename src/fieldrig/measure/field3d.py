@@ -44,11 +44,15 @@ def surface_radius(coefficients: np.ndarray, directions: np.ndarray) -> np.ndarr
     return basis(directions, degree) @ np.asarray(coefficients)
 
 
-def _limb_point(polar: PolarMap, sector: int, radius_m: float) -> tuple[np.ndarray, tuple]:
-    d = polar.distance_at_radius(sector, np.asarray([radius_m]))
-    x, y = polar.along(sector, d)
-    n = tangent_points(polar.camera, np.asarray(polar.blast_centre_m), x, y)[0]
-    return n, (float(x[0]), float(y[0]))
+def _limb_points(polar: PolarMap, sectors: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Tangent points N (k, 3) of the limb of radius ``radii[i]`` on the centre line
+    of ``sectors[i]`` (Eq. 17: |N - C|^2 = zeta^2 - r^2, |N - Q| = r)."""
+    d = np.array([float(polar.distance_at_radius(int(s), r)) for s, r in zip(sectors, radii,
+                                                                            strict=True)])
+    angle = np.radians(np.asarray(polar.sector_centres_deg)[sectors])
+    x = polar.centre_px[0] + d * np.cos(angle)
+    y = polar.centre_px[1] + d * np.sin(angle)
+    return tangent_points(polar.camera, np.asarray(polar.blast_centre_m), x, y)
 
 
 def reconstruct(measurement: Measurement) -> MotionField | None:
@@ -63,20 +67,19 @@ def reconstruct(measurement: Measurement) -> MotionField | None:
     for t in np.linspace(t_lo, t_hi, TIMES + 2)[1:-1]:
         directions, radii, names = [], [], []
         for name, fits in measurement.fits.items():
-            polar = measurement.fronts[name].polar
-            for fit in fits:
-                if not fit.psi.t_lo_us <= t <= fit.psi.t_hi_us:
-                    continue
-                r = float(fit.psi.radius(t))
-                n, _ = _limb_point(polar, fit.front.sector, r)
-                offset = n - q
-                directions.append(offset / np.linalg.norm(offset))
-                radii.append(r)
-                names.append(name)
-        if len(radii) < 3:
+            covering = [f for f in fits if f.psi.t_lo_us <= t <= f.psi.t_hi_us]
+            if not covering:
+                continue
+            r = np.array([float(f.psi.radius(t)) for f in covering])
+            sectors = np.array([f.front.sector for f in covering])
+            offset = _limb_points(measurement.fronts[name].polar, sectors, r) - q
+            directions.append(offset / np.linalg.norm(offset, axis=1, keepdims=True))
+            radii.append(r)
+            names += [name] * len(covering)
+        if len(names) < 3:
             continue
-        dirs = np.asarray(directions)
-        r = np.asarray(radii)
+        dirs = np.concatenate(directions)
+        r = np.concatenate(radii)
         degree = SURFACE_DEGREE if len(r) >= 12 else (1 if len(r) >= 6 else 0)
         a = basis(dirs, degree)
         penalty = np.sqrt(RIDGE) * float(np.mean(r)) * np.eye(a.shape[1])[1:]
@@ -101,19 +104,16 @@ def reconstruct(measurement: Measurement) -> MotionField | None:
 
 def _project(polar: PolarMap, coefficients: np.ndarray, radius_guess: float) -> list[tuple]:
     """The fitted surface's limb in one view: per sector, iterate the limb point
-    to the radius the surface has in its direction (Eq. 18 projects it)."""
+    to the radius the surface has in its direction, then project it (Eq. 18)."""
     q = np.asarray(polar.blast_centre_m)
     cam = polar.camera
-    points = []
-    for sector in range(len(polar.sector_centres_deg)):
-        r = radius_guess
-        for _ in range(3):
-            n, _ = _limb_point(polar, sector, r)
-            offset = n - q
-            r = float(surface_radius(coefficients, (offset / np.linalg.norm(offset))[None])[0])
-        n, _ = _limb_point(polar, sector, r)
-        point = q + r * (n - q) / np.linalg.norm(n - q)
-        u, v, _ = cam.project(point)  # Eq. 18
-        if point[2] > polar.ground_z_m and cam.in_frame(u, v):
-            points.append((float(u), float(v)))
-    return points
+    sectors = np.arange(len(polar.sector_centres_deg))
+    r = np.full(sectors.size, radius_guess)
+    for _ in range(3):
+        offset = _limb_points(polar, sectors, r) - q
+        n = offset / np.linalg.norm(offset, axis=1, keepdims=True)
+        r = surface_radius(coefficients, n)
+    points = q + r[:, None] * n
+    u, v, _ = cam.project(points)
+    keep = (points[:, 2] > polar.ground_z_m) & cam.in_frame(u, v)
+    return [(float(a), float(b)) for a, b in zip(u[keep], v[keep], strict=True)]

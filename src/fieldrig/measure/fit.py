@@ -62,13 +62,22 @@ class Psi:
 
 def robust_polyfit(t_us: np.ndarray, r_m: np.ndarray, degree: int, outlier_sigma: float,
                    mask: np.ndarray | None = None, iterations: int = 5, quantile: float = 0.5,
-                   quantile_iterations: int = 0) -> tuple[Psi, np.ndarray]:
+                   quantile_iterations: int = 0,
+                   max_points: int | None = None) -> tuple[Psi, np.ndarray]:
     """Least squares with iterated rejection of residuals beyond ``outlier_sigma``
     robust standard deviations (1.4826 MAD), then optionally moved to the
-    ``quantile`` of the residuals by reweighting. Returns the fit and the inliers."""
+    ``quantile`` of the residuals by reweighting. Returns the fit and the inliers.
+
+    With ``max_points`` the fit uses an even stride of the (time-ordered) points;
+    the inlier mask then marks only the points used.
+    """
     t = np.ascontiguousarray(t_us, dtype=float)
     r = np.ascontiguousarray(r_m, dtype=float)
     start = np.ones(t.size, bool) if mask is None else np.ascontiguousarray(mask, dtype=bool)
+    if max_points is not None and start.sum() > max_points:
+        chosen = np.flatnonzero(start)
+        start = np.zeros(t.size, bool)
+        start[chosen[np.linspace(0, chosen.size - 1, max_points).astype(np.int64)]] = True
     t_lo, t_hi = float(t[start].min()), float(t[start].max())
     t_mid = 0.5 * (t_lo + t_hi)
     t_scale = max(0.5 * (t_hi - t_lo), 1.0)
