@@ -148,3 +148,17 @@ def test_missing_library_is_a_clear_error(station, monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_nd)
     with pytest.raises(DeviceNotFound, match=r"fieldrig\[cameras\]"):
         _nd.import_nd(camera_of(station, driver="prophesee"))
+
+
+def test_the_deployment_example_maps_onto_the_evk4(station):
+    from pathlib import Path
+
+    from fieldrig.live.adapters import settings_of, sync_mode_of
+    from fieldrig.station import load_station
+
+    example = load_station(Path(__file__).resolve().parents[1] / "deploy" / "station.example.toml")
+    assert {c.driver for c in example.camera} == {"prophesee"}
+    for camera in example.camera:
+        config = prophesee_configuration(nd, camera, settings_of(camera), sync_mode_of(camera))
+        assert config.rate_limiter.maximum_events_per_period == 20_000
+        assert config.biases.diff_on == 20
