@@ -104,20 +104,19 @@ def to_triggers(triggers: np.ndarray | None) -> np.ndarray:
     return out
 
 
-def to_packet(camera: str, status: Any, packet: Any, dropped_before: int,
-              temperature_c: float | None) -> tuple[Packet, int]:
-    """One library packet as a fieldrig packet, and the cumulative count of lost USB packets."""
+def to_packet(camera: str, status: Any, packet: Any, temperature_c: float | None) -> Packet:
+    """One library packet as a fieldrig packet; ``dropped`` is the ring's count of lost USB packets."""
     events = to_events(getattr(packet, "polarity_events", None))
     triggers = to_triggers(getattr(packet, "trigger_events", None))
     ring = getattr(status, "ring", None)
-    dropped = int(getattr(ring, "dropped_packets", 0) or 0) + dropped_before
+    dropped = int(getattr(ring, "dropped_packets", 0) or 0)
     backlog = int(getattr(ring, "backlog", 0) or 0)
     times = [a["t"] for a in (events, triggers) if len(a)]
     t_start = int(min(t[0] for t in times)) if times else int(getattr(ring, "current_t", 0) or 0)
     current = int(getattr(ring, "current_t", 0) or 0)
     t_end = max([int(t[-1]) + 1 for t in times] + [current, t_start])
     return Packet(camera, events, triggers, t_start, t_end,
-                  PacketStatus(backlog=backlog, dropped=dropped, temperature_c=temperature_c)), dropped
+                  PacketStatus(backlog=backlog, dropped=dropped, temperature_c=temperature_c))
 
 
 class NdCamera:
@@ -132,7 +131,6 @@ class NdCamera:
         self._device: Any = None
         self._iterator: Any = None
         self.sync = StaticSync(sync_mode_of(camera))
-        self._dropped = 0
         self._temperature: float | None = None
 
     @property
@@ -187,8 +185,7 @@ class NdCamera:
                 self._temperature = float(self._device.temperature_celsius())
             except Exception:  # not every model has the sensor (DAVIS346 reports it in IMU samples)
                 self._temperature = None
-        out, self._dropped = to_packet(self.camera.name, status, packet, 0, self._temperature)
-        return out
+        return to_packet(self.camera.name, status, packet, self._temperature)
 
     def adapter(self) -> CameraAdapter:
         return CameraAdapter(self.camera, self, self.sync, self, self.temperature_c)

@@ -86,13 +86,13 @@ def test_packet_conversion_keeps_every_event_and_edge():
     triggers = np.zeros(3, [("t", "<u8"), ("id", "u1"), ("rising", "?")])
     triggers["t"], triggers["rising"] = [12, 13, 19], [True, False, True]
     status = SimpleNamespace(ring=SimpleNamespace(backlog=7, dropped_packets=2, current_t=25))
-    packet, dropped = _nd.to_packet("left", status, SimpleNamespace(polarity_events=polarity,
-                                                                    trigger_events=triggers), 0, 41.5)
+    packet = _nd.to_packet("left", status, SimpleNamespace(polarity_events=polarity,
+                                                           trigger_events=triggers), 41.5)
     assert packet.events.dtype.names == ("x", "y", "p", "t")
     assert packet.events["p"].tolist() == [1, 0, 1, 1] and packet.events["x"].tolist() == [1, 2, 3, 4]
     assert packet.triggers["p"].tolist() == [1, 0, 1] and packet.triggers["t"].tolist() == [12, 13, 19]
     assert (packet.t_start, packet.t_end) == (10, 25)
-    assert packet.status.backlog == 7 and packet.status.dropped == 2 == dropped
+    assert packet.status.backlog == 7 and packet.status.dropped == 2
     assert packet.status.temperature_c == 41.5
 
 

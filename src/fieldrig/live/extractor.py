@@ -94,7 +94,7 @@ class _ShotTrack:
 class LiveExtractor:
     """A bus consumer in its own thread; :meth:`latest` is what the HTTP stream shows."""
 
-    def __init__(self, rig: LiveRig, refit_hz: float = 20.0, queue_events: int | None = None) -> None:
+    def __init__(self, rig: LiveRig, refit_hz: float = 40.0, queue_events: int | None = None) -> None:
         from fieldrig.measure.config import MeasureConfig
         from fieldrig.measure.polar import PolarMap
 
@@ -170,6 +170,9 @@ class LiveExtractor:
             start = fire + self.config.flash_skip_us
             n_t = max(1, int(window.post_trigger_ms * 1000) // T_BIN_US + 1)
             self._track = _ShotTrack(shot_id, fire, start, n_t, self.tables)
+            with self._lock:  # latency is reported per shot
+                self._latency_s.clear()
+            self._pending_ns = []
 
     def _consume(self, packet: Packet, published_ns: int) -> None:
         track = self._track
