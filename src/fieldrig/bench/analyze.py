@@ -32,6 +32,7 @@ def _shot(directory: Path) -> Path:
 def run(quick: bool) -> list[BenchResult]:
     from fieldrig.commands.analyze import load_shot
     from fieldrig.measure import analyze
+    from fieldrig.measure.polar import clear_polar_cache
 
     repeat = 1 if quick else 3
     with tempfile.TemporaryDirectory(prefix="fieldrig-bench-") as tmp:
@@ -39,13 +40,15 @@ def run(quick: bool) -> list[BenchResult]:
         station, events, fire = load_shot(str(path))
         n = sum(len(e) for e in events.values())
 
-        def end_to_end() -> None:
+        def end_to_end() -> None:  # as a fresh `fieldrig analyze`: tables built again
+            clear_polar_cache()
             st, ev, hint = load_shot(str(path))
             analyze(st, ev, detonation_hint_us=hint)
 
         load_s = best_of(lambda: load_shot(str(path)), repeat)
         chain_s = best_of(lambda: analyze(station, events, detonation_hint_us=fire), repeat)
         total_s = best_of(end_to_end, repeat)
+        clear_polar_cache()
         start = time.perf_counter()
         timings = analyze(station, events, detonation_hint_us=fire).result.timings_s
         single_s = time.perf_counter() - start
@@ -57,7 +60,8 @@ def run(quick: bool) -> list[BenchResult]:
     results = [
         BenchResult(NAME, "analyze end to end (read shot + chain)", n / total_s / 1e6,
                     target=TARGET_MEPS, note=note),
-        BenchResult(NAME, "measurement chain (events in memory)", n / chain_s / 1e6, note=note),
+        BenchResult(NAME, "measurement chain (events in memory, tables cached)",
+                    n / chain_s / 1e6, note=note),
         BenchResult(NAME, "read shot file (ShotReader)", n / load_s / 1e6, note=note),
     ]
     for stage, seconds in stages.items():

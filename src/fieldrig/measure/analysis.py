@@ -95,7 +95,7 @@ def analyze(station: Station, events: Mapping[str, np.ndarray], *,
             camera_events = camera_events[np.argsort(camera_events["t"], kind="stable")]
         measurement.events[name] = camera_events
         start = time.perf_counter()
-        polar = PolarMap.build(station, cameras[name], config)
+        polar = PolarMap.cached(station, cameras[name], config)
         timings[f"polar[{name}]"] = time.perf_counter() - start
         start = time.perf_counter()
         fronts = extract_camera(camera_events, polar, config, hint)
@@ -154,7 +154,7 @@ def _fit_camera(fronts: CameraFronts, events: np.ndarray, distances_m: Sequence[
         t = sector.t_us[sector.front].astype(float)
         quantile = {"quantile": config.front_quantile,
                     "quantile_iterations": config.quantile_iterations}
-        # The global Psi draws the curves; a few thousand events pin a quintic.
+        # The global Psi draws the curves; a thousand or two events pin a quintic.
         psi, inlier = robust_polyfit(t, r, config.psi_degree, config.outlier_sigma,
                                      max_points=config.psi_max_points, **quantile)
         table = sector_bounds_table(polar, sector.sector, config, float(sector.d_px.max()) + 2)

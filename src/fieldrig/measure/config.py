@@ -75,7 +75,7 @@ class MeasureConfig(BaseModel):
     # --- radius fits and velocity (III.D.1)
     psi_degree: int = Field(default=5, ge=1, le=8)
     """Degree of the polynomial Psi(t) fitted to a sector's whole r(t)."""
-    psi_max_points: int = Field(default=3000, ge=10)
+    psi_max_points: int = Field(default=1500, ge=10)
     """The global Psi is fitted to at most this many of a sector's front events (an
     even stride in time); the velocities come from the local fits, on every event."""
     local_degree: int = Field(default=3, ge=1, le=5)

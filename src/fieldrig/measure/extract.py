@@ -133,12 +133,15 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
     t_min = t_first if start is None else max(t_first, int(start) + config.flash_skip_us)
     hot = counts > config.hot_pixel_events
     sector_lut = np.where(hot, -1, polar.sector).astype(np.int16)
+    first = int(np.searchsorted(t, t_min))  # skip the pre-trigger window and the flash
     if config.first_events_per_pixel > 0:
         offsets, index = _kernels.first_events_by_sector(
-            x, y, t, sector_lut, t_min, t_max, config.sector_count, config.first_events_per_pixel)
+            x[first:], y[first:], t[first:], sector_lut, t_min, t_max, config.sector_count,
+            config.first_events_per_pixel)
     else:
-        offsets, index = _kernels.sector_split(x, y, t, sector_lut, t_min, t_max,
-                                               config.sector_count, 0)
+        offsets, index = _kernels.sector_split(x[first:], y[first:], t[first:], sector_lut,
+                                               t_min, t_max, config.sector_count, 0)
+    index += first
     result = CameraFronts(camera=cam.name, polar=polar, flash_onset_us=flash, t_min_us=t_min,
                           t_max_us=t_max, hot_pixels=int(hot.sum()))
     for s, alpha in enumerate(polar.sector_centres_deg):

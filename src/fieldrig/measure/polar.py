@@ -62,7 +62,20 @@ class PolarMap:
     ground_z_m: float
     blast_centre_m: tuple[float, float, float]
     _profiles: dict = field(default_factory=dict, repr=False, compare=False)
-    """Per sector: (d, r) along its centre line, computed on first use."""
+    """Per sector, computed on first use: (d, r) along its centre line, visible extent."""
+
+    @classmethod
+    def cached(cls, station: Station, camera: Camera, config: MeasureConfig) -> PolarMap:
+        """:meth:`build`, reusing the tables of an earlier call with the same camera,
+        blast and sector layout (the live path analyses many windows of one set-up)."""
+        key = (camera.model_dump_json(), station.blast.model_dump_json(),
+               config.sector_count, config.sector_width_deg, config.first_sector_deg)
+        polar = _CACHE.get(key)
+        if polar is None:
+            if len(_CACHE) >= _CACHE_SIZE:
+                _CACHE.pop(next(iter(_CACHE)))
+            polar = _CACHE[key] = cls.build(station, camera, config)
+        return polar
 
     @classmethod
     def build(cls, station: Station, camera: Camera, config: MeasureConfig) -> PolarMap:
@@ -92,8 +105,14 @@ class PolarMap:
         xo, yo = self.camera.principal_px
         return limb_radius(x, y, *self.centre_px, xo, yo, self.camera.focal_px, self.zeta_m)
 
-    def visible_extent_px(self, sector: int, step_px: float = 1.0) -> float:
+    def visible_extent_px(self, sector: int) -> float:
         """How far from B (pixels) the sector's centre line stays in frame and above ground."""
+        key = ("extent", sector)
+        if key not in self._profiles:
+            self._profiles[key] = self._visible_extent(sector)
+        return self._profiles[key]
+
+    def _visible_extent(self, sector: int, step_px: float = 1.0) -> float:
         d = np.arange(0.0, float(np.hypot(self.camera.width, self.camera.height)), step_px)
         x, y = self.along(sector, d)
         ok = self.camera.in_frame(x, y)
@@ -108,6 +127,16 @@ class PolarMap:
             self._profiles[sector] = (d, self.radius_along(sector, d))
         d, r = self._profiles[sector]
         return np.interp(radius_m, r, d)  # r grows monotonically with d away from B
+
+
+_CACHE: dict[tuple, PolarMap] = {}
+_CACHE_SIZE = 8
+"""Tables of a few cameras (about 30 MB each for 1280 x 720)."""
+
+
+def clear_polar_cache() -> None:
+    """Forget the cached tables (so that the next analysis builds them again)."""
+    _CACHE.clear()
 
 
 def tangent_points(camera: Camera, centre_m: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
