@@ -71,23 +71,27 @@ def robust_polyfit(t_us: np.ndarray, r_m: np.ndarray, degree: int, outlier_sigma
     With ``max_points`` the fit uses an even stride of the (time-ordered) points;
     the inlier mask then marks only the points used.
     """
-    t = np.ascontiguousarray(t_us, dtype=float)
-    r = np.ascontiguousarray(r_m, dtype=float)
-    start = np.ones(t.size, bool) if mask is None else np.ascontiguousarray(mask, dtype=bool)
-    if max_points is not None and start.sum() > max_points:
-        chosen = np.flatnonzero(start)
-        start = np.zeros(t.size, bool)
-        start[chosen[np.linspace(0, chosen.size - 1, max_points).astype(np.int64)]] = True
-    t_lo, t_hi = float(t[start].min()), float(t[start].max())
+    t = np.asarray(t_us, dtype=float)
+    r = np.asarray(r_m, dtype=float)
+    chosen = np.arange(t.size) if mask is None else np.flatnonzero(mask)
+    if max_points is not None and chosen.size > max_points:
+        chosen = chosen[np.linspace(0, chosen.size - 1, max_points).astype(np.int64)]
+    # The kernel sees only the chosen points: masks would still cost a pass each.
+    t_fit = np.ascontiguousarray(t[chosen])
+    r_fit = np.ascontiguousarray(r[chosen])
+    t_lo, t_hi = float(t_fit.min()), float(t_fit.max())
     t_mid = 0.5 * (t_lo + t_hi)
     t_scale = max(0.5 * (t_hi - t_lo), 1.0)
-    x = (t - t_mid) / t_scale
-    coefficients, inlier = _kernels.robust_polyfit(x, r, start, degree, outlier_sigma, iterations,
-                                                   quantile, quantile_iterations)
-    residual = r[inlier] - P.polyval(x[inlier], coefficients)
+    x = (t_fit - t_mid) / t_scale
+    coefficients, kept = _kernels.robust_polyfit(x, r_fit, np.ones(x.size, np.bool_), degree,
+                                                 outlier_sigma, iterations, quantile,
+                                                 quantile_iterations)
+    residual = r_fit[kept] - P.polyval(x[kept], coefficients)
+    inlier = np.zeros(t.size, bool)
+    inlier[chosen[kept]] = True
     psi = Psi(tuple(float(c) for c in coefficients), t_mid, t_scale,
-              float(t[inlier].min()), float(t[inlier].max()),
-              float(np.sqrt(np.mean(residual**2))), int(inlier.sum()))
+              float(t_fit[kept].min()), float(t_fit[kept].max()),
+              float(np.sqrt(np.mean(residual**2))), int(kept.sum()))
     return psi, inlier
 
 
