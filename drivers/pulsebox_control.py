@@ -7,30 +7,35 @@ serial I/O, so the HTTP loop never waits on the line.
 
 from __future__ import annotations
 
+import logging
+import threading
 from collections.abc import Callable
 
 from fieldrig.drivers.pulsebox import BoxState, PulseBox, PulseBoxError
 from fieldrig.live.controller import ControllerError, ControllerStatus
 from fieldrig.pulsebox.protocol import Notification
 
+log = logging.getLogger(__name__)
+
 
 class PulseBoxControl:
     """:class:`fieldrig.live.controller.ShotController` over a :class:`PulseBox`.
 
-    ``fire_time`` turns a FIRE notification into master microseconds. The default,
-    ``epoch_us + pulse * period + offset``, holds when pulse 0 rises at master time
-    ``epoch_us`` (the simulated rig; a master camera whose clock starts with the train).
+    ``fire_time`` turns a FIRE notification into master microseconds (it may wait for
+    the master camera's edges: it runs in its own thread); None from it falls back to
+    ``epoch_us + pulse * period + offset``, which holds when pulse 0 rises at master
+    time ``epoch_us``. The daemon passes the rig's ``master_pulses.fire_time``.
     ``fire_input`` is the simulated box's fire input (None on hardware: it fires from
     the range's firing system, not over HTTP).
     """
 
     def __init__(self, box: PulseBox, period_us: int, epoch_us: int = 0,
-                 fire_time: Callable[[Notification], int] | None = None,
+                 fire_time: Callable[[Notification], int | None] | None = None,
                  fire_input: Callable[[], bool] | None = None) -> None:
         self.box = box
         self.period_us = period_us
         self.epoch_us = epoch_us
-        self._fire_time = fire_time or self._pulse_time
+        self.fire_time = fire_time
         self._fire_input = fire_input
         self._listener: Callable[[int], None] | None = None
         box.on_notification = self._notified
@@ -40,7 +45,20 @@ class PulseBoxControl:
 
     def _notified(self, note: Notification) -> None:
         if note.kind == "FIRE" and self._listener is not None:
-            self._listener(self._fire_time(note))
+            # Off the serial reader thread: the lookup may wait for the cameras' edges.
+            threading.Thread(target=self._report_fire, args=(note,), name="fire-time",
+                             daemon=True).start()
+
+    def _report_fire(self, note: Notification) -> None:
+        t = self.fire_time(note) if self.fire_time is not None else None
+        if t is None:
+            t = self._pulse_time(note)
+            if self.fire_time is not None:
+                log.warning("pulse box %s: fire at pulse %s not found in the master's trigger "
+                            "edges; using the train's nominal time %d us", self.box.url,
+                            note.fields.get("pulse"), t)
+        assert self._listener is not None
+        self._listener(t)
 
     def _call(self, what: str, fn: Callable[[], object]) -> None:
         try:

@@ -176,8 +176,9 @@ def sim_controller(session: SimSession, station: Station) -> Any:
         session.detonate()
         return sim_box.fire()
 
-    def fire_time(_: object) -> int:
-        assert session.last_detonation_us is not None
+    def fire_time(_: object) -> int | None:
+        # The simulated box counts pulses from its START, not from the rig's pulse 0:
+        # the detonation it caused is the fire time.
         return session.last_detonation_us
 
     control = PulseBoxControl(box, station.controller.pulse_period_us,

@@ -49,9 +49,13 @@ def compose_rig(station: Any, settings: Any) -> Any:
         box.start()
         controller = PulseBoxControl(box, station.controller.pulse_period_us)
     rig_settings = RigSettings(shots_dir=settings.shots_dir, flush_interval_s=settings.flush_interval_s)
-    return LiveRig(station, adapters, controller, settings=rig_settings,
-                   analyzer=analyze_shot_file, extractor_factory=LiveExtractor,
-                   environment=environment)
+    rig = LiveRig(station, adapters, controller, settings=rig_settings,
+                  analyzer=analyze_shot_file, extractor_factory=LiveExtractor,
+                  environment=environment)
+    if controller.fire_time is None:  # hardware: the fire is named by the master's own edges
+        controller.fire_time = lambda note: rig.master_pulses.fire_time(
+            int(note.fields["pulse"]), int(note.fields["offset_us"]))
+    return rig
 
 
 def run(args: argparse.Namespace) -> int:

@@ -128,13 +128,16 @@ class CameraWorker:
     """Drives one adapter in its own thread and publishes master-time packets."""
 
     def __init__(self, adapter: CameraAdapter, bus: PacketBus, clock: ClockFollower,
-                 on_state: Callable[[str, CameraState, str | None], None] | None = None) -> None:
+                 on_state: Callable[[str, CameraState, str | None], None] | None = None,
+                 on_triggers: Callable[[np.ndarray], None] | None = None) -> None:
         self.adapter = adapter
         self.name = adapter.camera.name
         self.bus = bus
         self.clock = clock
         self.stats = CameraStats(self.name)
         self._on_state = on_state
+        self._on_triggers = on_triggers
+        """Gets the trigger edges on the master timeline (the master's: fire-time lookup)."""
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"camera-{self.name}", daemon=True)
         self._rate_events = 0
@@ -212,6 +215,8 @@ class CameraWorker:
             triggers = triggers.copy()
             local_to_master_inplace(triggers["t"], model.offset_us, drift, model.reference_us)
             t_start, t_end = (int(x) for x in model.to_master(np.array([t_start, t_end])))
+        if self._on_triggers is not None and len(triggers):
+            self._on_triggers(triggers)
         stats = self.stats
         stats.events += len(events)
         stats.triggers += len(triggers)

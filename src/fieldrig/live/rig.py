@@ -34,8 +34,10 @@ from fieldrig.live.acquisition import (
 from fieldrig.live.adapters import CameraAdapter, CameraError
 from fieldrig.live.bus import PacketBus
 from fieldrig.live.controller import ControllerError, ControllerStatus, ShotController
+from fieldrig.live.pulses import MasterPulses
 from fieldrig.live.recorder import Recorder, ShotOutcome, WriterFactory, shot_writer
 from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow, TransitionRefused, shot_id_for
+from fieldrig.pulsebox.train import PulseTrain
 from fieldrig.station import Camera, Station
 
 log = logging.getLogger(__name__)
@@ -191,9 +193,14 @@ class LiveRig:
         self._last_sync_at = 0.0
         self.started_at = time.time()
         self.clocks = clock_factory or TrackedClocks(station)
-        self.workers = {name: CameraWorker(adapter, self.bus, self._clock_for(adapter),
-                                           self._camera_state)
-                        for name, adapter in adapters.items()}
+        self.master_pulses = MasterPulses(
+            PulseTrain(station.controller.pulse_period_us, station.controller.pulse_width_us),
+            station.master.trigger_channel)
+        """The master's numbered pulses: a real controller's fire report -> master time."""
+        self.workers = {name: CameraWorker(
+            adapter, self.bus, self._clock_for(adapter), self._camera_state,
+            self.master_pulses.add if adapter.camera.role == "master" else None)
+            for name, adapter in adapters.items()}
         self.open_errors: dict[str, str] = {}
         self.shots_finalized = 0
         self.faults: list[str] = []
