@@ -183,7 +183,7 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
 
 
 def _throughput(quick: bool) -> list[BenchResult]:
-    rates = [5e6, 10e6, 20e6] if quick else [5e6, 10e6, 20e6, 30e6]
+    rates = [5e6, 10e6, 20e6] if quick else [5e6, 7.5e6, 10e6, 15e6, 20e6]
     seconds = 1.0 if quick else 2.0
     best, rows = 0.0, []
     with tempfile.TemporaryDirectory() as tmp:
