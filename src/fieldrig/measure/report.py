@@ -190,11 +190,17 @@ def _tables(measurement: Measurement, out: Path, truth_velocity: dict[float, flo
             truth_charge_kg: float | None) -> Path:
     plt = _plt()
     text = summary_table(measurement.result, truth_velocity, truth_charge_kg)
+    text += ("\n\nthe paper (600 g, sensors at 4 / 6 / 8 m):\n"
+             f"  {'Table II, ours average (m/s)':<30}{'402.03':>10}{'373.38':>10}{'360.87':>10}\n"
+             f"  {'Table II, std dev (m/s)':<30}{'12.38':>10}{'13.22':>10}{'9.10':>10}\n"
+             f"  {'Table III, charge (g)':<30}{'657.46':>10}{'707.12':>10}{'620.48':>10}")
     lines = text.splitlines()
-    fig = plt.figure(figsize=(11, 0.32 * len(lines) + 1.0))
-    fig.text(0.02, 0.98, "Table II (velocity) and Table III (charge equivalent) of this shot",
+    fig = plt.figure(figsize=(9.5, 0.19 * len(lines) + 0.7))
+    fig.text(0.02, 1 - 0.3 / fig.get_figheight(),
+             "Table II (velocity) and Table III (charge equivalent) of this shot",
              va="top", fontsize=12, weight="bold")
-    fig.text(0.02, 0.92, text, va="top", family="monospace", fontsize=10)
+    fig.text(0.02, 1 - 0.65 / fig.get_figheight(), text, va="top", family="monospace",
+             fontsize=9.5, linespacing=1.25)
     path = out / "tables.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
