@@ -20,13 +20,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="pace of simulated and replayed cameras (1 = real time)")
 
 
-def build_rig(settings: Any) -> Any:
-    """The rig of the settings' station file."""
-    from fieldrig.station import load_station
-
-    return compose_rig(load_station(settings.station), settings)
-
-
 def compose_rig(station: Any, settings: Any) -> Any:
     """Compose the rig: camera adapters, pulse controller, recorder, extractor, offline pass."""
     from fieldrig.drivers import camera_adapters
@@ -62,11 +55,17 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from fieldrig.service.app import create_app
+    from fieldrig.service.auth import TokenStore
     from fieldrig.service.settings import ServiceSettings
+    from fieldrig.station import load_station
 
     overrides = {"station": args.station, "host": args.host, "port": args.port,
                  "tokens_file": args.tokens, "shots_dir": args.shots_dir, "speed": args.speed}
     settings = ServiceSettings(**{k: v for k, v in overrides.items() if v is not None})
-    app = create_app(build_rig, settings)
+    # Refuse a bad station or tokens file with one line, before the server starts.
+    station = load_station(settings.station)
+    if settings.tokens_file is not None:
+        TokenStore.load(settings.tokens_file)
+    app = create_app(lambda s: compose_rig(station, s), settings)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level="info")
     return 0
