@@ -30,6 +30,19 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _every_camera_flushed(path) -> bool:
+    from fieldrig.errors import FieldrigError
+    from fieldrig.recording import ShotReader
+
+    if not path.exists():
+        return False
+    try:
+        with ShotReader(path) as shot:
+            return all(shot.event_count(c) > 0 for c in ("left", "middle", "right"))
+    except (OSError, FieldrigError):  # the file is being created
+        return False
+
+
 def test_shot_file_survives_kill_9(tmp_path):
     station = tmp_path / "station.toml"
     text = DEFAULT_STATION.read_text()
@@ -61,7 +74,11 @@ def test_shot_file_survives_kill_9(tmp_path):
                 time.sleep(0.5)
             shot_id = armed.json()["shot_id"]
             client.post("/api/v1/fire", headers=headers)
-            time.sleep(2.0)  # recording, with several timed flushes behind it
+            path = tmp_path / "shots" / f"{shot_id}.h5"
+            # Read it while it is written (SWMR) until every camera's data shows.
+            while not _every_camera_flushed(path):
+                assert time.monotonic() < deadline + 60, "no flushed data from every camera"
+                time.sleep(0.5)
     finally:
         daemon.send_signal(signal.SIGKILL)
         daemon.wait(10)
@@ -69,7 +86,6 @@ def test_shot_file_survives_kill_9(tmp_path):
 
     with ShotReader(tmp_path / "shots" / f"{shot_id}.h5") as shot:
         assert not shot.complete
-        assert shot.fire_time_us is not None or shot.event_count("middle") > 0
         for camera in ("left", "middle", "right"):
             assert shot.event_count(camera) > 0
             t = shot.events(camera)["t"]
