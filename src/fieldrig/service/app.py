@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import sys
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 
@@ -34,9 +35,12 @@ def create_app(build_rig: RigBuilder, settings: ServiceSettings | None = None) -
         await asyncio.to_thread(rig.start)
         app.state.rig = rig
         log.info("rig %s up: cameras %s", rig.station.name, sorted(rig.workers))
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(resolved.gil_switch_interval_s)
         try:
             yield
         finally:
+            sys.setswitchinterval(switch_interval)
             await asyncio.to_thread(rig.stop)
 
     app = FastAPI(title="fieldrig", version=__version__, lifespan=lifespan,
