@@ -31,13 +31,15 @@ class PulseBoxControl:
 
     def __init__(self, box: PulseBox, period_us: int, epoch_us: int = 0,
                  fire_time: Callable[[Notification], int | None] | None = None,
-                 fire_input: Callable[[], bool] | None = None) -> None:
+                 fire_input: Callable[[], bool] | None = None,
+                 on_close: Callable[[], None] | None = None) -> None:
         self.box = box
         self.period_us = period_us
         self.epoch_us = epoch_us
         self.fire_time = fire_time
         self._fire_input = fire_input
         self._listener: Callable[[int], None] | None = None
+        self._on_close = on_close
         box.on_notification = self._notified
 
     def _pulse_time(self, note: Notification) -> int:
@@ -94,3 +96,5 @@ class PulseBoxControl:
 
     def close(self) -> None:
         self.box.close()
+        if self._on_close is not None:
+            self._on_close()

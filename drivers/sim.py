@@ -182,6 +182,6 @@ def sim_controller(session: SimSession, station: Station) -> Any:
         return session.last_detonation_us
 
     control = PulseBoxControl(box, station.controller.pulse_period_us,
-                              fire_time=fire_time, fire_input=fire_input)
+                              fire_time=fire_time, fire_input=fire_input, on_close=sim_box.close)
     control.sim_box = sim_box
     return control
