@@ -98,6 +98,51 @@ def radius_bounds(xa, ya, xb, yb, xo, yo, f, zeta, err_f, err_o, err_a, err_pi, 
     return np.array(lo), np.array(hi)
 
 
+def robust_polyfit(x, y, mask, degree, outlier_sigma, iterations, quantile, quantile_iterations):
+    """Rejection rounds then quantile reweighting, each fit a weighted lstsq."""
+    def fit(use, weight):
+        columns = np.vander(x[use], degree + 1, increasing=True)
+        root = np.sqrt(weight[use])
+        return np.linalg.lstsq(columns * root[:, None], y[use] * root, rcond=None)[0]
+
+    inlier = mask.copy()
+    spread = 1.0
+    for _ in range(max(iterations, 1)):
+        coefficients = fit(inlier, np.ones(x.size))
+        residual = y - np.polynomial.polynomial.polyval(x, coefficients)
+        centre = np.median(residual[inlier])
+        spread = max(1.4826 * np.median(np.abs(residual[inlier] - centre)), 1e-9)
+        updated = mask & (np.abs(residual - centre) <= outlier_sigma * spread)
+        if np.array_equal(updated, inlier) or updated.sum() <= degree + 1:
+            break
+        inlier = updated  # as the kernel: the last round's rejection is not refitted
+    for _ in range(quantile_iterations):
+        side = np.where(residual >= 0, quantile, 1.0 - quantile)
+        coefficients = fit(inlier, side / np.maximum(np.abs(residual), 1e-3 * spread))
+        residual = y - np.polynomial.polynomial.polyval(x, coefficients)
+    return coefficients, inlier
+
+
+def polynomial_time_at(coefficients, t_mid, t_scale, t_lo, t_hi, radius):
+    """First crossing of ``radius`` on a fine grid, refined by bisection (None: never)."""
+    def gap(t):
+        return np.polynomial.polynomial.polyval((t - t_mid) / t_scale, coefficients) - radius
+
+    grid = np.linspace(t_lo, t_hi, 257)
+    values = gap(grid)
+    crossing = np.flatnonzero(np.sign(values[:-1]) != np.sign(values[1:]))
+    if crossing.size == 0:
+        return None
+    lo, hi = grid[crossing[0]], grid[crossing[0] + 1]
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if np.sign(gap(mid)) == np.sign(gap(lo)):
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
 # --- a naive limb model: the synthetic shot the chain is developed against ------------
 
 def synthetic_shot(station: Station, seed: int, *, charge_kg: float = 0.6,

@@ -184,3 +184,47 @@ def test_first_events_by_sector_equals_the_two_pass_split(events, first_k):
     two_pass = _kernels.sector_split(*args)
     np.testing.assert_array_equal(one_pass[0], two_pass[0])
     np.testing.assert_array_equal(one_pass[1], two_pass[1])
+
+
+@pytest.mark.parametrize(("degree", "quantile", "quantile_iterations"),
+                         [(3, 0.5, 0), (3, 0.85, 12), (5, 0.85, 12)])
+def test_robust_polyfit_matches_numpy(degree, quantile, quantile_iterations):
+    rng = np.random.default_rng(12)
+    x = np.sort(rng.uniform(-1, 1, 3000))
+    y = 4 + 3 * x - 0.4 * x**2 + 0.1 * x**3 - rng.exponential(0.02, x.size)  # lags, like events
+    y[rng.random(x.size) < 0.03] -= rng.uniform(0.2, 1.0, 1)  # stragglers far behind
+    mask = rng.random(x.size) < 0.95
+    args = (x, y, mask, degree, 3.0, 5, quantile, quantile_iterations)
+    coefficients, inlier = _kernels.robust_polyfit(*args)
+    ref_coefficients, ref_inlier = naive.robust_polyfit(*args)
+    np.testing.assert_array_equal(inlier, ref_inlier)
+    # The quantile's reweighting (weights up to 1000x apart) is ill-conditioned in the
+    # coefficients, not in the curve: compare curves, to 1/2000 of the data's spread.
+    P = np.polynomial.polynomial
+    np.testing.assert_allclose(P.polyval(x, coefficients), P.polyval(x, ref_coefficients),
+                               atol=1e-5)
+
+
+def test_polynomial_time_at_is_the_first_crossing():
+    from fieldrig.measure.fit import Psi
+
+    rng = np.random.default_rng(13)
+    for _ in range(30):
+        coefficients = (6.0, 3.0, -0.6, rng.uniform(-0.2, 0.2), rng.uniform(-0.05, 0.05))
+        psi = Psi(coefficients, 10_000.0, 8_000.0, 2_500.0, 18_000.0, 0.0, 100)
+        for radius in rng.uniform(2.0, 10.0, 5):
+            expected = naive.polynomial_time_at(coefficients, 10_000.0, 8_000.0, 2_500.0,
+                                                18_000.0, radius)
+            found = psi.time_at(radius)
+            if expected is None:
+                assert found is None
+            else:
+                assert found == pytest.approx(expected, abs=1e-6)
+                assert float(psi.radius(found)) == pytest.approx(radius, abs=1e-9)
+
+
+def test_first_at_or_after_is_searchsorted(events):
+    t = events["t"]  # a strided view, as the chain passes it
+    for value in (-10**6, int(t[0]), int(t[1234]), int(t[1234]) + 1, int(t[-1]), 10**9):
+        assert _kernels.first_at_or_after(t, value) == np.searchsorted(t, value, "left")
+    assert _kernels.first_at_or_after(t[:0], 5) == 0

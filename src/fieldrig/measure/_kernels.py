@@ -103,23 +103,22 @@ def box_density(d_index: np.ndarray, t_index: np.ndarray, hist: np.ndarray,
                 radius_d: int, radius_t: int) -> np.ndarray:
     """Eq. 8: events in the (2 radius_d + 1) x (2 radius_t + 1) bins around each event.
 
-    ``hist`` is the d-t histogram the indices point into; a summed-area table makes
-    each lookup O(1). Windows are clipped at the histogram's edges.
+    ``hist`` is the d-t histogram the indices point into; windows are clipped at its
+    edges. The window is summed directly: a few thousand events with 25-bin windows
+    cost less than a summed-area table of the whole (mostly empty) histogram.
     """
     n_d, n_t = hist.shape
-    area = np.zeros((n_d + 1, n_t + 1), np.int64)
-    for i in range(n_d):
-        row = 0
-        for j in range(n_t):
-            row += hist[i, j]
-            area[i + 1, j + 1] = area[i, j + 1] + row
     out = np.empty(d_index.size, np.int64)
     for k in range(d_index.size):
         i0 = max(d_index[k] - radius_d, 0)
         i1 = min(d_index[k] + radius_d + 1, n_d)
         j0 = max(t_index[k] - radius_t, 0)
         j1 = min(t_index[k] + radius_t + 1, n_t)
-        out[k] = area[i1, j1] - area[i0, j1] - area[i1, j0] + area[i0, j0]
+        total = 0
+        for i in range(i0, i1):
+            for j in range(j0, j1):
+                total += hist[i, j]
+        out[k] = total
     return out
 
 
@@ -248,27 +247,36 @@ def polar_tables(width: int, height: int, xb: float, yb: float, xo: float, yo: f
     return distance, alpha, radius, visible, sector
 
 
-@numba.njit(cache=True)
-def _weighted_polyfit(x: np.ndarray, y: np.ndarray, use: np.ndarray, weight: np.ndarray,
+@numba.njit(cache=True, fastmath={"reassoc"})
+def _weighted_polyfit(powers: np.ndarray, y: np.ndarray, weight: np.ndarray,
                       m: int) -> np.ndarray:
-    """Weighted least squares through the normal equations (x scaled to about [-1, 1])."""
-    ata = np.zeros((m, m))
-    aty = np.zeros(m)
-    powers = np.empty(m)
-    for i in range(x.size):
-        if not use[i]:
-            continue
-        powers[0] = 1.0
-        for k in range(1, m):
-            powers[k] = powers[k - 1] * x[i]
-        w = weight[i]
-        for a in range(m):
-            aty[a] += w * powers[a] * y[i]
-            for b in range(a, m):
-                ata[a, b] += w * powers[a] * powers[b]
+    """Weighted least squares of degree m - 1 through the normal equations.
+
+    ``powers[k]`` is x^k (k < 2m - 1, x scaled to about [-1, 1]): the normal matrix
+    of a polynomial is Hankel, entry (a, b) the weighted moment of x^(a + b), so a
+    fit costs 3m - 1 dot products (which vectorise: hence reassociation allowed
+    here only). Points of weight 0 take no part.
+    """
+    n = y.size
+    moments = np.empty(2 * m - 1)
+    for k in range(2 * m - 1):
+        row = powers[k]
+        total = 0.0
+        for i in range(n):
+            total += weight[i] * row[i]
+        moments[k] = total
+    weighted_y = weight * y
+    aty = np.empty(m)
     for a in range(m):
-        for b in range(a):
-            ata[a, b] = ata[b, a]
+        row = powers[a]
+        total = 0.0
+        for i in range(n):
+            total += weighted_y[i] * row[i]
+        aty[a] = total
+    ata = np.empty((m, m))
+    for a in range(m):
+        for b in range(m):
+            ata[a, b] = moments[a + b]
     return np.linalg.solve(ata, aty)
 
 
@@ -290,20 +298,27 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
 
     Least squares from ``mask``; each round keeps the points of ``mask`` whose
     residual is within ``outlier_sigma`` x 1.4826 MAD of the inliers' median
-    residual (at most ``iterations`` rounds). Then, on the inliers, iteratively reweighted least squares moves the
-    curve to the ``quantile`` of the residuals (0.5: the median; higher: towards the
-    upper envelope), ``quantile_iterations`` steps (0: stay with least squares).
-    ``x`` should be scaled to about [-1, 1].
+    residual (at most ``iterations`` rounds). Then, on the inliers, iteratively
+    reweighted least squares moves the curve to the ``quantile`` of the residuals
+    (0.5: the median; higher: towards the upper envelope), ``quantile_iterations``
+    steps (0: stay with least squares). ``x`` should be scaled to about [-1, 1].
     """
     n = x.size
     m = degree + 1
+    powers = np.empty((2 * m - 1, n))
+    powers[0] = 1.0
+    for k in range(1, 2 * m - 1):
+        for i in range(n):
+            powers[k, i] = powers[k - 1, i] * x[i]
     inlier = mask.copy()
-    ones = np.ones(n)
+    weight = np.empty(n)
     coefficients = np.zeros(m)
     residual = np.empty(n)
     spread = 1.0
     for _ in range(max(iterations, 1)):
-        coefficients = _weighted_polyfit(x, y, inlier, ones, m)
+        for i in range(n):
+            weight[i] = 1.0 if inlier[i] else 0.0
+        coefficients = _weighted_polyfit(powers, y, weight, m)
         _residuals(x, y, coefficients, residual)
         chosen = residual[inlier]
         centre = np.median(chosen)
@@ -313,14 +328,61 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
             break
         inlier = updated
     floor = 1e-3 * spread
-    weight = np.empty(n)
     for _ in range(quantile_iterations):
         for i in range(n):
-            side = quantile if residual[i] >= 0 else 1.0 - quantile
-            weight[i] = side / max(abs(residual[i]), floor)
-        coefficients = _weighted_polyfit(x, y, inlier, weight, m)
+            if inlier[i]:
+                side = quantile if residual[i] >= 0 else 1.0 - quantile
+                weight[i] = side / max(abs(residual[i]), floor)
+            else:
+                weight[i] = 0.0
+        coefficients = _weighted_polyfit(powers, y, weight, m)
         _residuals(x, y, coefficients, residual)
     return coefficients, inlier
+
+
+@numba.njit(cache=True)
+def _polyval(coefficients: np.ndarray, x: float) -> float:
+    """Horner's scheme in numpy.polynomial.polynomial.polyval's order (same rounding)."""
+    m = coefficients.size
+    value = coefficients[m - 1]
+    for k in range(m - 2, -1, -1):
+        value = coefficients[k] + value * x
+    return value
+
+
+@numba.njit(cache=True)
+def _sign(value: float) -> float:
+    return 1.0 if value > 0 else (-1.0 if value < 0 else value)
+
+
+@numba.njit(cache=True)
+def polynomial_time_at(coefficients: np.ndarray, derivative: np.ndarray, t_mid: float,
+                       t_scale: float, t_lo: float, t_hi: float, radius: float) -> float:
+    """:meth:`Psi.time_at`: the first time in [t_lo, t_hi] the polynomial reaches
+    ``radius`` (NaN if it does not), from a 257-point grid, a linear interpolation
+    and three Newton steps. ``derivative`` holds dPsi/dx's coefficients."""
+    n_grid = 257
+    grid = np.empty(n_grid)
+    gap = np.empty(n_grid)
+    span = t_hi - t_lo
+    middle = 0.5 * (t_hi + t_lo)
+    for k in range(n_grid):
+        unit = -1.0 + k * (2.0 / (n_grid - 1)) if k < n_grid - 1 else 1.0
+        grid[k] = unit * 0.5 * span + middle
+        gap[k] = _polyval(coefficients, (grid[k] - t_mid) / t_scale) - radius
+    for k in range(n_grid - 1):
+        if _sign(gap[k]) != _sign(gap[k + 1]):
+            break
+    else:
+        return grid[0] if gap[0] == 0 else np.nan
+    t = grid[k] + (grid[k + 1] - grid[k]) * gap[k] / (gap[k] - gap[k + 1])
+    for _ in range(3):  # Newton from the linear interpolation
+        slope = _polyval(derivative, (t - t_mid) / t_scale) / t_scale * 1e6 * 1e-6
+        if slope == 0:
+            break
+        step = t - (_polyval(coefficients, (t - t_mid) / t_scale) - radius) / slope
+        t = min(max(step, grid[k]), grid[k + 1])
+    return t
 
 
 @numba.njit(cache=True)
@@ -330,6 +392,21 @@ def is_sorted(t: np.ndarray) -> bool:
         if t[i] < t[i - 1]:
             return False
     return True
+
+
+@numba.njit(cache=True)
+def first_at_or_after(t: np.ndarray, value: int) -> int:
+    """np.searchsorted(t, value, "left") on a sorted, possibly strided, array (numpy
+    copies a strided array first: a whole camera's times for one index)."""
+    lo = 0
+    hi = t.size
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if t[mid] < value:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
 
 
 @numba.njit(cache=True)

@@ -133,7 +133,7 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
     t_min = t_first if start is None else max(t_first, int(start) + config.flash_skip_us)
     hot = counts > config.hot_pixel_events
     sector_lut = np.where(hot, -1, polar.sector).astype(np.int16)
-    first = int(np.searchsorted(t, t_min))  # skip the pre-trigger window and the flash
+    first = _kernels.first_at_or_after(t, t_min)  # skip the pre-trigger window and the flash
     if config.first_events_per_pixel > 0:
         offsets, index = _kernels.first_events_by_sector(
             x[first:], y[first:], t[first:], sector_lut, t_min, t_max, config.sector_count,

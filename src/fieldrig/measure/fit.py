@@ -37,27 +37,21 @@ class Psi:
 
     def velocity(self, t_us: np.ndarray) -> np.ndarray:
         """dPsi/dt in m/s."""
-        c = self.coefficients
-        derivative = [k * c[k] for k in range(1, len(c))] or [0.0]
         return P.polyval((np.asarray(t_us, float) - self.t_mid_us) / self.t_scale_us,
-                         derivative) / self.t_scale_us * 1e6
+                         _derivative(self.coefficients)) / self.t_scale_us * 1e6
 
     def time_at(self, radius_m: float) -> float | None:
         """The time in [t_lo, t_hi] at which Psi first reaches ``radius_m`` (None if it does not)."""
-        grid = np.linspace(-1.0, 1.0, 257) * 0.5 * (self.t_hi_us - self.t_lo_us) \
-            + 0.5 * (self.t_hi_us + self.t_lo_us)
-        r = self.radius(grid) - radius_m
-        crossing = np.flatnonzero(np.sign(r[:-1]) != np.sign(r[1:]))
-        if crossing.size == 0:
-            return float(grid[0]) if r[0] == 0 else None
-        k = crossing[0]
-        t = grid[k] + (grid[k + 1] - grid[k]) * r[k] / (r[k] - r[k + 1])
-        for _ in range(3):  # Newton from the linear interpolation
-            slope = self.velocity(t) * 1e-6
-            if slope == 0:
-                break
-            t = float(np.clip(t - (self.radius(t) - radius_m) / slope, grid[k], grid[k + 1]))
-        return float(t)
+        c = self.coefficients
+        t = _kernels.polynomial_time_at(np.asarray(c, float), _derivative(c), self.t_mid_us,
+                                        self.t_scale_us, self.t_lo_us, self.t_hi_us,
+                                        float(radius_m))
+        return None if np.isnan(t) else float(t)
+
+
+def _derivative(coefficients: tuple[float, ...]) -> np.ndarray:
+    """Coefficients of d/dx of the polynomial (low to high)."""
+    return np.array([k * coefficients[k] for k in range(1, len(coefficients))] or [0.0])
 
 
 def robust_polyfit(t_us: np.ndarray, r_m: np.ndarray, degree: int, outlier_sigma: float,
