@@ -41,6 +41,18 @@ def sector_split(x, y, t, sector_of_pixel, t_min, t_max, n_sectors):
     return offsets, np.array([i for g in groups for i in g], np.int64)
 
 
+def first_events(x, y, width, height, first, first_k):
+    """Indices from ``first`` on of each in-frame pixel's first ``first_k`` events."""
+    seen: dict[tuple[int, int], int] = {}
+    kept = []
+    for i in range(first, len(x)):
+        key = (int(x[i]), int(y[i]))
+        if key[0] < width and key[1] < height and seen.get(key, 0) < first_k:
+            seen[key] = seen.get(key, 0) + 1
+            kept.append(i)
+    return np.array(kept, np.int64)
+
+
 def dt_histogram(d, t, d0, d_bin, n_d, t0, t_bin, n_t):
     hist = np.zeros((n_d, n_t), np.int32)
     kd = np.floor((d - d0) / d_bin).astype(int)

@@ -164,26 +164,32 @@ def test_is_sorted():
     assert _kernels.is_sorted(np.array([], np.int64))
 
 
-def test_census_is_counts_rate_and_order(events):
-    counts, rate, ordered = _kernels.census(events["x"], events["y"], events["t"], 64, 36,
-                                            100, 37, 400)
-    np.testing.assert_array_equal(counts, naive.pixel_counts(events["x"], events["y"], events["t"],
-                                                             -10**9, 10**9, 64, 36))
-    np.testing.assert_array_equal(rate, naive.rate_histogram(events["t"], 100, 37, 400))
-    assert ordered
-    shuffled = events[::-1]
-    assert not _kernels.census(shuffled["x"], shuffled["y"], shuffled["t"], 64, 36, 0, 10, 5)[2]
+def test_sorted_rate_histogram(events):
+    for args in [(100, 37, 400), (-700, 20, 1500), (25_000, 10, 5)]:
+        np.testing.assert_array_equal(_kernels.sorted_rate_histogram(events["t"], *args),
+                                      naive.rate_histogram(events["t"], *args))
+
+
+@pytest.mark.parametrize("first_k", [0, 1, 3])
+def test_pixel_census_counts_every_event_and_keeps_first_events(events, first_k):
+    x, y, t = events["x"], events["y"], events["t"]
+    first = 1700
+    counts, kept = _kernels.pixel_census(x, y, 64, 36, first, first_k)
+    np.testing.assert_array_equal(counts, naive.pixel_counts(x, y, t, -10**9, 10**9, 64, 36))
+    np.testing.assert_array_equal(kept, naive.first_events(x, y, 64, 36, first, first_k))
 
 
 @pytest.mark.parametrize("first_k", [1, 3])
-def test_first_events_by_sector_equals_the_two_pass_split(events, first_k):
+def test_census_then_grouping_equals_the_two_pass_split(events, first_k):
     rng = np.random.default_rng(11)
     sectors = rng.integers(-1, 5, (36, 64)).astype(np.int16)
-    args = (events["x"], events["y"], events["t"], sectors, 0, 18_000, 5, first_k)
-    one_pass = _kernels.first_events_by_sector(*args)
-    two_pass = _kernels.sector_split(*args)
-    np.testing.assert_array_equal(one_pass[0], two_pass[0])
-    np.testing.assert_array_equal(one_pass[1], two_pass[1])
+    x, y, t = events["x"], events["y"], events["t"]
+    first = int(np.searchsorted(t, 0))
+    _, kept = _kernels.pixel_census(x, y, 64, 36, first, first_k)
+    offsets, index = _kernels.group_by_sector(kept, x, y, sectors, 5)
+    two_pass = _kernels.sector_split(x, y, t, sectors, 0, int(t[-1]) + 1, 5, first_k)
+    np.testing.assert_array_equal(offsets, two_pass[0])
+    np.testing.assert_array_equal(index, two_pass[1])
 
 
 @pytest.mark.parametrize(("degree", "quantile", "quantile_iterations"),

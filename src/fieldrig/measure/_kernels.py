@@ -410,59 +410,66 @@ def first_at_or_after(t: np.ndarray, value: int) -> int:
 
 
 @numba.njit(cache=True)
-def census(x: np.ndarray, y: np.ndarray, t: np.ndarray, width: int, height: int, t0: int,
-           bin_us: int, n_bins: int) -> tuple[np.ndarray, np.ndarray, bool]:
-    """One pass over a camera's events: events per pixel (height, width), events per
-    time bin from ``t0`` (the frame-wide rate), and whether ``t`` is in order."""
-    counts = np.zeros((height, width), np.int32)
-    rate = np.zeros(n_bins, np.int64)
-    ordered = True
-    previous = t[0] if t.size else 0
-    for i in range(t.size):
-        ti = t[i]
-        if ti < previous:
-            ordered = False
-        previous = ti
-        if x[i] < width and y[i] < height:
-            counts[y[i], x[i]] += 1
-        k = (ti - t0) // bin_us
-        if 0 <= k < n_bins:
-            rate[k] += 1
-    return counts, rate, ordered
+def sorted_rate_histogram(t: np.ndarray, t0: int, bin_us: int, n_bins: int) -> np.ndarray:
+    """:func:`rate_histogram` of time-ordered ``t`` by a binary search per bin edge
+    (no pass over the events, no division per event)."""
+    hist = np.zeros(n_bins, np.int64)
+    lo = first_at_or_after(t, t0)
+    for k in range(n_bins):
+        hi = first_at_or_after(t, t0 + (k + 1) * bin_us)
+        hist[k] = hi - lo
+        lo = hi
+    return hist
 
 
 @numba.njit(cache=True)
-def first_events_by_sector(x: np.ndarray, y: np.ndarray, t: np.ndarray,
-                           sector_of_pixel: np.ndarray, t_min: int, t_max: int,
-                           n_sectors: int, first_k: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`sector_split` for ``first_k`` >= 1 in one pass over the events.
-
-    At most ``first_k`` events per pixel survive, so the survivors (in time order)
-    fit in ``first_k`` x pixels; a counting sort of those groups them by sector.
-    """
-    height, width = sector_of_pixel.shape
-    seen = np.zeros((height, width), np.int32)
+def pixel_census(x: np.ndarray, y: np.ndarray, width: int, height: int, first: int,
+                 first_k: int) -> tuple[np.ndarray, np.ndarray]:
+    """One pass over a camera's (time-ordered) events: events per pixel over all of
+    them, (height, width) int32, and the indices of each pixel's first ``first_k``
+    events from index ``first`` on, in input order. Out-of-frame events are ignored."""
+    counts = np.zeros(height * width, np.int32)
+    seen = np.zeros(height * width, np.int32)
     kept = np.empty(first_k * height * width, np.int64)
-    kept_sector = np.empty(first_k * height * width, np.int16)
     n = 0
-    for i in range(x.size):
-        if t[i] < t_min or t[i] >= t_max or x[i] >= width or y[i] >= height:
-            continue
-        s = sector_of_pixel[y[i], x[i]]
-        if s < 0 or seen[y[i], x[i]] >= first_k:
-            continue
-        seen[y[i], x[i]] += 1
-        kept[n] = i
-        kept_sector[n] = s
-        n += 1
+    for i in range(min(first, x.size)):
+        xi = np.int64(x[i])
+        yi = np.int64(y[i])
+        if xi < width and yi < height:
+            counts[yi * width + xi] += 1
+    for i in range(max(first, 0), x.size):
+        xi = np.int64(x[i])
+        yi = np.int64(y[i])
+        if xi < width and yi < height:
+            pixel = yi * width + xi
+            counts[pixel] += 1
+            if seen[pixel] < first_k:
+                seen[pixel] += 1
+                kept[n] = i
+                n += 1
+    return counts.reshape(height, width), kept[:n]
+
+
+@numba.njit(cache=True)
+def group_by_sector(index: np.ndarray, x: np.ndarray, y: np.ndarray,
+                    sector_of_pixel: np.ndarray, n_sectors: int) -> tuple[np.ndarray, np.ndarray]:
+    """Event indices grouped by their pixel's sector (a stable counting sort); events
+    of pixels in no sector (-1) are dropped. Returns ``offsets`` (n_sectors + 1) and
+    the grouped indices: sector s holds ``grouped[offsets[s]:offsets[s + 1]]``."""
+    sector = np.empty(index.size, np.int16)
     counts = np.zeros(n_sectors + 1, np.int64)
-    for j in range(n):
-        counts[kept_sector[j] + 1] += 1
+    for j in range(index.size):
+        i = index[j]
+        s = sector_of_pixel[y[i], x[i]]
+        sector[j] = s
+        if s >= 0:
+            counts[s + 1] += 1
     offsets = np.cumsum(counts)
     fill = offsets[:-1].copy()
-    index = np.empty(n, np.int64)
-    for j in range(n):
-        s = kept_sector[j]
-        index[fill[s]] = kept[j]
-        fill[s] += 1
-    return offsets, index
+    grouped = np.empty(offsets[-1], np.int64)
+    for j in range(index.size):
+        s = sector[j]
+        if s >= 0:
+            grouped[fill[s]] = index[j]
+            fill[s] += 1
+    return offsets, grouped

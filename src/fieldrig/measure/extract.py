@@ -124,24 +124,24 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
     search_from = t_first if detonation_hint_us is None else max(t_first,
                                                                  int(detonation_hint_us) - 5_000)
     n_bins = max((t_max - search_from) // config.flash_bin_us + 1, 0)
-    # Hot pixels are counted over the whole recording: pre-trigger noise and the
-    # flash add a few events per pixel, a hot pixel hundreds.
-    counts, rate, _ = _kernels.census(x, y, t, cam.width, cam.height, search_from,
-                                      config.flash_bin_us, n_bins)
+    rate = _kernels.sorted_rate_histogram(t, search_from, config.flash_bin_us, n_bins)
     flash = flash_onset(rate, search_from, config)
     start = flash if flash is not None else detonation_hint_us
     t_min = t_first if start is None else max(t_first, int(start) + config.flash_skip_us)
+    first = _kernels.first_at_or_after(t, t_min)  # skip the pre-trigger window and the flash
+    # Hot pixels are counted over the whole recording: pre-trigger noise and the
+    # flash add a few events per pixel, a hot pixel hundreds.
+    counts, first_events = _kernels.pixel_census(x, y, cam.width, cam.height, first,
+                                                 config.first_events_per_pixel)
     hot = counts > config.hot_pixel_events
     sector_lut = np.where(hot, -1, polar.sector).astype(np.int16)
-    first = _kernels.first_at_or_after(t, t_min)  # skip the pre-trigger window and the flash
     if config.first_events_per_pixel > 0:
-        offsets, index = _kernels.first_events_by_sector(
-            x[first:], y[first:], t[first:], sector_lut, t_min, t_max, config.sector_count,
-            config.first_events_per_pixel)
+        offsets, index = _kernels.group_by_sector(first_events, x, y, sector_lut,
+                                                  config.sector_count)
     else:
         offsets, index = _kernels.sector_split(x[first:], y[first:], t[first:], sector_lut,
                                                t_min, t_max, config.sector_count, 0)
-    index += first
+        index += first
     result = CameraFronts(camera=cam.name, polar=polar, flash_onset_us=flash, t_min_us=t_min,
                           t_max_us=t_max, hot_pixels=int(hot.sum()))
     for s, alpha in enumerate(polar.sector_centres_deg):
