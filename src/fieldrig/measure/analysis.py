@@ -31,7 +31,12 @@ from fieldrig.measure.result import (
     SectorVelocity,
     VelocityAt,
 )
-from fieldrig.measure.uncertainty import bounds_of, sector_bounds_table, velocity_bound
+from fieldrig.measure.uncertainty import (
+    bound_slope,
+    bounds_of,
+    sector_bounds_table,
+    velocity_bound,
+)
 from fieldrig.station import Station
 
 DEFAULT_DISTANCES_M = (4.0, 6.0, 8.0)
@@ -171,6 +176,7 @@ def _fit_camera(fronts: CameraFronts, events: np.ndarray, distances_m: Sequence[
         angle.r_low_m = r_low.tolist()
         angle.r_high_m = r_high.tolist()
         angle.v_mps = psi.velocity(grid).tolist()
+        slope_low, slope_high = bound_slope(table[1], table[0]), bound_slope(table[2], table[0])
         for distance in distances_m:
             nominal = velocity_at(psi, t, r, distance, config.local_degree,
                                   config.local_half_width_m, config.outlier_sigma, **quantile)
@@ -180,8 +186,8 @@ def _fit_camera(fronts: CameraFronts, events: np.ndarray, distances_m: Sequence[
             v, t_at = nominal
             angle.velocity_at.append(SectorVelocity(
                 distance_m=distance, velocity_mps=v, t_us=t_at,
-                low_mps=velocity_bound(table[1], table[0], distance, psi, v, t_at),
-                high_mps=velocity_bound(table[2], table[0], distance, psi, v, t_at)))
+                low_mps=velocity_bound(table[1], slope_low, table[0], distance, psi, v, t_at),
+                high_mps=velocity_bound(table[2], slope_high, table[0], distance, psi, v, t_at)))
     return fits, angles
 
 

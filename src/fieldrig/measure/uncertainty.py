@@ -39,11 +39,12 @@ def bounds_of(radius_m: np.ndarray, table: tuple[np.ndarray, ...]) -> tuple[np.n
     return np.interp(radius_m, r, lo), np.interp(radius_m, r, hi)
 
 
-def velocity_bound(bound: np.ndarray, table_r: np.ndarray, distance_m: float, psi: Psi,
-                   velocity_mps: float, t_us: float) -> float:
+def velocity_bound(bound: np.ndarray, bound_slope: np.ndarray, table_r: np.ndarray,
+                   distance_m: float, psi: Psi, velocity_mps: float, t_us: float) -> float:
     """The velocity at ``distance_m`` if every radius were its Eq. 21 bound.
 
-    With the bound g(r) (one column of the table), the bound front is at
+    With the bound g(r) (one column of the table, ``bound_slope`` its g'(r) from
+    :func:`bound_slope`), the bound front is at
     ``distance_m`` when the nominal front is at r* = g^-1(distance), and moves at
     g'(r*) v(r*). v(r*) is the measured ``velocity_mps`` (at ``t_us``) scaled by
     the sector's Psi from there to r* (the two radii are a few percent apart).
@@ -52,5 +53,10 @@ def velocity_bound(bound: np.ndarray, table_r: np.ndarray, distance_m: float, ps
     t_star = psi.time_at(r_star)
     v_star = velocity_mps if t_star is None else \
         velocity_mps * float(psi.velocity(t_star) / psi.velocity(t_us))
-    slope = float(np.interp(r_star, table_r, np.gradient(bound, table_r)))
+    slope = float(np.interp(r_star, table_r, bound_slope))
     return slope * v_star
+
+
+def bound_slope(bound: np.ndarray, table_r: np.ndarray) -> np.ndarray:
+    """g'(r) of one column of a sector's table (once per sector, not per distance)."""
+    return np.gradient(bound, table_r)
