@@ -176,3 +176,24 @@ def test_raw_files_from_outside_the_simulator(tmp_path, simulated_rig_shot, stat
     # The raw form has its own time origin per camera; the master's flash still
     # lands on the master timeline the clocks map everything onto.
     assert set(result["cameras"]) == {"left", "middle", "right"}
+
+
+def test_asymmetric_shot_motion_field_by_direction(asymmetric_analysis):
+    """The 3D surface follows the true radius in each measured direction (Eq. 15-18).
+
+    The truth varies by about 4.5 % over the directions the views see, so a surface
+    that missed the asymmetry (a sphere) or put points in wrong directions would be
+    off by about 2 %; measured: within 0.15 %.
+    """
+    from fieldrig.measure.field3d import surface_radius
+
+    truth, measurement = asymmetric_analysis
+    field = measurement.result.motion_field
+    assert field is not None and len(field.times) >= 6
+    for moment in field.times:
+        directions = np.asarray(moment.directions)
+        expected = truth.radius_toward(directions, moment.t_us)
+        np.testing.assert_allclose(moment.radii_m, expected, rtol=0.004, err_msg=f"{moment.t_us}")
+        surface = surface_radius(np.asarray(moment.coefficients), directions)
+        np.testing.assert_allclose(surface, expected, rtol=0.004, err_msg=f"{moment.t_us}")
+        assert np.ptp(surface) == pytest.approx(np.ptp(expected), rel=0.15)
