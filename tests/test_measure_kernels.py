@@ -162,6 +162,10 @@ def test_is_sorted():
     assert _kernels.is_sorted(np.array([1, 1, 2, 5]))
     assert not _kernels.is_sorted(np.array([1, 3, 2]))
     assert _kernels.is_sorted(np.array([], np.int64))
+    long = np.arange(10_000)
+    assert _kernels.is_sorted(long)
+    long[9_000] = -1  # past the first block
+    assert not _kernels.is_sorted(long)
 
 
 def test_sorted_rate_histogram(events):

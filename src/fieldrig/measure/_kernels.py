@@ -388,8 +388,12 @@ def polynomial_time_at(coefficients: np.ndarray, derivative: np.ndarray, t_mid: 
 @numba.njit(cache=True)
 def is_sorted(t: np.ndarray) -> bool:
     """Whether ``t`` never decreases."""
-    for i in range(1, t.size):  # noqa: SIM110 (numba compiles loops, not generators)
-        if t[i] < t[i - 1]:
+    # Blocks without an early exit inside, so that the comparisons vectorise.
+    for start in range(1, t.size, 4096):
+        decreases = False
+        for i in range(start, min(start + 4096, t.size)):
+            decreases |= t[i] < t[i - 1]
+        if decreases:
             return False
     return True
 
