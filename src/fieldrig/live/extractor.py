@@ -108,6 +108,8 @@ class LiveExtractor:
                        for cam in rig.station.camera}
         self._track: _ShotTrack | None = None
         self._finished: dict[str, dict[str, Any]] = {}
+        self._started: set[str] = set()
+        self._synced_ns = 0
         self._lock = threading.Lock()
         self._latest: dict[str, Any] | None = None
         self._pending_ns: list[int] = []
@@ -154,6 +156,7 @@ class LiveExtractor:
                 self._idle.set()
 
     def _sync_shot(self) -> None:
+        self._synced_ns = time.monotonic_ns()
         machine = self.rig.machine
         with machine.lock:
             state, shot_id, fire, window = (machine.state, machine.shot_id, machine.fire_time_us,
@@ -170,6 +173,7 @@ class LiveExtractor:
             start = fire + self.config.flash_skip_us
             n_t = max(1, int(window.post_trigger_ms * 1000) // T_BIN_US + 1)
             self._track = _ShotTrack(shot_id, fire, start, n_t, self.tables)
+            self._started.add(shot_id)
             with self._lock:  # latency is reported per shot
                 self._latency_s.clear()
             self._pending_ns = []
@@ -302,10 +306,13 @@ class LiveExtractor:
                 "latency_p99_s": float(np.percentile(latencies, 99)) if latencies is not None else None,
                 "latency_samples": 0 if latencies is None else int(latencies.size)}
 
-    def shot_summary(self, shot_id: str, timeout_s: float = 5.0) -> dict[str, Any] | None:
+    def shot_summary(self, shot_id: str, timeout_s: float = 30.0) -> dict[str, Any] | None:
         """The live side of a finished shot (waits for the extractor to catch up)."""
+        asked_ns = time.monotonic_ns()
         deadline = time.monotonic() + timeout_s
         while shot_id not in self._finished and time.monotonic() < deadline:
+            if shot_id not in self._started and self._synced_ns > asked_ns:
+                return None  # the shot ended before the extractor saw it triggered
             time.sleep(0.01)
         result = self._finished.get(shot_id)
         if result is not None:
