@@ -185,7 +185,7 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
 def _throughput(quick: bool) -> list[BenchResult]:
     rates = [5e6, 10e6, 20e6] if quick else [5e6, 7.5e6, 10e6, 15e6, 20e6]
     seconds = 1.0 if quick else 2.0
-    best, rows = 0.0, []
+    best, best_p99, rows = 0.0, None, []
     with tempfile.TemporaryDirectory() as tmp:
         for rate in rates:
             run = _sustained(rate, seconds, Path(tmp))
@@ -194,11 +194,15 @@ def _throughput(quick: bool) -> list[BenchResult]:
             rows.append(f"{3 * rate / 1e6:g} M/s: drops {run['drops']}, source behind "
                         f"{run['behind_ms']:.0f} ms, live skipped {run['skipped'] / 1e6:.1f} M")
             if ok:
-                best = 3 * rate / 1e6
+                best, best_p99 = 3 * rate / 1e6, run["p99"]
             else:
                 break
     return [BenchResult(NAME, "recorder + live extractor, 3 cameras, zero recorder drops", best,
-                        target=60.0, note="; ".join(rows))]
+                        target=60.0, note="; ".join(rows)),
+            BenchResult(NAME, "live latency p99 at that rate (synthetic)",
+                        (best_p99 if best_p99 is not None else float("nan")) * 1000, "ms",
+                        target=50.0, lower_is_better=True,
+                        note="uniform random events: the extractor's worst case; it skips, counted")]
 
 
 # --- arm round trip under 10 live clients -------------------------------------------------
