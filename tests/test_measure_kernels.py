@@ -121,10 +121,11 @@ def test_polar_tables_match_numpy():
     cam = station.cameras["left"]
     xb, yb = 600.5, 480.25
     xo, yo = cam.principal_px
-    d, alpha, radius, visible, sector = _kernels.polar_tables(
-        cam.width, cam.height, xb, yb, xo, yo, cam.focal_px, 22.0, np.ascontiguousarray(cam.R.T),
-        cam.position, station.blast.center, 0.0, 5.0, 36, 4.0)
     ys, xs = np.mgrid[0:cam.height, 0:cam.width].astype(float)
+    alpha = np.arctan2(ys - yb, xs - xb)
+    d, radius, visible, sector = _kernels.polar_tables(
+        alpha, xb, yb, xo, yo, cam.focal_px, 22.0, np.ascontiguousarray(cam.R.T),
+        cam.position, station.blast.center, 0.0, 5.0, 36, 4.0)
     np.testing.assert_allclose(d, np.hypot(xs - xb, ys - yb))
     np.testing.assert_allclose(alpha, np.degrees(np.arctan2(ys - yb, xs - xb)) % 360, atol=1e-9)
     np.testing.assert_allclose(radius, limb_radius(xs, ys, xb, yb, xo, yo, cam.focal_px, 22.0),

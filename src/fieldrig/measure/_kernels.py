@@ -198,19 +198,22 @@ def radius_bounds(xa: np.ndarray, ya: np.ndarray, xb: float, yb: float, xo: floa
 
 
 @numba.njit(cache=True)
-def polar_tables(width: int, height: int, xb: float, yb: float, xo: float, yo: float,
+def polar_tables(alpha: np.ndarray, xb: float, yb: float, xo: float, yo: float,
                  focal: float, zeta: float, world_from_camera: np.ndarray, position: np.ndarray,
                  centre: np.ndarray, ground_z: float, first_sector_deg: float, n_sectors: int,
                  sector_width_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                   np.ndarray, np.ndarray]:
-    """Per-pixel tables of one camera: d, alpha, radius (Eq. 12-14), visible, sector.
+                                                   np.ndarray]:
+    """Per-pixel tables of one camera: d, radius (Eq. 12-14), visible, sector; and alpha.
 
-    alpha = atan2(y - yb, x - xb) in degrees [0, 360) (pixel axes, y down). A pixel is visible when its
-    ray's closest point to the blast centre (the limb's tangent point) is above the
-    ground; its sector is the nearest sector centre within half a sector width, or -1.
+    ``alpha`` (height, width) holds atan2(y - yb, x - xb) in radians on entry (NumPy's
+    arctan2 over the whole image is SIMD-vectorised, several times faster than a
+    scalar atan2 per pixel here) and in degrees [0, 360) on return (pixel axes, y
+    down). A pixel is visible when its ray's closest point to the blast centre (the
+    limb's tangent point) is above the ground; its sector is the nearest sector
+    centre within half a sector width, or -1.
     """
+    height, width = alpha.shape
     distance = np.empty((height, width))
-    alpha = np.empty((height, width))
     radius = np.empty((height, width))
     visible = np.empty((height, width), np.bool_)
     sector = np.empty((height, width), np.int16)
@@ -224,7 +227,7 @@ def polar_tables(width: int, height: int, xb: float, yb: float, xo: float, yo: f
             dx = u - xb
             dy = v - yb
             d = np.sqrt(dx * dx + dy * dy)
-            a = np.arctan2(dy, dx) * (180.0 / np.pi)
+            a = alpha[v, u] * (180.0 / np.pi)
             if a < 0.0:
                 a += 360.0
             distance[v, u] = d
@@ -244,7 +247,7 @@ def polar_tables(width: int, height: int, xb: float, yb: float, xo: float, yo: f
             off = abs(rel - k) * spacing
             k %= n_sectors
             sector[v, u] = k if (off <= half_width and seen and d >= 1.0) else -1
-    return distance, alpha, radius, visible, sector
+    return distance, radius, visible, sector
 
 
 @numba.njit(cache=True, fastmath={"reassoc"})

@@ -84,8 +84,10 @@ class PolarMap:
         xb, yb = float(ub), float(vb)
         zeta = float(np.linalg.norm(centre - camera.position))
         xo, yo = camera.principal_px
-        distance, alpha, radius, visible, sector = _kernels.polar_tables(
-            camera.width, camera.height, xb, yb, float(xo), float(yo), camera.focal_px, zeta,
+        alpha = np.arctan2(np.arange(camera.height, dtype=float)[:, None] - yb,
+                           np.arange(camera.width, dtype=float) - xb)
+        distance, radius, visible, sector = _kernels.polar_tables(
+            alpha, xb, yb, float(xo), float(yo), camera.focal_px, zeta,
             np.ascontiguousarray(camera.R.T), camera.position, centre, station.blast.ground_z_m,
             config.first_sector_deg, config.sector_count, config.sector_width_deg)
         return cls(camera=camera, centre_px=(xb, yb), zeta_m=zeta, distance_px=distance,
