@@ -19,6 +19,7 @@ is bounded and lossy, and every event skipped is counted.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -49,6 +50,7 @@ RECENT_POINTS = 10
 """Leading-edge points (2 ms) of the local line that gives the current velocity."""
 MAX_PLAUSIBLE_MPS = 3000.0
 LATENCY_SAMPLES = 20_000
+EXTRACTOR_NICE = 10
 DISTANCES_M = (4.0, 6.0, 8.0)
 """Where the summary compares live and offline velocity (``fieldrig analyze``'s default)."""
 
@@ -89,6 +91,15 @@ class _ShotTrack:
         self.events = dict.fromkeys(tables, 0)
         self.estimate: dict[str, Any] | None = None
         self.dirty = False
+
+
+def _lower_priority() -> None:
+    """Nice this thread (Linux): when the CPU is short the recorder goes first, and the
+    extractor, which may skip, falls behind and skips."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), EXTRACTOR_NICE)
+    except (AttributeError, OSError) as error:  # not Linux, or not permitted
+        log.debug("live extractor keeps its priority: %s", error)
 
 
 class LiveExtractor:
@@ -140,6 +151,7 @@ class LiveExtractor:
 
     # --- the loop -------------------------------------------------------------------
     def _run(self) -> None:
+        _lower_priority()
         while not self._stop.is_set():
             try:
                 first = self.subscription.get(0.01)
