@@ -229,3 +229,8 @@ def synthetic_shot(station: Station, seed: int, *, charge_kg: float = 0.6,
         events["t"], events["p"] = np.floor(t[keep]), p[keep]
         out[cam.name] = events[np.argsort(events["t"], kind="stable")]
     return out
+
+
+def median(values):
+    """What ``median_inplace`` returns (it reorders its argument; this does not)."""
+    return float(np.median(values)) if len(values) else float("nan")

@@ -239,3 +239,12 @@ def test_first_at_or_after_is_searchsorted(events):
     for value in (-10**6, int(t[0]), int(t[1234]), int(t[1234]) + 1, int(t[-1]), 10**9):
         assert _kernels.first_at_or_after(t, value) == np.searchsorted(t, value, "left")
     assert _kernels.first_at_or_after(t[:0], 5) == 0
+
+
+def test_median_inplace_is_numpy_median():
+    rng = np.random.default_rng(14)
+    for n in [*range(12), 101, 1000, 1401]:
+        for values in (rng.normal(size=n), rng.integers(0, 4, n).astype(float)):  # ties too
+            found = _kernels.median_inplace(values.copy())
+            expected = naive.median(values)
+            assert found == expected or (np.isnan(found) and np.isnan(expected))

@@ -285,12 +285,57 @@ def _weighted_polyfit(powers: np.ndarray, y: np.ndarray, weight: np.ndarray,
 
 @numba.njit(cache=True)
 def _residuals(x: np.ndarray, y: np.ndarray, coefficients: np.ndarray, out: np.ndarray) -> None:
+    # Horner's scheme one coefficient at a time over all points: the same operations
+    # in the same order per point as a per-point loop, but the inner loop vectorises.
     m = coefficients.size
-    for i in range(x.size):
-        value = coefficients[m - 1]
-        for k in range(m - 2, -1, -1):
-            value = value * x[i] + coefficients[k]
-        out[i] = y[i] - value
+    n = x.size
+    c = coefficients[m - 1]
+    for i in range(n):
+        out[i] = c
+    for k in range(m - 2, -1, -1):
+        c = coefficients[k]
+        for i in range(n):
+            out[i] = out[i] * x[i] + c
+    for i in range(n):
+        out[i] = y[i] - out[i]
+
+
+@numba.njit(cache=True)
+def median_inplace(values: np.ndarray) -> float:
+    """np.median of ``values`` (NaN if empty) by Hoare's selection, no sort and no
+    copy: ``values`` is reordered."""
+    n = values.size
+    if n == 0:
+        return np.nan
+    k = n // 2
+    lo = 0
+    hi = n - 1
+    while hi > lo:  # afterwards values[:k] <= values[k] <= values[k + 1:]
+        pivot = values[(lo + hi) // 2]
+        i = lo
+        j = hi
+        while i <= j:
+            while values[i] < pivot:
+                i += 1
+            while values[j] > pivot:
+                j -= 1
+            if i <= j:
+                values[i], values[j] = values[j], values[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    upper = values[k]
+    if n % 2:
+        return upper
+    lower = values[0]
+    for j in range(1, k):
+        lower = max(lower, values[j])
+    return 0.5 * (lower + upper)
 
 
 @numba.njit(cache=True)
@@ -314,6 +359,8 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
         for i in range(n):
             powers[k, i] = powers[k - 1, i] * x[i]
     inlier = mask.copy()
+    updated = np.empty(n, np.bool_)
+    work = np.empty(n)
     weight = np.empty(n)
     coefficients = np.zeros(m)
     residual = np.empty(n)
@@ -323,13 +370,26 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
             weight[i] = 1.0 if inlier[i] else 0.0
         coefficients = _weighted_polyfit(powers, y, weight, m)
         _residuals(x, y, coefficients, residual)
-        chosen = residual[inlier]
-        centre = np.median(chosen)
-        spread = max(1.4826 * np.median(np.abs(chosen - centre)), 1e-9)
-        updated = mask & (np.abs(residual - centre) <= outlier_sigma * spread)
-        if np.array_equal(updated, inlier) or updated.sum() <= m:
+        count = 0
+        for i in range(n):
+            if inlier[i]:
+                work[count] = residual[i]
+                count += 1
+        centre = median_inplace(work[:count])
+        for j in range(count):  # |r - centre| of the same values, in any order
+            work[j] = abs(work[j] - centre)
+        spread = max(1.4826 * median_inplace(work[:count]), 1e-9)
+        limit = outlier_sigma * spread
+        changed = False
+        kept = 0
+        for i in range(n):
+            keep = mask[i] and abs(residual[i] - centre) <= limit
+            updated[i] = keep
+            changed |= keep != inlier[i]
+            kept += keep
+        if not changed or kept <= m:
             break
-        inlier = updated
+        inlier, updated = updated, inlier
     floor = 1e-3 * spread
     for _ in range(quantile_iterations):
         for i in range(n):
