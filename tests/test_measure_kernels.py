@@ -175,7 +175,7 @@ def test_sorted_rate_histogram(events):
                                       naive.rate_histogram(events["t"], *args))
 
 
-@pytest.mark.parametrize("first_k", [0, 1, 3])
+@pytest.mark.parametrize("first_k", [0, 1, 3, 300])
 def test_pixel_census_counts_every_event_and_keeps_first_events(events, first_k):
     x, y, t = events["x"], events["y"], events["t"]
     first = 1700
@@ -191,10 +191,13 @@ def test_census_then_grouping_equals_the_two_pass_split(events, first_k):
     x, y, t = events["x"], events["y"], events["t"]
     first = int(np.searchsorted(t, 0))
     _, kept = _kernels.pixel_census(x, y, 64, 36, first, first_k)
-    offsets, index = _kernels.group_by_sector(kept, x, y, sectors, 5)
+    distance = rng.uniform(0, 100, sectors.shape)
+    offsets, index, d, t_grouped = _kernels.group_by_sector(kept, x, y, t, sectors, distance, 5)
     two_pass = _kernels.sector_split(x, y, t, sectors, 0, int(t[-1]) + 1, 5, first_k)
     np.testing.assert_array_equal(offsets, two_pass[0])
     np.testing.assert_array_equal(index, two_pass[1])
+    np.testing.assert_array_equal(d, distance[y[index], x[index]])
+    np.testing.assert_array_equal(t_grouped, t[index])
 
 
 @pytest.mark.parametrize(("degree", "quantile", "quantile_iterations"),

@@ -495,8 +495,16 @@ def pixel_census(x: np.ndarray, y: np.ndarray, width: int, height: int, first: i
     """One pass over a camera's (time-ordered) events: events per pixel over all of
     them, (height, width) int32, and the indices of each pixel's first ``first_k``
     events from index ``first`` on, in input order. Out-of-frame events are ignored."""
+    # Bytes for the per-pixel "first events seen" when they suffice: a quarter of the
+    # cache the random accesses need.
+    if first_k < 255:
+        return _census(x, y, width, height, first, first_k, np.zeros(height * width, np.uint8))
+    return _census(x, y, width, height, first, first_k, np.zeros(height * width, np.int32))
+
+
+@numba.njit(cache=True)
+def _census(x, y, width, height, first, first_k, seen):
     counts = np.zeros(height * width, np.int32)
-    seen = np.zeros(height * width, np.int32)
     kept = np.empty(first_k * height * width, np.int64)
     n = 0
     for i in range(min(first, x.size)):
@@ -518,11 +526,14 @@ def pixel_census(x: np.ndarray, y: np.ndarray, width: int, height: int, first: i
 
 
 @numba.njit(cache=True)
-def group_by_sector(index: np.ndarray, x: np.ndarray, y: np.ndarray,
-                    sector_of_pixel: np.ndarray, n_sectors: int) -> tuple[np.ndarray, np.ndarray]:
+def group_by_sector(index: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray,
+                    sector_of_pixel: np.ndarray, distance: np.ndarray,
+                    n_sectors: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Event indices grouped by their pixel's sector (a stable counting sort); events
-    of pixels in no sector (-1) are dropped. Returns ``offsets`` (n_sectors + 1) and
-    the grouped indices: sector s holds ``grouped[offsets[s]:offsets[s + 1]]``."""
+    of pixels in no sector (-1) are dropped. Returns ``offsets`` (n_sectors + 1), the
+    grouped indices (sector s holds ``grouped[offsets[s]:offsets[s + 1]]``) and, in
+    the same order, each event's ``distance`` (the per-pixel d table) and time:
+    the gathers the sectors need, done here while the events are read anyway."""
     sector = np.empty(index.size, np.int16)
     counts = np.zeros(n_sectors + 1, np.int64)
     for j in range(index.size):
@@ -534,9 +545,15 @@ def group_by_sector(index: np.ndarray, x: np.ndarray, y: np.ndarray,
     offsets = np.cumsum(counts)
     fill = offsets[:-1].copy()
     grouped = np.empty(offsets[-1], np.int64)
+    grouped_d = np.empty(offsets[-1])
+    grouped_t = np.empty(offsets[-1], t.dtype)
     for j in range(index.size):
         s = sector[j]
         if s >= 0:
-            grouped[fill[s]] = index[j]
-            fill[s] += 1
-    return offsets, grouped
+            i = index[j]
+            k = fill[s]
+            grouped[k] = i
+            grouped_d[k] = distance[y[i], x[i]]
+            grouped_t[k] = t[i]
+            fill[s] = k + 1
+    return offsets, grouped, grouped_d, grouped_t

@@ -136,18 +136,19 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
     hot = counts > config.hot_pixel_events
     sector_lut = np.where(hot, -1, polar.sector).astype(np.int16)
     if config.first_events_per_pixel > 0:
-        offsets, index = _kernels.group_by_sector(first_events, x, y, sector_lut,
-                                                  config.sector_count)
+        offsets, index, d_all, t_all = _kernels.group_by_sector(
+            first_events, x, y, t, sector_lut, polar.distance_px, config.sector_count)
     else:
         offsets, index = _kernels.sector_split(x[first:], y[first:], t[first:], sector_lut,
                                                t_min, t_max, config.sector_count, 0)
         index += first
+        d_all, t_all = polar.distance_px[y[index], x[index]], t[index]
     result = CameraFronts(camera=cam.name, polar=polar, flash_onset_us=flash, t_min_us=t_min,
                           t_max_us=t_max, hot_pixels=int(hot.sum()))
     for s, alpha in enumerate(polar.sector_centres_deg):
-        idx = index[offsets[s]:offsets[s + 1]]
-        d = polar.distance_px[y[idx], x[idx]]
-        result.sectors.append(extract_sector(s, alpha, idx, d, t[idx], polar, config))
+        part = slice(offsets[s], offsets[s + 1])
+        result.sectors.append(extract_sector(s, alpha, index[part], d_all[part], t_all[part],
+                                             polar, config))
     return result
 
 
