@@ -55,3 +55,18 @@ def test_ruff_clean():
         pytest.skip("ruff is not installed (it comes with the [dev] extra)")
     result = subprocess.run([ruff, "check", "--quiet", "."], cwd=REPO, capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_every_package_is_shipped():
+    """A wheel ships only the packages pyproject lists (the editable install hides gaps)."""
+    import tomllib
+
+    config = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(config["packages"])
+    roots = {name: REPO / path for name, path in config["package-dir"].items()}
+    found = set()
+    for name, root in roots.items():
+        for init in root.rglob("__init__.py"):
+            parts = init.parent.relative_to(root).parts
+            found.add(".".join([name, *parts]))
+    assert found == listed, f"unlisted: {sorted(found - listed)}, missing: {sorted(listed - found)}"
