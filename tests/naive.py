@@ -65,8 +65,8 @@ def dt_histogram(d, t, d0, d_bin, n_d, t0, t_bin, n_t):
 def box_density(d_index, t_index, hist, radius_d, radius_t):
     out = np.empty(len(d_index), np.int64)
     for k, (i, j) in enumerate(zip(d_index, t_index, strict=True)):
-        out[k] = hist[max(i - radius_d, 0): i + radius_d + 1,
-                      max(j - radius_t, 0): j + radius_t + 1].sum()
+        out[k] = hist[max(i - radius_d, 0): max(i + radius_d + 1, 0),
+                      max(j - radius_t, 0): max(j + radius_t + 1, 0)].sum()
     return out
 
 
@@ -153,6 +153,141 @@ def polynomial_time_at(coefficients, t_mid, t_scale, t_lo, t_hi, radius):
         else:
             hi = mid
     return 0.5 * (lo + hi)
+
+
+
+def extract_fronts(d, t, offsets, todo, d_start, d_end, config):
+    """The ROI (Eq. 5-7) and Algorithm 1 of every sector, sector by sector in NumPy:
+    the same (status, rois, seeds, front) as the kernel."""
+    n_sectors = len(offsets) - 1
+    status = np.full(n_sectors, -1)
+    rois = np.full((n_sectors, 6), np.nan)
+    seeds = np.full((n_sectors, 4), np.nan)
+    front = np.zeros(len(d), bool)
+    for s in range(n_sectors):
+        if not todo[s]:
+            continue
+        part = slice(offsets[s], offsets[s + 1])
+        code, roi, seed, positions = _extract_sector(d[part], t[part], d_start[s], d_end[s],
+                                                     config)
+        status[s] = code
+        if roi is not None:
+            rois[s] = roi
+        if code == 0:
+            seeds[s] = seed
+            front[offsets[s] + positions] = True
+    return status, rois, seeds, front
+
+
+def _extract_sector(d, t, d_start, d_end, config):
+    w = config.window_width_px
+    p1 = _window_point(d, t, d_start, d_start + w, config)
+    p2 = _window_point(d, t, d_end - w, d_end, config)
+    mid = 0.5 * (d_start + d_end)
+    pm = _window_point(d, t, mid - w / 2, mid + w / 2, config)
+    if p1 is None or p2 is None or pm is None or not (p2[0] > pm[0] > p1[0]):
+        return 1, None, None, None
+    (t1, d1), (t2, d2) = p1, p2
+    line_mid = d1 + (pm[0] - t1) * (d2 - d1) / (t2 - t1)
+    epsilon = max(pm[1] - line_mid, 0.0) + config.roi_tolerance_px
+
+    def gap_of(dd, tt, eps):  # below the band's upper edge, along d
+        return d1 + (np.asarray(tt, float) - t1) * ((d2 - d1) / (t2 - t1)) + eps - dd
+
+    in_span = (t >= t1) & (t <= t2) & (d >= d1) & (d <= d2)
+    for _ in range(2):
+        gap = gap_of(d, t, epsilon)
+        band = _band_width(gap[in_span], config)
+        front, seed = _slope_iterative(d, t, gap, in_span & (gap >= 0) & (gap <= band),
+                                       (t1, d1, t2, d2, band), config)
+        if front.size < config.min_front_events:
+            return 2, (t1, d1, t2, d2, band, epsilon), None, None
+        near, far = np.percentile(gap_of(d[front], t[front], epsilon), [2.0, 98.0])
+        tol = config.roi_tolerance_px
+        corrected = epsilon
+        if near < tol and far + (tol - near) <= band - tol:
+            corrected = epsilon + (tol - near)
+        elif far > band - tol and near - (far - band + tol) >= tol:
+            corrected = epsilon - (far - band + tol)
+        if abs(corrected - epsilon) < 0.5:
+            break
+        epsilon = corrected
+    return 0, (t1, d1, t2, d2, band, epsilon), seed, front
+
+
+def _window_point(d, t, d_lo, d_hi, config):
+    inside = (d >= d_lo) & (d <= d_hi)
+    if inside.sum() < 5:
+        return None
+    tw, dw = t[inside], d[inside]
+    t0 = int(tw.min())
+    n_bins = int((int(tw.max()) - t0) // config.t_bin_us + 1)
+    hist = rate_histogram(tw, t0, config.t_bin_us, n_bins)
+    span = max(1, config.window_time_us // config.t_bin_us)
+    moving = np.convolve(hist, np.ones(span, np.int64), mode="full")
+    end = int(np.argmax(moving))
+    lo = t0 + (end - span + 1) * config.t_bin_us
+    hi = t0 + (end + 1) * config.t_bin_us
+    chosen = (tw >= lo) & (tw < hi)
+    if chosen.sum() < 5:
+        return None
+    return float(np.median(tw[chosen])), float(np.median(dw[chosen]))
+
+
+def _band_width(gap, config):
+    lo, hi = config.roi_band_px
+    gaps = np.sort(gap[gap >= 0])
+    steps = np.arange(lo, hi + 1e-9, 2.0)
+    inside = np.searchsorted(gaps, steps, side="right")
+    for k in range(1, steps.size):
+        if inside[k] - inside[k - 1] < config.roi_growth * max(inside[k - 1], 1):
+            return float(steps[k - 1])
+    return float(steps[-1])
+
+
+def _slope_iterative(d, t, gap, contained, roi, config):
+    t1, d1, t2, d2, band = roi
+    candidates = np.flatnonzero(contained)
+    if candidates.size < 2:
+        return candidates[:0], None
+    dc, tc = d[candidates], t[candidates]
+    d0 = d1 - band
+    n_d = int(np.ceil((d2 - d0) / config.d_bin_px)) + 1
+    t0 = int(t1)
+    n_t = int((int(t2) - t0) // config.t_bin_us) + 1
+    hist = dt_histogram(dc, tc, d0, config.d_bin_px, n_d, t0, config.t_bin_us, n_t)
+    d_index = np.floor((dc - d0) / config.d_bin_px).astype(np.int64)
+    t_index = (tc - t0) // config.t_bin_us
+    density = box_density(d_index, t_index, hist, config.density_radius_px,
+                          config.density_radius_bins)
+    first = int(np.argmax(density))
+    apart = np.abs(tc - tc[first]) >= config.seed_separation * (t2 - t1)
+    if not apart.any():
+        return candidates[:0], None
+    second = int(np.flatnonzero(apart)[np.argmax(density[apart])])
+    a, b = sorted((first, second), key=lambda k: tc[k])
+    ta, da, tb, db = float(tc[a]), float(dc[a]), float(tc[b]), float(dc[b])
+    k_tau = (db - da) / (tb - ta)
+    if k_tau <= 0:
+        return candidates[:0], None
+    rho = config.slope_tolerance * k_tau
+    keep = np.zeros(candidates.size, bool)
+    middle = np.flatnonzero((tc >= ta) & (tc <= tb))
+    near_a = (tc[middle] - ta) >= (tb - tc[middle])
+    ref_d = np.where(near_a, da, db)
+    ref_t = np.where(near_a, ta, tb)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = (dc[middle] - ref_d) / (tc[middle] - ref_t)
+    keep[middle[np.abs(k - k_tau) <= rho]] = True
+    keep[[a, b]] = True
+    tcf = tc.astype(float)
+    walk = [(int(np.searchsorted(tc, ta, "left")) - 1, -1, -1, (db, tb), (da, ta)),
+            (int(np.searchsorted(tc, tb, "right")), tc.size, 1, (da, ta), (db, tb))]
+    for start, stop, step, reference, benchmark in walk:  # S1 back from t', S3 on from t''
+        kept = slope_walk(dc, tcf, start, stop, step, reference, benchmark, k_tau, rho,
+                          config.rebase_px)
+        keep[list(kept)] = True
+    return candidates[keep], (ta, da, tb, db)
 
 
 # --- a naive limb model: the synthetic shot the chain is developed against ------------

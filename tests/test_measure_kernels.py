@@ -50,21 +50,16 @@ def test_sector_split(events, first_k):
             assert (i in kept) == (seen[key] <= first_k)
 
 
-def test_dt_histogram():
-    rng = np.random.default_rng(4)
-    d = rng.uniform(-5, 120, 3000)
-    t = rng.integers(-100, 5000, 3000)
-    args = (d, t, 0.0, 1.5, 70, 0, 20, 240)
-    np.testing.assert_array_equal(_kernels.dt_histogram(*args), naive.dt_histogram(*args))
-
-
 def test_box_density_is_eq8_window_sum():
     rng = np.random.default_rng(5)
-    hist = rng.integers(0, 4, (50, 80)).astype(np.int32)
-    i = rng.integers(0, 50, 400)
-    j = rng.integers(0, 80, 400)
+    n_d, n_t = 50, 80
+    i = rng.integers(-3, n_d + 3, 400)  # some outside the histogram: not counted
+    j = rng.integers(-3, n_t + 3, 400)
+    band = rng.random(400) < 0.8  # most along a band, as in an ROI
+    i[band] = (0.5 * j[band] + rng.integers(0, 6, int(band.sum()))).astype(np.int64)
+    hist = naive.dt_histogram(i.astype(float), j, 0.0, 1.0, n_d, 0, 1, n_t)
     for rd, rt in [(0, 0), (2, 2), (3, 1)]:
-        np.testing.assert_array_equal(_kernels.box_density(i, j, hist, rd, rt),
+        np.testing.assert_array_equal(_kernels.box_density(i, j, n_d, n_t, rd, rt),
                                       naive.box_density(i, j, hist, rd, rt))
 
 
@@ -251,3 +246,48 @@ def test_median_inplace_is_numpy_median():
             found = _kernels.median_inplace(values.copy())
             expected = naive.median(values)
             assert found == expected or (np.isnan(found) and np.isnan(expected))
+
+
+@pytest.fixture(scope="module")
+def middle_shot():
+    from fieldrig.station import Station, load_station
+
+    from .conftest import DEFAULT_STATION
+
+    data = load_station(DEFAULT_STATION).to_toml_dict()
+    data["camera"] = [c for c in data["camera"] if c["name"] == "middle"]
+    station = Station.model_validate(data)
+    return station, naive.synthetic_shot(station, seed=4, detonation_us=5_000)["middle"]
+
+
+@pytest.mark.parametrize(("overrides", "strict"), [({}, {}), ({"first_events_per_pixel": 0}, {}),
+                                                  ({"roi_tolerance_px": 8.0},
+                                                   {"min_front_events": 2500})])
+def test_extract_fronts_matches_numpy(middle_shot, overrides, strict):
+    from fieldrig.measure import MeasureConfig, PolarMap
+    from fieldrig.measure.extract import extract_camera, sector_windows
+
+    station, events = middle_shot
+    config = MeasureConfig(**overrides)
+    polar = PolarMap.cached(station, station.cameras["middle"], config)
+    fronts = extract_camera(events, polar, config, 5_000)
+    d = np.concatenate([s.d_px for s in fronts.sectors])
+    t = np.concatenate([s.t_us for s in fronts.sectors])
+    offsets = np.cumsum([0] + [s.d_px.size for s in fronts.sectors])
+    todo, d_start, d_end, _ = sector_windows(polar, offsets, config)
+    args = (d, t, offsets, todo, d_start, d_end)
+    config = config.model_copy(update=strict)  # more front events asked for: status 2
+    status, rois, seeds, front = _kernels.extract_fronts(
+        *args, config.window_width_px, config.t_bin_us, config.window_time_us,
+        config.roi_band_px[0], config.roi_band_px[1], config.roi_growth, config.roi_tolerance_px,
+        config.d_bin_px, config.density_radius_px, config.density_radius_bins,
+        config.seed_separation, config.slope_tolerance, config.rebase_px,
+        config.min_front_events)
+    ref_status, ref_rois, ref_seeds, ref_front = naive.extract_fronts(*args, config)
+    np.testing.assert_array_equal(status, ref_status)
+    np.testing.assert_array_equal(rois, ref_rois)
+    np.testing.assert_array_equal(seeds, ref_seeds)
+    np.testing.assert_array_equal(front, ref_front)
+    assert (status == 0).sum() >= 5  # the comparison covers real fronts
+    if strict:
+        assert (status == 2).any()

@@ -86,39 +86,52 @@ def sector_split(x: np.ndarray, y: np.ndarray, t: np.ndarray, sector_of_pixel: n
 
 
 @numba.njit(cache=True)
-def dt_histogram(d: np.ndarray, t: np.ndarray, d0: float, d_bin: float, n_d: int,
-                 t0: int, t_bin: int, n_t: int) -> np.ndarray:
-    """The d-t histogram: (n_d, n_t) int32 counts; row k is d in [d0 + k d_bin, ...)."""
-    hist = np.zeros((n_d, n_t), np.int32)
-    for i in range(d.size):
-        kd = int(np.floor((d[i] - d0) / d_bin))
-        kt = (t[i] - t0) // t_bin
-        if 0 <= kd < n_d and 0 <= kt < n_t:
-            hist[kd, kt] += 1
-    return hist
-
-
-@numba.njit(cache=True)
-def box_density(d_index: np.ndarray, t_index: np.ndarray, hist: np.ndarray,
+def box_density(d_index: np.ndarray, t_index: np.ndarray, n_d: int, n_t: int,
                 radius_d: int, radius_t: int) -> np.ndarray:
-    """Eq. 8: events in the (2 radius_d + 1) x (2 radius_t + 1) bins around each event.
+    """Eq. 8: events in the (2 radius_d + 1) x (2 radius_t + 1) bins of the d-t
+    histogram around each event, the histogram (n_d, n_t) counting the events whose
+    bin lies in it and windows clipped at its edges.
 
-    ``hist`` is the d-t histogram the indices point into; windows are clipped at its
-    edges. The window is summed directly: a few thousand events with 25-bin windows
-    cost less than a summed-area table of the whole (mostly empty) histogram.
+    The histogram is kept only between each t column's lowest and highest occupied
+    d bin: the ROI is a band along the front, so that is a few percent of the full
+    (n_d, n_t) grid, which would cost more to clear than to fill.
     """
-    n_d, n_t = hist.shape
-    out = np.empty(d_index.size, np.int64)
-    for k in range(d_index.size):
-        i0 = max(d_index[k] - radius_d, 0)
-        i1 = min(d_index[k] + radius_d + 1, n_d)
-        j0 = max(t_index[k] - radius_t, 0)
-        j1 = min(t_index[k] + radius_t + 1, n_t)
+    n = d_index.size
+    low = np.full(n_t, n_d, np.int64)
+    high = np.full(n_t, -1, np.int64)
+    for e in range(n):
+        i = d_index[e]
+        j = t_index[e]
+        if 0 <= i < n_d and 0 <= j < n_t:
+            low[j] = min(low[j], i)
+            high[j] = max(high[j], i)
+    # column j's rows low[j]..high[j] as running sums: cells[base[j] + k] counts the
+    # events of rows low[j] .. low[j] + k - 1, so a window's column is one difference.
+    base = np.zeros(n_t + 1, np.int64)
+    for j in range(n_t):
+        base[j + 1] = base[j] + (high[j] - low[j] + 2 if high[j] >= low[j] else 0)
+    cells = np.zeros(base[n_t], np.int64)
+    for e in range(n):
+        i = d_index[e]
+        j = t_index[e]
+        if 0 <= i < n_d and 0 <= j < n_t:
+            cells[base[j] + i - low[j] + 1] += 1
+    for j in range(n_t):
+        for k in range(base[j] + 1, base[j + 1]):
+            cells[k] += cells[k - 1]
+    out = np.empty(n, np.int64)
+    for e in range(n):
+        i0 = max(d_index[e] - radius_d, 0)
+        i1 = min(d_index[e] + radius_d + 1, n_d)
+        j0 = max(t_index[e] - radius_t, 0)
+        j1 = min(t_index[e] + radius_t + 1, n_t)
         total = 0
-        for i in range(i0, i1):
-            for j in range(j0, j1):
-                total += hist[i, j]
-        out[k] = total
+        for j in range(j0, j1):
+            r0 = max(i0, low[j])
+            r1 = min(i1, high[j] + 1)
+            if r1 > r0:
+                total += cells[base[j] + r1 - low[j]] - cells[base[j] + r0 - low[j]]
+        out[e] = total
     return out
 
 
@@ -557,3 +570,248 @@ def group_by_sector(index: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarr
             grouped_t[k] = t[i]
             fill[s] = k + 1
     return offsets, grouped, grouped_d, grouped_t
+
+
+# --- ROI (Eq. 5-7) and slope-iterative extraction (Eq. 8-11) of every sector --------------
+
+@numba.njit(cache=True)
+def _window_point(d, t, d_lo, d_hi, bin_us, window_us):
+    """Reference point of one annular monitoring window: the median (t, d) of its
+    events in the densest ``window_us`` span; (NaN, NaN) with under 5 events."""
+    n = 0
+    t_min = 0
+    t_max = 0
+    for i in range(d.size):
+        if d[i] >= d_lo and d[i] <= d_hi:
+            if n == 0 or t[i] < t_min:
+                t_min = t[i]
+            if n == 0 or t[i] > t_max:
+                t_max = t[i]
+            n += 1
+    if n < 5:
+        return np.nan, np.nan
+    n_bins = (t_max - t_min) // bin_us + 1
+    hist = np.zeros(n_bins, np.int64)
+    for i in range(d.size):
+        if d[i] >= d_lo and d[i] <= d_hi:
+            hist[(t[i] - t_min) // bin_us] += 1
+    span = max(1, window_us // bin_us)
+    best = -1
+    end = 0
+    moving = 0
+    for e in range(n_bins + span - 1):  # moving[e]: bins e - span + 1 .. e
+        if e < n_bins:
+            moving += hist[e]
+        if e - span >= 0:
+            moving -= hist[e - span]
+        if moving > best:
+            best = moving
+            end = e
+    lo = t_min + (end - span + 1) * bin_us
+    hi = t_min + (end + 1) * bin_us
+    tw = np.empty(n)
+    dw = np.empty(n)
+    k = 0
+    for i in range(d.size):
+        if d[i] >= d_lo and d[i] <= d_hi and t[i] >= lo and t[i] < hi:
+            tw[k] = t[i]
+            dw[k] = d[i]
+            k += 1
+    if k < 5:
+        return np.nan, np.nan
+    return median_inplace(tw[:k]), median_inplace(dw[:k])
+
+
+@numba.njit(cache=True)
+def _gaps(d, t, t1, d1, slope, epsilon, out):
+    """How far below the band's upper edge each (d, t) lies (Roi.gap)."""
+    for i in range(d.size):
+        out[i] = d1 + (t[i] - t1) * slope + epsilon - d[i]
+
+
+@numba.njit(cache=True)
+def _band_width(gap, d, t, t1, d1, t2, d2, band_lo, band_hi, growth):
+    """q' by expansion (Eq. 6): widen the band in 2 px steps until a step adds less
+    than ``growth`` of the events inside (gaps of the events in the ROI's span)."""
+    n_steps = int(np.ceil((band_hi + 1e-9 - band_lo) / 2.0))
+    delta = (band_lo + 2.0) - band_lo  # np.arange's values: start + i delta
+    steps = np.empty(n_steps)
+    for k in range(n_steps):
+        steps[k] = band_lo + k * delta
+    first_step = np.zeros(n_steps + 1, np.int64)
+    for i in range(d.size):
+        g = gap[i]
+        if g >= 0 and t[i] >= t1 and t[i] <= t2 and d[i] >= d1 and d[i] <= d2:
+            # the first step >= g (steps are band_lo + 2 k), exactly
+            k = n_steps if g > steps[n_steps - 1] else max(int(np.ceil((g - band_lo) / 2.0)), 0)
+            while k > 0 and steps[k - 1] >= g:
+                k -= 1
+            while k < n_steps and steps[k] < g:
+                k += 1
+            first_step[k] += 1
+    inside_prev = first_step[0]
+    for k in range(1, n_steps):
+        inside = inside_prev + first_step[k]
+        if inside - inside_prev < growth * max(inside_prev, 1):
+            return steps[k - 1]
+        inside_prev = inside
+    return steps[n_steps - 1]
+
+
+@numba.njit(cache=True)
+def _percentile_sorted(values, q):
+    """np.percentile(values, q) ('linear') of sorted ``values``, rounding included."""
+    n = values.size
+    virtual = (n - 1) * (q / 100)
+    below = np.floor(virtual)
+    if virtual >= n - 1:
+        return values[n - 1]
+    previous = values[int(below)]
+    following = values[int(below) + 1]
+    gamma = virtual - below
+    diff = following - previous
+    if gamma >= 0.5:
+        return following - diff * (1 - gamma)
+    return previous + diff * gamma
+
+
+@numba.njit(cache=True)
+def _slope_iterative(d, t, t1, d1, t2, d2, band, gap, d_bin, t_bin, radius_d, radius_t,
+                     seed_separation, slope_tolerance, rebase, front, seeds):
+    """Eq. 8-11 and Algorithm 1 on the ROI's candidates: marks S' in ``front``, the
+    seeds (t', d', t'', d'') in ``seeds``; returns the size of S'."""
+    front[:] = False
+    n_c = 0
+    for i in range(d.size):
+        if (gap[i] >= 0 and gap[i] <= band and t[i] >= t1 and t[i] <= t2 and d[i] >= d1
+                and d[i] <= d2):
+            n_c += 1
+    if n_c < 2:
+        return 0
+    candidates = np.empty(n_c, np.int64)
+    k = 0
+    for i in range(d.size):
+        if (gap[i] >= 0 and gap[i] <= band and t[i] >= t1 and t[i] <= t2 and d[i] >= d1
+                and d[i] <= d2):
+            candidates[k] = i
+            k += 1
+    dc = d[candidates]
+    tc = t[candidates]
+    d0 = d1 - band
+    n_d = int(np.ceil((d2 - d0) / d_bin)) + 1
+    t0 = int(t1)
+    n_t = (int(t2) - t0) // t_bin + 1
+    d_index = np.empty(n_c, np.int64)
+    t_index = np.empty(n_c, np.int64)
+    for j in range(n_c):
+        d_index[j] = int(np.floor((dc[j] - d0) / d_bin))
+        t_index[j] = (tc[j] - t0) // t_bin
+    density = box_density(d_index, t_index, n_d, n_t, radius_d, radius_t)
+    first = np.argmax(density)
+    separation = seed_separation * (t2 - t1)
+    second = -1
+    for j in range(n_c):
+        if abs(tc[j] - tc[first]) >= separation and (second < 0 or density[j] > density[second]):
+            second = j
+    if second < 0:
+        return 0
+    a, b = (first, second) if tc[first] <= tc[second] else (second, first)
+    ta, da, tb, db = float(tc[a]), dc[a], float(tc[b]), dc[b]
+    k_tau = (db - da) / (tb - ta)
+    if k_tau <= 0:
+        return 0
+    rho = slope_tolerance * k_tau
+    keep = np.zeros(n_c, np.bool_)
+    for j in range(n_c):  # middle set S2: slope to the farther of the two seeds
+        if tc[j] >= ta and tc[j] <= tb:
+            near_a = (tc[j] - ta) >= (tb - tc[j])
+            ref_d = da if near_a else db
+            ref_t = ta if near_a else tb
+            if tc[j] != ref_t and abs((dc[j] - ref_d) / (tc[j] - ref_t) - k_tau) <= rho:
+                keep[j] = True
+    keep[a] = True
+    keep[b] = True
+    tcf = tc.astype(np.float64)
+    start = first_at_or_after(tcf, ta) - 1  # S1: back in time from t'
+    slope_walk(dc, tcf, start, -1, -1, db, tb, da, ta, k_tau, rho, rebase, keep)
+    start = first_at_or_after(tcf, np.nextafter(tb, np.inf))  # S3: forward from t''
+    slope_walk(dc, tcf, start, n_c, 1, da, ta, db, tb, k_tau, rho, rebase, keep)
+    size = 0
+    for j in range(n_c):
+        if keep[j]:
+            front[candidates[j]] = True
+            size += 1
+    seeds[0], seeds[1], seeds[2], seeds[3] = ta, da, tb, db
+    return size
+
+
+@numba.njit(cache=True)
+def extract_fronts(d: np.ndarray, t: np.ndarray, offsets: np.ndarray, todo: np.ndarray,
+                   d_start: np.ndarray, d_end: np.ndarray, window_width: float, bin_us: int,
+                   window_us: int, band_lo: float, band_hi: float, growth: float,
+                   tolerance: float, d_bin: float, radius_d: int, radius_t: int,
+                   seed_separation: float, slope_tolerance: float, rebase: float,
+                   min_front: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The ROI (Eq. 5-7) and the front S' (Eq. 8-11, Algorithm 1) of every sector.
+
+    Sector s holds ``d[offsets[s]:offsets[s + 1]]``, ``t[...]`` (time order); only
+    sectors with ``todo[s]`` are searched, their monitoring windows starting at
+    ``d_start[s]`` and ending at ``d_end[s]``. Returns per sector a status (0: ok,
+    1: no front in the monitoring windows, 2: too few front events, -1: not
+    searched), the ROI (t1, d1, t2, d2, q', epsilon; NaN if none), the seeds
+    (t', d', t'', d''; NaN if none) and, per event, whether it is in S'.
+    """
+    n_sectors = offsets.size - 1
+    status = np.full(n_sectors, -1, np.int64)
+    rois = np.full((n_sectors, 6), np.nan)
+    seeds = np.full((n_sectors, 4), np.nan)
+    front = np.zeros(d.size, np.bool_)
+    for s in range(n_sectors):
+        if not todo[s]:
+            continue
+        ds = d[offsets[s]:offsets[s + 1]]
+        ts = t[offsets[s]:offsets[s + 1]]
+        w = window_width
+        t1, d1 = _window_point(ds, ts, d_start[s], d_start[s] + w, bin_us, window_us)
+        t2, d2 = _window_point(ds, ts, d_end[s] - w, d_end[s], bin_us, window_us)
+        mid = 0.5 * (d_start[s] + d_end[s])
+        tm, dm = _window_point(ds, ts, mid - w / 2, mid + w / 2, bin_us, window_us)
+        if np.isnan(t1) or np.isnan(t2) or np.isnan(tm) or not (t2 > tm > t1):
+            status[s] = 1
+            continue
+        line_mid = d1 + (tm - t1) * (d2 - d1) / (t2 - t1)
+        # epsilon starts from the measured sag of the (decelerating) front above its chord.
+        epsilon = max(dm - line_mid, 0.0) + tolerance
+        slope = (d2 - d1) / (t2 - t1)
+        gap = np.empty(ds.size)
+        mine = np.zeros(ds.size, np.bool_)
+        seed = np.full(4, np.nan)
+        band = band_hi
+        status[s] = 0
+        for _ in range(2):  # Eq. 7: one correction of epsilon from the extracted front
+            _gaps(ds, ts, t1, d1, slope, epsilon, gap)
+            band = _band_width(gap, ds, ts, t1, d1, t2, d2, band_lo, band_hi, growth)
+            size = _slope_iterative(ds, ts, t1, d1, t2, d2, band, gap, d_bin, bin_us, radius_d,
+                                    radius_t, seed_separation, slope_tolerance, rebase, mine,
+                                    seed)
+            if size < min_front:
+                status[s] = 2
+                break
+            # The 2nd and 98th percentiles of the front's gaps stand for min and max.
+            front_gap = np.sort(gap[mine])
+            near = _percentile_sorted(front_gap, 2.0)
+            far = _percentile_sorted(front_gap, 98.0)
+            corrected = epsilon
+            if near < tolerance and far + (tolerance - near) <= band - tolerance:
+                corrected = epsilon + (tolerance - near)
+            elif far > band - tolerance and near - (far - band + tolerance) >= tolerance:
+                corrected = epsilon - (far - band + tolerance)
+            if abs(corrected - epsilon) < 0.5:
+                break
+            epsilon = corrected
+        rois[s, 0], rois[s, 1], rois[s, 2], rois[s, 3] = t1, d1, t2, d2
+        rois[s, 4], rois[s, 5] = band, epsilon
+        if status[s] == 0:
+            seeds[s] = seed
+            front[offsets[s]:offsets[s + 1]] = mine
+    return status, rois, seeds, front

@@ -145,155 +145,53 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
         d_all, t_all = polar.distance_px[y[index], x[index]], t[index]
     result = CameraFronts(camera=cam.name, polar=polar, flash_onset_us=flash, t_min_us=t_min,
                           t_max_us=t_max, hot_pixels=int(hot.sum()))
+    todo, d_start, d_end, reasons = sector_windows(polar, offsets, config)
+    w = config.window_width_px
+    status, rois, seeds, front = _kernels.extract_fronts(
+        d_all, t_all, offsets, todo, d_start, d_end, w, config.t_bin_us, config.window_time_us,
+        config.roi_band_px[0], config.roi_band_px[1], config.roi_growth, config.roi_tolerance_px,
+        config.d_bin_px, config.density_radius_px, config.density_radius_bins,
+        config.seed_separation, config.slope_tolerance, config.rebase_px, config.min_front_events)
     for s, alpha in enumerate(polar.sector_centres_deg):
         part = slice(offsets[s], offsets[s + 1])
-        result.sectors.append(extract_sector(s, alpha, index[part], d_all[part], t_all[part],
-                                             polar, config))
+        sector = SectorFront(sector=s, alpha_deg=alpha, event_index=index[part], d_px=d_all[part],
+                             t_us=t_all[part], front=np.empty(0, np.int64))
+        if status[s] < 0:
+            sector.status = reasons[s]
+        elif status[s] == 1:
+            sector.status = "no front in the monitoring windows"
+        else:
+            sector.roi = Roi(*(float(v) for v in rois[s]))
+            if status[s] == 2:
+                sector.status = "too few front events"
+            else:
+                sector.front = np.flatnonzero(front[part])
+                ta, da, tb, db = (float(v) for v in seeds[s])
+                sector.seeds = ((ta, da), (tb, db))
+        result.sectors.append(sector)
     return result
 
 
-def _window_point(d: np.ndarray, t: np.ndarray, d_lo: float, d_hi: float,
-                  config: MeasureConfig) -> tuple[float, float] | None:
-    """Reference point of one annular monitoring window: the median (t, d) of its
-    events in the densest ``window_time_us`` span (the front passing through)."""
-    inside = (d >= d_lo) & (d <= d_hi)
-    if inside.sum() < 5:
-        return None
-    tw = t[inside]
-    dw = d[inside]
-    bin_us = config.t_bin_us
-    t0 = int(tw.min())
-    n_bins = int((int(tw.max()) - t0) // bin_us + 1)
-    hist = _kernels.rate_histogram(tw, t0, bin_us, n_bins)
-    span = max(1, config.window_time_us // bin_us)
-    moving = np.convolve(hist, np.ones(span, np.int64), mode="full")[: n_bins + span - 1]
-    end = int(np.argmax(moving))  # the span covers bins end - span + 1 .. end
-    lo = t0 + (end - span + 1) * bin_us
-    hi = t0 + (end + 1) * bin_us
-    chosen = (tw >= lo) & (tw < hi)
-    if chosen.sum() < 5:
-        return None
-    return float(np.median(tw[chosen])), float(np.median(dw[chosen]))
-
-
-def _band_width(gap: np.ndarray, config: MeasureConfig) -> float:
-    """q' by expansion (Eq. 6): widen the band until it stops gaining events."""
-    lo, hi = config.roi_band_px
-    gaps = np.sort(gap[gap >= 0])
-    steps = np.arange(lo, hi + 1e-9, 2.0)
-    inside = np.searchsorted(gaps, steps, side="right")
-    for k in range(1, steps.size):
-        if inside[k] - inside[k - 1] < config.roi_growth * max(inside[k - 1], 1):
-            return float(steps[k - 1])
-    return float(steps[-1])
-
-
-def extract_sector(sector: int, alpha: float, idx: np.ndarray, d: np.ndarray, t: np.ndarray,
-                   polar: PolarMap, config: MeasureConfig) -> SectorFront:
-    """ROI and slope-iterative extraction for one sector's (d, t) events (time order)."""
-    out = SectorFront(sector=sector, alpha_deg=alpha, event_index=idx, d_px=d, t_us=t,
-                      front=np.empty(0, np.int64))
-    if idx.size < config.min_front_events:
-        out.status = "too few events"
-        return out
-    extent = polar.visible_extent_px(sector) - 2.0
-    d_start, d_far = polar.distance_at_radius(sector, np.asarray(config.window_radius_m))
-    d_end = min(float(d_far), extent)
-    w = config.window_width_px
-    if d_end - float(d_start) < 4 * w:
-        out.status = "sector too short in view"
-        return out
-    p1 = _window_point(d, t, float(d_start), float(d_start) + w, config)
-    p2 = _window_point(d, t, d_end - w, d_end, config)
-    mid = 0.5 * (float(d_start) + d_end)
-    pm = _window_point(d, t, mid - w / 2, mid + w / 2, config)
-    if p1 is None or p2 is None or pm is None or not (p2[0] > pm[0] > p1[0]):
-        out.status = "no front in the monitoring windows"
-        return out
-    (t1, d1), (t2, d2) = p1, p2
-    line_mid = d1 + (pm[0] - t1) * (d2 - d1) / (t2 - t1)
-    # epsilon starts from the measured sag of the (decelerating) front above its chord.
-    epsilon = max(pm[1] - line_mid, 0.0) + config.roi_tolerance_px
-    roi = Roi(t1, d1, t2, d2, config.roi_band_px[1], epsilon)
-    for _ in range(2):  # Eq. 7: one correction of epsilon from the extracted front
-        gap = roi.gap(d, t)
-        in_span = (t >= t1) & (t <= t2) & (d >= d1) & (d <= d2)
-        roi = Roi(t1, d1, t2, d2, _band_width(gap[in_span], config), roi.epsilon_px)
-        front, seeds = _slope_iterative(d, t, roi, config)
-        if front.size < config.min_front_events:
-            out.roi, out.status = roi, "too few front events"
-            return out
-        corrected = _corrected_epsilon(roi, d[front], t[front], config)
-        if abs(corrected - roi.epsilon_px) < 0.5:
-            break
-        roi = Roi(t1, d1, t2, d2, roi.band_px, corrected)
-    out.roi, out.front, out.seeds = roi, front, seeds
-    return out
-
-
-def _corrected_epsilon(roi: Roi, d: np.ndarray, t: np.ndarray, config: MeasureConfig) -> float:
-    """Eq. 7: move the band so the front keeps T from its edges.
-
-    Distances are taken along d (the paper's cos(atan(k)) converts them to the
-    perpendicular; along d the band is simply q' wide). The 2nd and 98th percentiles
-    stand for min and max so that one stray event does not move the band.
-    """
-    gap = roi.gap(d, t)
-    near, far = np.percentile(gap, [2.0, 98.0])
-    tol = config.roi_tolerance_px
-    if near < tol and far + (tol - near) <= roi.band_px - tol:
-        return roi.epsilon_px + (tol - near)
-    if far > roi.band_px - tol and near - (far - roi.band_px + tol) >= tol:
-        return roi.epsilon_px - (far - roi.band_px + tol)
-    return roi.epsilon_px
-
-
-def _slope_iterative(d: np.ndarray, t: np.ndarray, roi: Roi,
-                     config: MeasureConfig) -> tuple[np.ndarray, tuple]:
-    """Eq. 8-11 and Algorithm 1 on the ROI's candidates; returns positions of S'."""
-    candidates = np.flatnonzero(roi.contains(d, t))
-    if candidates.size < 2:
-        return candidates[:0], None
-    dc = d[candidates]
-    tc = t[candidates]
-    d0 = roi.d1_px - roi.band_px
-    n_d = int(np.ceil((roi.d2_px - d0) / config.d_bin_px)) + 1
-    t0 = int(roi.t1_us)
-    n_t = int((int(roi.t2_us) - t0) // config.t_bin_us) + 1
-    hist = _kernels.dt_histogram(dc, tc, d0, config.d_bin_px, n_d, t0, config.t_bin_us, n_t)
-    d_index = np.floor((dc - d0) / config.d_bin_px).astype(np.int64)
-    t_index = (tc - t0) // config.t_bin_us
-    density = _kernels.box_density(d_index, t_index, hist, config.density_radius_px,
-                                   config.density_radius_bins)
-    first = int(np.argmax(density))
-    apart = np.abs(tc - tc[first]) >= config.seed_separation * (roi.t2_us - roi.t1_us)
-    if not apart.any():
-        return candidates[:0], None
-    second = int(np.flatnonzero(apart)[np.argmax(density[apart])])
-    a, b = sorted((first, second), key=lambda k: tc[k])
-    ta, da, tb, db = float(tc[a]), float(dc[a]), float(tc[b]), float(dc[b])
-    k_tau = (db - da) / (tb - ta)
-    if k_tau <= 0:
-        return candidates[:0], None
-    rho = config.slope_tolerance * k_tau
-    keep = np.zeros(candidates.size, np.bool_)
-    # Middle set S2: slope to the farther of the two seeds.
-    middle = np.flatnonzero((tc >= ta) & (tc <= tb))
-    to_a = tc[middle] - ta
-    to_b = tb - tc[middle]
-    ref_d = np.where(to_a >= to_b, da, db)
-    ref_t = np.where(to_a >= to_b, ta, tb)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        k = (dc[middle] - ref_d) / (tc[middle] - ref_t)
-    keep[middle[np.abs(k - k_tau) <= rho]] = True
-    keep[a] = keep[b] = True
-    tcf = tc.astype(np.float64)
-    # Front set S1: walk back in time from t', reference e'', benchmark e'.
-    start = int(np.searchsorted(tc, ta, side="left")) - 1
-    _kernels.slope_walk(dc, tcf, start, -1, -1, db, tb, da, ta, k_tau, rho,
-                        config.rebase_px, keep)
-    # Back set S3: walk forward from t'', reference e', benchmark e''.
-    start = int(np.searchsorted(tc, tb, side="right"))
-    _kernels.slope_walk(dc, tcf, start, tc.size, 1, da, ta, db, tb, k_tau, rho,
-                        config.rebase_px, keep)
-    return candidates[keep], ((ta, da), (tb, db))
+def sector_windows(polar: PolarMap, offsets: np.ndarray, config: MeasureConfig
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    """Which sectors to search, and where their monitoring windows start and end (d,
+    pixels): from ``window_radius_m`` on the sector's centre line, the outer one
+    clipped to its visible extent. Sector s has ``offsets[s + 1] - offsets[s]``
+    events; the reasons say why a sector is not searched."""
+    n = offsets.size - 1
+    todo = np.zeros(n, np.bool_)
+    d_start = np.zeros(n)
+    d_end = np.zeros(n)
+    reasons = [""] * n
+    for s in range(n):
+        if offsets[s + 1] - offsets[s] < config.min_front_events:
+            reasons[s] = "too few events"
+            continue
+        extent = polar.visible_extent_px(s) - 2.0
+        start, far = polar.distance_at_radius(s, np.asarray(config.window_radius_m))
+        d_start[s], d_end[s] = float(start), min(float(far), extent)
+        if d_end[s] - d_start[s] < 4 * config.window_width_px:
+            reasons[s] = "sector too short in view"
+            continue
+        todo[s] = True
+    return todo, d_start, d_end, reasons
