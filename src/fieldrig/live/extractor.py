@@ -49,6 +49,16 @@ PSI_DEGREE = 3
 RECENT_POINTS = 10
 """Leading-edge points (2 ms) of the local line that gives the current velocity."""
 MAX_PLAUSIBLE_MPS = 3000.0
+EXIT_MARGIN_BINS = 3
+"""A sector's front this close (d bins) to the end of its view has left it: beyond, the
+leading edge would be the frame border or the products cloud, not the front."""
+BEHIND_BINS = 4
+"""A leading-edge point this far (d bins) behind the front already reached is not the front."""
+FLOOR_POINTS = 5
+"""The radius reached is the running maximum of the median of this many newest points
+(one noise point ahead of the front cannot raise it)."""
+STALL_COLUMNS = 10
+"""A sector without a new front point for this many time bins (2 ms) is stalled."""
 LATENCY_SAMPLES = 20_000
 EXTRACTOR_NICE = 10
 DISTANCES_M = (4.0, 6.0, 8.0)
@@ -72,6 +82,68 @@ class _CameraTables:
             np.where(inside, polar.sector.astype(np.int32) * self.n_d + kd, -1).astype(np.int32))
         self.radius_of_bin = [polar.radius_along(s, (np.arange(self.n_d) + 0.5) * D_BIN_PX)
                               for s in range(sector_count)]
+        self.exit_bin = [int(polar.visible_extent_px(s) // D_BIN_PX) - EXIT_MARGIN_BINS
+                         for s in range(sector_count)]
+
+
+class FrontState:
+    WAITING = "waiting"
+    """No leading edge beyond the products cloud yet."""
+    TRACKING = "tracking"
+    STALLED = "stalled"
+    """No new front point for ``STALL_COLUMNS`` time bins."""
+    LEFT_VIEW = "left_view"
+    """The front reached the end of the sector's view (frame border or horizon)."""
+
+
+class _SectorFront:
+    """One sector's front as it grows: the leading-edge points accepted as the front.
+
+    A front only grows. Points behind the radius already reached (the products
+    cloud once the front has passed, a reflection) are rejected, and once the edge
+    reaches the end of the sector's view the sector stops: its last estimate stands.
+    """
+
+    __slots__ = ("bins", "estimate", "floor_bin", "last_column", "left", "r", "t")
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.r: list[float] = []
+        self.bins: list[int] = []
+        self.floor_bin = -1
+        self.left = False
+        self.last_column = -1
+        self.estimate: dict[str, Any] | None = None
+
+    def add(self, columns: np.ndarray, edge: np.ndarray, radius_of_bin: np.ndarray,
+            exit_bin: int, start_us: int) -> bool:
+        """Take the new columns' leading edges (d bin per column, -1 for none); True if any was kept."""
+        kept = False
+        for col, kd in zip(columns.tolist(), edge.tolist(), strict=True):
+            if kd < 0 or kd < self.floor_bin - BEHIND_BINS:
+                continue
+            r = float(radius_of_bin[kd])
+            if r < FIT_MIN_RADIUS_M:
+                continue
+            if kd >= exit_bin:
+                self.left = True
+                break
+            self.t.append(start_us + (col + 0.5) * T_BIN_US)
+            self.r.append(r)
+            self.bins.append(kd)
+            self.last_column = col
+            self.floor_bin = max(self.floor_bin, int(np.median(self.bins[-FLOOR_POINTS:])))
+            kept = True
+        return kept
+
+    def state(self, columns_done: int) -> str:
+        if self.left:
+            return FrontState.LEFT_VIEW
+        if not self.t:
+            return FrontState.WAITING
+        if columns_done - 1 - self.last_column > STALL_COLUMNS:
+            return FrontState.STALLED
+        return FrontState.TRACKING
 
 
 class _ShotTrack:
@@ -85,7 +157,10 @@ class _ShotTrack:
         self.n_t = n_t
         self.hist = {name: np.zeros((n_t, tab.sector_count * tab.n_d), np.uint16)
                      for name, tab in tables.items()}
-        self.edges = {name: np.full((tab.sector_count, n_t), -1, np.int64) for name, tab in tables.items()}
+        self.fronts = {name: [_SectorFront() for _ in range(tab.sector_count)]
+                       for name, tab in tables.items()}
+        self.last_valid: dict[str, dict[str, Any]] = {}
+        """Per camera, the newest estimate made from tracking sectors (held once none is)."""
         self.columns_done = dict.fromkeys(tables, 0)
         self.newest_us = dict.fromkeys(tables, start_us)
         self.events = dict.fromkeys(tables, 0)
@@ -205,57 +280,80 @@ class LiveExtractor:
         self._pending_ns.append(published_ns)
 
     # --- fits -------------------------------------------------------------------------
-    def _edges(self, track: _ShotTrack, name: str) -> int:
-        """Bring the camera's leading edges up to its newest complete time column; their count."""
+    def _advance(self, track: _ShotTrack, name: str) -> list[int]:
+        """Bring the camera's sector fronts up to its newest complete time column; the
+        sectors that got new front points."""
         tab = self.tables[name]
         n_t = int(min(track.n_t, max(0, track.newest_us[name] - track.start_us) // T_BIN_US))
         done = track.columns_done[name]
+        changed: list[int] = []
         if n_t > done:
-            hist, edges = track.hist[name], track.edges[name]
-            for s in range(tab.sector_count):
+            hist, columns = track.hist[name], np.arange(done, n_t)
+            for s, front in enumerate(track.fronts[name]):
+                if front.left:
+                    continue
                 # Only the new columns: a column is final once the camera has passed it.
                 block = hist[done:n_t, s * tab.n_d:(s + 1) * tab.n_d]
-                edges[s, done:n_t] = leading_edge(block, n_t - done, MIN_CELL_EVENTS, EDGE_FRACTION)
+                edge = leading_edge(block, n_t - done, MIN_CELL_EVENTS, EDGE_FRACTION)
+                if front.add(columns, edge, tab.radius_of_bin[s], tab.exit_bin[s], track.start_us):
+                    changed.append(s)
             track.columns_done[name] = n_t
-        return n_t
+        return changed
 
-    def _front(self, track: _ShotTrack, name: str, s: int, n_t: int) -> tuple[np.ndarray, np.ndarray]:
-        """A sector's leading edge as (t_us, r_m), outside the products cloud."""
-        edge = track.edges[name][s, :n_t]
-        cols = np.flatnonzero(edge >= 0)
-        r = self.tables[name].radius_of_bin[s][edge[cols]]
-        keep = r >= FIT_MIN_RADIUS_M
-        return track.start_us + (cols[keep] + 0.5) * T_BIN_US, r[keep]
+    def _sector_estimate(self, tab: _CameraTables, s: int, front: _SectorFront) -> dict[str, Any] | None:
+        """A line through the sector's newest front points: its current radius and speed."""
+        if len(front.t) < MIN_POINTS:
+            return None
+        t = np.array(front.t[-RECENT_POINTS:])
+        r = np.array(front.r[-RECENT_POINTS:])
+        tm, rm = t.mean(), r.mean()
+        slope = float(np.dot(t - tm, r - rm) / np.dot(t - tm, t - tm))
+        v_now = slope * 1e6
+        if not 0.0 < v_now < MAX_PLAUSIBLE_MPS:
+            return None  # noise or a reflection: the sector's previous estimate stands
+        t_now = float(t[-1])
+        return {"sector": s, "alpha_deg": float(tab.polar.sector_centres_deg[s]),
+                "r_m": float(rm + slope * (t_now - tm)), "v_mps": v_now, "t_us": t_now,
+                "points": len(front.t)}
+
+    def _camera_estimate(self, track: _ShotTrack, name: str) -> dict[str, Any]:
+        tab = self.tables[name]
+        for s in self._advance(track, name):
+            front = track.fronts[name][s]
+            front.estimate = self._sector_estimate(tab, s, front) or front.estimate
+        columns_done = track.columns_done[name]
+        sectors, states = [], []
+        for front in track.fronts[name]:
+            state = front.state(columns_done)
+            states.append(state)
+            if front.estimate is not None:
+                sectors.append({**front.estimate, "state": state})
+        tracking = [x for x in sectors if x["state"] == FrontState.TRACKING]
+        if tracking:
+            track.last_valid[name] = {
+                "radius_m": float(np.median([x["r_m"] for x in tracking])),
+                "velocity_mps": float(np.median([x["v_mps"] for x in tracking])),
+                "estimate_t_after_fire_ms": (float(np.median([x["t_us"] for x in tracking]))
+                                             - track.fire_us) / 1000}
+            front_state = FrontState.TRACKING
+        elif FrontState.LEFT_VIEW in states:
+            front_state = FrontState.LEFT_VIEW
+        elif FrontState.STALLED in states:
+            front_state = FrontState.STALLED
+        else:
+            front_state = FrontState.WAITING
+        held = track.last_valid.get(name, {"radius_m": None, "velocity_mps": None,
+                                           "estimate_t_after_fire_ms": None})
+        return {**held, "front": front_state, "events": track.events[name],
+                "t_after_fire_ms": (track.newest_us[name] - track.fire_us) / 1000,
+                "sectors_left_view": states.count(FrontState.LEFT_VIEW), "sectors": sectors}
 
     def _refit(self, force: bool = False) -> None:
         self._last_fit = time.monotonic()
         track = self._track
         if track is None or not (track.dirty or force):
             return
-        cameras: dict[str, Any] = {}
-        for name in track.hist:
-            tab = self.tables[name]
-            n_t = self._edges(track, name)
-            sectors = []
-            for s in range(tab.sector_count):
-                t, r = self._front(track, name, s, n_t)
-                if t.size < MIN_POINTS:
-                    continue
-                # Now: a line through the newest points gives the front's current speed.
-                slope, intercept = np.polyfit(t[-RECENT_POINTS:], r[-RECENT_POINTS:], 1)
-                t_now = float(t[-1])
-                v_now = float(slope * 1e6)
-                if not (0.0 < v_now < MAX_PLAUSIBLE_MPS):
-                    continue  # a sector whose edge is noise or a reflection
-                sectors.append({"sector": s, "alpha_deg": float(tab.polar.sector_centres_deg[s]),
-                                "r_m": float(slope * t_now + intercept), "v_mps": v_now,
-                                "t_us": t_now, "points": int(t.size)})
-            radius = float(np.median([x["r_m"] for x in sectors])) if sectors else None
-            velocity = float(np.median([x["v_mps"] for x in sectors])) if sectors else None
-            newest = track.newest_us[name]
-            cameras[name] = {"radius_m": radius, "velocity_mps": velocity, "events": track.events[name],
-                             "t_after_fire_ms": (newest - track.fire_us) / 1000,
-                             "sectors": sectors}
+        cameras = {name: self._camera_estimate(track, name) for name in track.hist}
         estimate = {"shot_id": track.shot_id, "fire_time_us": track.fire_us, "cameras": cameras,
                     "fit": self.fits + 1}
         track.estimate = estimate
@@ -275,11 +373,10 @@ class LiveExtractor:
         config = self.config
         fronts: dict[str, list[tuple]] = {}
         for name in track.hist:
-            n_t = self._edges(track, name)
             fronts[name] = []
-            for s in range(self.tables[name].sector_count):
-                t, r = self._front(track, name, s, n_t)
-                if t.size >= MIN_POINTS:
+            for front in track.fronts[name]:
+                if len(front.t) >= MIN_POINTS:
+                    t, r = np.array(front.t), np.array(front.r)
                     psi, _ = robust_polyfit(t, r, PSI_DEGREE, config.outlier_sigma)
                     fronts[name].append((psi, t, r))
         velocity_at = []

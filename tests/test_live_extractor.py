@@ -1,0 +1,71 @@
+"""The live extractor on the simulated blast: the front it tracks only grows."""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import pytest
+
+from fieldrig import physics
+from fieldrig.events import Packet
+from fieldrig.live.bus import PacketBus
+from fieldrig.live.extractor import FrontState, LiveExtractor
+from fieldrig.live.rig import RigSettings
+from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow
+from fieldrig.sim import SimConfig, SimRig
+
+FIRE_US = 50_000
+PACKET_US = 5000
+# The products cloud stays (it is what the leading edge fell back to); fewer events elsewhere.
+SCENE = {"flash": False, "front_events_per_pixel": 2.0, "hot_pixels": 5, "background_hz": 0.2}
+
+
+def wait_for(predicate, timeout_s=20.0, what="condition"):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.005)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.fixture
+def extractor(station, tmp_path):
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
+                          settings=RigSettings(shots_dir=tmp_path))
+    live = LiveExtractor(rig)
+    live.start()
+    yield live, rig
+    live.stop()
+
+
+def test_estimate_after_the_front_left_the_frame_holds_its_last_valid_value(extractor, station):
+    live, rig = extractor
+    sim = SimRig(station, SimConfig(**SCENE))
+    sim.detonate(FIRE_US)
+    rig.machine.begin("s1", ShotWindow(post_trigger_ms=80), "test", "armed")
+    rig.machine.fire_time_us = FIRE_US
+    rig.machine.transition(ShotState.TRIGGERED, "controller", "fire")
+    seen = []
+    for t0 in range(FIRE_US, FIRE_US + 80_000, PACKET_US):
+        events, triggers = sim.window("middle", t0, t0 + PACKET_US)
+        rig.bus.publish(Packet("middle", events, triggers, t0, t0 + PACKET_US))
+
+        def caught_up(end=t0 + PACKET_US) -> bool:
+            latest = live.latest()
+            return latest is not None and \
+                latest["cameras"]["middle"]["t_after_fire_ms"] == (end - FIRE_US) / 1000
+        wait_for(caught_up, what=f"the estimate at {t0 + PACKET_US} us")
+        seen.append(live.latest()["cameras"]["middle"])
+    # The default scene's front leaves the middle camera's view near 14 m, ~36 ms after fire.
+    gone = [c for c in seen if c["t_after_fire_ms"] >= 45]
+    assert gone and all(c["front"] == FrontState.LEFT_VIEW for c in gone)
+    reached = max(c["radius_m"] for c in seen if c["radius_m"] is not None)
+    assert reached > 12.0
+    for camera in gone:
+        assert camera["radius_m"] >= reached
+        expected = float(physics.empirical_velocity(camera["radius_m"], station.blast.charge_kg))
+        assert camera["velocity_mps"] == pytest.approx(expected, rel=0.03)
+        assert camera["sectors_left_view"] > 0
