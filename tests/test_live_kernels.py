@@ -75,13 +75,19 @@ def naive_leading_edge(hist, n_t, min_count, fraction):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_leading_edge_matches_reference(seed):
-    from fieldrig.live._kernels import leading_edge
+def test_leading_edges_match_reference(seed):
+    from fieldrig.live._kernels import leading_edges
 
     rng = np.random.default_rng(seed)
-    hist = rng.poisson(0.5, (40, 120)).astype(np.uint16)
-    for kt in range(40):  # a front moving outwards, with its band
-        hist[kt, 20 + 2 * kt: 24 + 2 * kt] += 30
-    got = leading_edge(hist, 35, 4, 0.2)
-    np.testing.assert_array_equal(got, naive_leading_edge(hist, 35, 4, 0.2))
-    np.testing.assert_array_equal(got[:35], 23 + 2 * np.arange(35))
+    n_sectors, n_d = 3, 120
+    hist = rng.poisson(0.5, (40, n_sectors * n_d)).astype(np.uint16)
+    for kt in range(40):  # a front moving outwards in each sector, with its band
+        for s in range(n_sectors):
+            hist[kt, s * n_d + 20 + 2 * kt + s: s * n_d + 24 + 2 * kt + s] += 30
+    active = np.array([True, False, True])
+    got = leading_edges(hist[:35], n_d, active, 4, 0.2)
+    assert np.all(got[1] == -1)
+    for s in (0, 2):
+        block = hist[:, s * n_d:(s + 1) * n_d]
+        np.testing.assert_array_equal(got[s], naive_leading_edge(block, 35, 4, 0.2))
+        np.testing.assert_array_equal(got[s], 23 + s + 2 * np.arange(35))

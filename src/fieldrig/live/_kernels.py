@@ -43,18 +43,24 @@ def accumulate_dt(hist: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray,
 
 
 @numba.njit(cache=True, nogil=True)
-def leading_edge(hist: np.ndarray, n_t: int, min_count: int, fraction: float) -> np.ndarray:
-    """Per time bin of one sector's ``hist[t, d]`` (first ``n_t`` rows): the outermost
-    d bin whose count reaches ``max(min_count, fraction * the row's max)``; -1 where none does."""
-    out = np.full(n_t, -1, np.int64)
-    for kt in range(n_t):
-        peak = 0
-        for kd in range(hist.shape[1]):
-            if hist[kt, kd] > peak:
-                peak = hist[kt, kd]
-        threshold = max(float(min_count), fraction * peak)
-        for kd in range(hist.shape[1] - 1, -1, -1):
-            if hist[kt, kd] >= threshold:
-                out[kt] = kd
-                break
+def leading_edges(hist: np.ndarray, n_d: int, active: np.ndarray, min_count: int,
+                  fraction: float) -> np.ndarray:
+    """Per sector ``s`` (where ``active[s]``) and time row of ``hist[t, s * n_d + d]``: the
+    outermost d bin whose count reaches ``max(min_count, fraction * the row's max)``;
+    -1 where none does or the sector is not active. One call for every sector of a camera."""
+    out = np.full((active.shape[0], hist.shape[0]), -1, np.int64)
+    for s in range(active.shape[0]):
+        if not active[s]:
+            continue
+        base = s * n_d
+        for kt in range(hist.shape[0]):
+            peak = 0
+            for kd in range(n_d):
+                if hist[kt, base + kd] > peak:
+                    peak = hist[kt, base + kd]
+            threshold = max(float(min_count), fraction * peak)
+            for kd in range(n_d - 1, -1, -1):
+                if hist[kt, base + kd] >= threshold:
+                    out[s, kt] = kd
+                    break
     return out

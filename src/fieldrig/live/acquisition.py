@@ -189,9 +189,10 @@ class CameraWorker:
                 self._set_state(CameraState.LOST, f"camera {self.name!r}: {type(error).__name__}: {error}")
                 return
             if packet is not None:
+                arrived_ns = time.monotonic_ns()
                 converted = self.to_master(packet)
                 if converted is not None:
-                    self.bus.publish(converted)
+                    self.bus.publish(converted, arrived_ns)
 
     def to_master(self, packet: Packet) -> Packet | None:
         """The packet on the master timeline (updates the clock from its trigger edges first).

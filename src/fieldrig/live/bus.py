@@ -40,10 +40,11 @@ class SubscriptionStats:
 
 
 class Delivery(NamedTuple):
-    """A packet and when it was published (``time.monotonic_ns()``), for latency accounting."""
+    """A packet and when it arrived at the rig (``time.monotonic_ns()`` as its camera's
+    read returned, else as it was published), for latency accounting."""
 
     packet: Packet
-    published_ns: int
+    arrived_ns: int
 
 
 class BusClosed(Exception):
@@ -72,7 +73,7 @@ class Subscription:
         self.on_drop: Callable[[Packet], None] | None = None
         """Called (from the producer's thread) with each packet dropped here."""
 
-    def put(self, packet: Packet, published_ns: int | None = None) -> bool:
+    def put(self, packet: Packet, arrived_ns: int | None = None) -> bool:
         """Queue ``packet``; False (and counted) when the queue has no room for it."""
         n = len(packet.events)
         with self._cond:
@@ -86,7 +87,7 @@ class Subscription:
                 self._dropped_by_camera[packet.camera] = self._dropped_by_camera.get(packet.camera, 0) + n
                 self._log_drop()
             else:
-                self._queue.append(Delivery(packet, published_ns or time.monotonic_ns()))
+                self._queue.append(Delivery(packet, arrived_ns or time.monotonic_ns()))
                 self._queued += n
                 self._high_water = max(self._high_water, self._queued)
                 self._cond.notify()
@@ -114,6 +115,10 @@ class Subscription:
             if self._closed:
                 raise BusClosed(self.name)
             return None
+
+    def queued(self) -> int:
+        """Packets waiting now (no lock: a consumer's hint of whether it is behind)."""
+        return len(self._queue)
 
     def drain(self) -> list[Delivery]:
         """Everything queued now, oldest first (for consumers that batch their work)."""
@@ -158,8 +163,8 @@ class PacketBus:
         with self._lock:
             self._subscriptions = [s for s in self._subscriptions if s is not subscription]
 
-    def publish(self, packet: Packet) -> None:
-        now = time.monotonic_ns()
+    def publish(self, packet: Packet, arrived_ns: int | None = None) -> None:
+        now = arrived_ns or time.monotonic_ns()
         with self._lock:
             subscriptions = self._subscriptions
             self.published_events += len(packet.events)

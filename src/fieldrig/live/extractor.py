@@ -27,9 +27,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from fieldrig.events import EVENT_DTYPE, Packet
-from fieldrig.live._kernels import accumulate_dt, leading_edge
-from fieldrig.live.bus import BusClosed
+from fieldrig.events import EVENT_DTYPE
+from fieldrig.live._kernels import accumulate_dt, leading_edges
+from fieldrig.live.bus import BusClosed, Delivery
 from fieldrig.live.shot import ShotState
 
 if TYPE_CHECKING:
@@ -59,6 +59,10 @@ FLOOR_POINTS = 5
 (one noise point ahead of the front cannot raise it)."""
 STALL_COLUMNS = 10
 """A sector without a new front point for this many time bins (2 ms) is stalled."""
+SLICE_US = 1000
+"""Packets are accumulated in slices of this span (a multiple of ``T_BIN_US``, so a slice
+ends on complete columns): a catch-up packet of 20 ms does not hold back the estimate
+of its first millisecond."""
 LATENCY_SAMPLES = 20_000
 EXTRACTOR_NICE = 10
 DISTANCES_M = (4.0, 6.0, 8.0)
@@ -165,7 +169,10 @@ class _ShotTrack:
         self.newest_us = dict.fromkeys(tables, start_us)
         self.events = dict.fromkeys(tables, 0)
         self.estimate: dict[str, Any] | None = None
+        self.cameras: dict[str, dict[str, Any]] = {}
+        """Each camera's newest estimate; a refit redoes only the cameras with new data."""
         self.dirty = False
+        self.dirty_cameras: set[str] = set()
 
 
 def _lower_priority() -> None:
@@ -175,6 +182,16 @@ def _lower_priority() -> None:
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), EXTRACTOR_NICE)
     except (AttributeError, OSError) as error:  # not Linux, or not permitted
         log.debug("live extractor keeps its priority: %s", error)
+
+
+def _event_percentile(samples: np.ndarray, q: float) -> float | None:
+    """Percentile over events of ``samples`` rows (latency, events): a slice of a million
+    events weighs a million times one of a single event."""
+    if not len(samples):
+        return None
+    order = np.argsort(samples[:, 0])
+    cumulative = np.cumsum(samples[order, 1])
+    return float(samples[order[np.searchsorted(cumulative, q / 100 * cumulative[-1])], 0])
 
 
 class LiveExtractor:
@@ -198,12 +215,12 @@ class LiveExtractor:
         self._synced_ns = 0
         self._lock = threading.Lock()
         self._latest: dict[str, Any] | None = None
-        self._pending_ns: list[int] = []
-        self._latency_s: deque[float] = deque(maxlen=LATENCY_SAMPLES)
+        self._pending: list[tuple[int, int]] = []
+        """(arrival ns, events) of slices accumulated since the last published estimate."""
+        self._latency: deque[tuple[float, int]] = deque(maxlen=LATENCY_SAMPLES)
         self._last_fit = 0.0
         self.fits = 0
         self._stop = threading.Event()
-        self._idle = threading.Event()
         self._thread = threading.Thread(target=self._run, name="live-extractor", daemon=True)
         self._warm_up()
 
@@ -214,7 +231,8 @@ class LiveExtractor:
         tab = next(iter(self.tables.values()))
         accumulate_dt(np.zeros((1, 1), np.uint16), events["x"], events["y"], events["t"],
                       tab.cell_lut, np.int64(1), np.int64(T_BIN_US))
-        leading_edge(np.zeros((2, 4), np.uint16)[:, 0:2], 2, MIN_CELL_EVENTS, EDGE_FRACTION)
+        leading_edges(np.zeros((2, 4), np.uint16)[0:1], 2, np.ones(2, np.bool_), MIN_CELL_EVENTS,
+                      EDGE_FRACTION)
 
     def start(self) -> None:
         self._thread.start()
@@ -229,18 +247,12 @@ class LiveExtractor:
         _lower_priority()
         while not self._stop.is_set():
             try:
-                first = self.subscription.get(0.01)
+                delivery = self.subscription.get(0.01)
             except BusClosed:
                 return
-            deliveries = ([first] if first else []) + self.subscription.drain()
-            self._idle.clear()
             self._sync_shot()
-            for delivery in deliveries:
-                self._consume(delivery.packet, delivery.published_ns)
-            if time.monotonic() - self._last_fit >= self.refit_period_s:
-                self._refit()
-            if not deliveries:
-                self._idle.set()
+            if delivery is not None:
+                self._consume(delivery)
 
     def _sync_shot(self) -> None:
         self._synced_ns = time.monotonic_ns()
@@ -262,22 +274,37 @@ class LiveExtractor:
             self._track = _ShotTrack(shot_id, fire, start, n_t, self.tables)
             self._started.add(shot_id)
             with self._lock:  # latency is reported per shot
-                self._latency_s.clear()
-            self._pending_ns = []
+                self._latency.clear()
+            self._pending = []
 
-    def _consume(self, packet: Packet, published_ns: int) -> None:
-        track = self._track
+    def _consume(self, delivery: Delivery) -> None:
+        track, packet = self._track, delivery.packet
         if track is None or packet.camera not in track.hist:
             return
-        events = packet.events
-        if len(events):
-            tab = self.tables[packet.camera]
-            added = accumulate_dt(track.hist[packet.camera], events["x"], events["y"], events["t"],
-                                  tab.cell_lut, np.int64(track.start_us), np.int64(T_BIN_US))
-            track.events[packet.camera] += added
-        track.newest_us[packet.camera] = max(track.newest_us[packet.camera], packet.t_end)
-        track.dirty = True
-        self._pending_ns.append(published_ns)
+        events, name = packet.events, packet.camera
+        tab = self.tables[name]
+        t = events["t"]
+        # Slice ends on the SLICE_US grid (events are time-sorted), the last one at the packet's end.
+        first = (int(t[0]) // SLICE_US + 1) * SLICE_US if len(t) else packet.t_end
+        ends = [*range(first, packet.t_end, SLICE_US), packet.t_end]
+        cuts = [*np.searchsorted(t, ends[:-1]).tolist(), len(t)]
+        start = 0
+        for end, cut in zip(ends, cuts, strict=True):
+            if cut > start:
+                part = events[start:cut]
+                track.events[name] += accumulate_dt(
+                    track.hist[name], part["x"], part["y"], part["t"], tab.cell_lut,
+                    np.int64(track.start_us), np.int64(T_BIN_US))
+                self._pending.append((delivery.arrived_ns, cut - start))
+            start = cut
+            track.newest_us[name] = max(track.newest_us[name], end)
+            track.dirty = True
+            track.dirty_cameras.add(name)
+            # Caught up: publish now; behind: at most every refit period, so refits do not
+            # eat the time the backlog needs.
+            if not self.subscription.queued() or \
+                    time.monotonic() - self._last_fit >= self.refit_period_s:
+                self._refit()
 
     # --- fits -------------------------------------------------------------------------
     def _advance(self, track: _ShotTrack, name: str) -> list[int]:
@@ -288,14 +315,14 @@ class LiveExtractor:
         done = track.columns_done[name]
         changed: list[int] = []
         if n_t > done:
-            hist, columns = track.hist[name], np.arange(done, n_t)
-            for s, front in enumerate(track.fronts[name]):
-                if front.left:
-                    continue
-                # Only the new columns: a column is final once the camera has passed it.
-                block = hist[done:n_t, s * tab.n_d:(s + 1) * tab.n_d]
-                edge = leading_edge(block, n_t - done, MIN_CELL_EVENTS, EDGE_FRACTION)
-                if front.add(columns, edge, tab.radius_of_bin[s], tab.exit_bin[s], track.start_us):
+            fronts, columns = track.fronts[name], np.arange(done, n_t)
+            active = np.array([not front.left for front in fronts])
+            # Only the new columns: a column is final once the camera has passed it.
+            edges = leading_edges(track.hist[name][done:n_t], tab.n_d, active, MIN_CELL_EVENTS,
+                                  EDGE_FRACTION)
+            for s in np.flatnonzero(active & (edges >= 0).any(axis=1)).tolist():
+                if fronts[s].add(columns, edges[s], tab.radius_of_bin[s], tab.exit_bin[s],
+                                 track.start_us):
                     changed.append(s)
             track.columns_done[name] = n_t
         return changed
@@ -353,7 +380,10 @@ class LiveExtractor:
         track = self._track
         if track is None or not (track.dirty or force):
             return
-        cameras = {name: self._camera_estimate(track, name) for name in track.hist}
+        for name in track.hist if force else track.dirty_cameras:
+            track.cameras[name] = self._camera_estimate(track, name)
+        track.dirty_cameras.clear()
+        cameras = dict(track.cameras)
         estimate = {"shot_id": track.shot_id, "fire_time_us": track.fire_us, "cameras": cameras,
                     "fit": self.fits + 1}
         track.estimate = estimate
@@ -362,8 +392,8 @@ class LiveExtractor:
         now = time.monotonic_ns()
         with self._lock:
             self._latest = estimate
-            self._latency_s.extend((now - t) / 1e9 for t in self._pending_ns)
-        self._pending_ns = []
+            self._latency.extend(((now - arrived) / 1e9, n) for arrived, n in self._pending)
+        self._pending = []
 
     def _shot_result(self, track: _ShotTrack) -> dict[str, Any]:
         """Velocity at the comparison distances: Psi and measure's local fit per sector."""
@@ -407,13 +437,13 @@ class LiveExtractor:
 
     def stats(self) -> dict[str, Any]:
         with self._lock:
-            latencies = np.array(self._latency_s) if self._latency_s else None
+            samples = np.array(self._latency, float).reshape(-1, 2)
         sub = self.subscription.stats()
         return {"fits": self.fits, "skipped_events": sub.dropped_events,
                 "skipped_by_camera": sub.dropped_by_camera, "queued_events": sub.queued_events,
-                "latency_p50_s": float(np.percentile(latencies, 50)) if latencies is not None else None,
-                "latency_p99_s": float(np.percentile(latencies, 99)) if latencies is not None else None,
-                "latency_samples": 0 if latencies is None else int(latencies.size)}
+                "latency_p50_s": _event_percentile(samples, 50),
+                "latency_p99_s": _event_percentile(samples, 99),
+                "latency_samples": len(samples)}
 
     def shot_summary(self, shot_id: str, timeout_s: float = 30.0) -> dict[str, Any] | None:
         """The live side of a finished shot (waits for the extractor to catch up)."""
