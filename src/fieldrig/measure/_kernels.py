@@ -235,31 +235,39 @@ def polar_tables(alpha: np.ndarray, xb: float, yb: float, xo: float, yo: float,
     qy = centre[1] - position[1]
     qz = centre[2] - position[2]
     half_width = sector_width_deg / 2
+    w = world_from_camera
+    ray_x = np.empty(width)
+    for u in range(width):
+        ray_x[u] = (u - xo) / focal
+    # One simple loop per table and row, so that each vectorises.
     for v in range(height):
+        dy = v - yb
         for u in range(width):
             dx = u - xb
-            dy = v - yb
-            d = np.sqrt(dx * dx + dy * dy)
-            a = alpha[v, u] * (180.0 / np.pi)
-            if a < 0.0:
-                a += 360.0
-            distance[v, u] = d
-            alpha[v, u] = a
+            distance[v, u] = np.sqrt(dx * dx + dy * dy)
+        for u in range(width):
             radius[v, u] = _limb_radius(u, v, xb, yb, xo, yo, focal, zeta)
-            cx = (u - xo) / focal
-            cy = (v - yo) / focal
-            rx = world_from_camera[0, 0] * cx + world_from_camera[0, 1] * cy + world_from_camera[0, 2]
-            ry = world_from_camera[1, 0] * cx + world_from_camera[1, 1] * cy + world_from_camera[1, 2]
-            rz = world_from_camera[2, 0] * cx + world_from_camera[2, 1] * cy + world_from_camera[2, 2]
+        cy = (v - yo) / focal
+        for u in range(width):
+            cx = ray_x[u]
+            rx = w[0, 0] * cx + w[0, 1] * cy + w[0, 2]
+            ry = w[1, 0] * cx + w[1, 1] * cy + w[1, 2]
+            rz = w[2, 0] * cx + w[2, 1] * cy + w[2, 2]
             norm2 = rx * rx + ry * ry + rz * rz
             # height of the tangent point: C_z + r_z (r . CQ) / |r|^2
-            seen = position[2] + rz * (rx * qx + ry * qy + rz * qz) / norm2 > ground_z
-            visible[v, u] = seen
+            visible[v, u] = position[2] + rz * (rx * qx + ry * qy + rz * qz) / norm2 > ground_z
+        for u in range(width):
+            a = alpha[v, u] * (180.0 / np.pi)
+            a = a + 360.0 if a < 0.0 else a
+            alpha[v, u] = a
             rel = (a - first_sector_deg) / spacing
-            k = int(np.floor(rel + 0.5))
+            k = np.floor(rel + 0.5)  # the nearest centre, in floats: no integer modulo
             off = abs(rel - k) * spacing
-            k %= n_sectors
-            sector[v, u] = k if (off <= half_width and seen and d >= 1.0) else -1
+            k -= n_sectors * np.floor(k / n_sectors)
+            sector[v, u] = np.int16(k) if off <= half_width else np.int16(-1)
+        for u in range(width):
+            if not visible[v, u] or distance[v, u] < 1.0:
+                sector[v, u] = -1
     return distance, radius, visible, sector
 
 
