@@ -88,7 +88,8 @@ def _sim_realtime(quick: bool) -> list[BenchResult]:
                     "events", note="the live extractor may skip; it says how much"),
         BenchResult(NAME, "sim rig shot: live latency p99", (p99 or float("nan")) * 1000, "ms",
                     target=50.0, lower_is_better=True,
-                    note="event arrival on the bus to the estimate that includes it"),
+                    note="per event: its camera read returned -> an estimate including it "
+                         "is published; events skipped (stale or queue full) are counted above"),
     ]
 
 

@@ -78,7 +78,7 @@ def prometheus_text(rig: LiveRig) -> str:
         metric("fieldrig_live_skipped_events_total", "counter",
                "Events the live extractor skipped to keep up.", [({}, live.get("skipped_events", 0))])
         metric("fieldrig_live_latency_p99_seconds", "gauge",
-               "p99 of event arrival to the estimate including it.", [({}, live.get("latency_p99_s", 0.0))])
+               "p99 over events of camera read to the first estimate including it.", [({}, live.get("latency_p99_s", 0.0))])
     return "\n".join(lines) + "\n"
 
 
