@@ -168,3 +168,9 @@ def test_recorder_drops_are_counted_in_the_file_and_summary(station, tmp_path):
     assert writer.dropped == {c: n for c, n in dropped.items() if n}
     for camera in dropped:  # nothing vanished: recorded + counted covers the window
         assert summary["cameras"][camera]["events"] + dropped[camera] >= 31_000 - 50
+
+
+def test_idle_rig_keeps_a_passed_sync_check_for_arming(rig):
+    # The supervisor runs it in the background: an arm need not wait for the check's data.
+    wait_for(lambda: rig.last_sync is not None and rig.last_sync.ok, what="background sync check")
+    assert rig.last_sync.method == "clock-fit"

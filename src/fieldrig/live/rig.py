@@ -44,6 +44,8 @@ log = logging.getLogger(__name__)
 
 SYNC_TOLERANCE_US = 10.0
 """Largest clock-fit RMS residual accepted at arming (the paper's sync accuracy)."""
+SYNC_RETRY_S = 30.0
+"""While idle, a failed sync check is run again in the background after this long."""
 
 
 class ArmRefused(FieldrigError):
@@ -367,6 +369,8 @@ class LiveRig:
             if state == ShotState.ARMED and window is not None and \
                     time.monotonic() - self._armed_at > window.timeout_s:
                 self.disarm("timer", f"auto-disarm: no fire pulse within {window.timeout_s:g} s")
+            if state == ShotState.IDLE and self._sync_due():
+                self.sync_check()
             status = self.controller.status()
             lost = was_connected and not status.connected
             if lost or status.line_faults > line_faults:
@@ -378,6 +382,16 @@ class LiveRig:
                 if state == ShotState.ARMED:
                     self.disarm("system", f"fault: {fault}")
             was_connected, line_faults = status.connected, status.line_faults
+
+    def _sync_due(self) -> bool:
+        """A background sync check keeps a recent pass, so that arming does not wait for the
+        LED check's data (60 ms at least): refreshed at half its validity, retried when failed."""
+        if self.streaming_cameras() != set(self.workers) or \
+                not all(w.clock.locked for w in self.workers.values()):
+            return False
+        last = self.last_sync
+        wait = self.settings.sync_valid_s / 2 if last is not None and last.ok else SYNC_RETRY_S
+        return last is None or time.monotonic() - self._last_sync_at >= wait
 
     # --- shots ----------------------------------------------------------------------
     def _on_shot_closed(self, outcome: ShotOutcome) -> None:
