@@ -89,7 +89,7 @@ def _sim_realtime(quick: bool) -> list[BenchResult]:
         BenchResult(NAME, "sim rig shot: live latency p99", (p99 or float("nan")) * 1000, "ms",
                     target=50.0, lower_is_better=True,
                     note="per event: its camera read returned -> an estimate including it "
-                         "is published; events skipped (stale or queue full) are counted above"),
+                         "is published; events skipped (queue full) are counted above"),
     ]
 
 

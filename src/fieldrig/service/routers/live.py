@@ -27,10 +27,13 @@ def live_snapshot(rig: LiveRig) -> dict[str, Any]:
     with rig.machine.lock:
         shot = {"state": rig.machine.state.value, "shot_id": rig.machine.shot_id,
                 "fire_time_us": rig.machine.fire_time_us, "last_fault": rig.machine.last_fault}
+    bus = rig.bus.stats()
     cameras = {name: {"state": w.stats.state.value, "rate_ev_s": w.stats.rate_ev_s,
-                      "t_master_us": w.stats.last_t_master_us}
+                      "t_master_us": w.stats.last_t_master_us,
+                      "source_dropped": w.stats.source_dropped,
+                      "dropped": {s.name: s.dropped_by_camera.get(name, 0) for s in bus}}
                for name, w in rig.workers.items()}
-    drops = {s.name: s.dropped_events for s in rig.bus.stats()}
+    drops = {s.name: s.dropped_events for s in bus}
     estimates = rig.extractor.latest() if rig.extractor is not None else None
     return {"shot": shot, "cameras": cameras, "dropped": drops, "estimates": estimates}
 
