@@ -369,3 +369,8 @@ def synthetic_shot(station: Station, seed: int, *, charge_kg: float = 0.6,
 def median(values):
     """What ``median_inplace`` returns (it reorders its argument; this does not)."""
     return float(np.median(values)) if len(values) else float("nan")
+
+
+def percentile(values, q):
+    """What ``percentile_inplace`` returns."""
+    return float(np.percentile(values, q))

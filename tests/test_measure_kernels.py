@@ -291,3 +291,21 @@ def test_extract_fronts_matches_numpy(middle_shot, overrides, strict):
     assert (status == 0).sum() >= 5  # the comparison covers real fronts
     if strict:
         assert (status == 2).any()
+
+
+def test_percentile_inplace_is_numpy_percentile():
+    rng = np.random.default_rng(15)
+    for n in [1, 2, 3, 7, 100, 101, 1999, 2000]:
+        for values in (rng.normal(size=n), rng.integers(0, 4, n).astype(float)):
+            for q in (0.0, 1.0, 2.0, 37.5, 50.0, 98.0, 99.0, 100.0):
+                assert _kernels.percentile_inplace(values.copy(), q) == naive.percentile(values, q)
+
+
+def test_near_window_keeps_the_points_within_the_half_width():
+    rng = np.random.default_rng(16)
+    r = rng.uniform(0, 10, 3000)
+    t = np.sort(rng.uniform(0, 1e4, 3000))
+    t_near, r_near = _kernels.near_window(t, r, 4.0, 1.0)
+    near = np.abs(r - 4.0) <= 1.0
+    np.testing.assert_array_equal(t_near, t[near])
+    np.testing.assert_array_equal(r_near, r[near])

@@ -322,16 +322,12 @@ def _residuals(x: np.ndarray, y: np.ndarray, coefficients: np.ndarray, out: np.n
 
 
 @numba.njit(cache=True)
-def median_inplace(values: np.ndarray) -> float:
-    """np.median of ``values`` (NaN if empty) by Hoare's selection, no sort and no
-    copy: ``values`` is reordered."""
-    n = values.size
-    if n == 0:
-        return np.nan
-    k = n // 2
+def _select(values: np.ndarray, k: int) -> float:
+    """Hoare's selection: reorders ``values`` so that values[:k] <= values[k] <=
+    values[k + 1:], and returns values[k] (the k-th smallest)."""
     lo = 0
-    hi = n - 1
-    while hi > lo:  # afterwards values[:k] <= values[k] <= values[k + 1:]
+    hi = values.size - 1
+    while hi > lo:
         pivot = values[(lo + hi) // 2]
         i = lo
         j = hi
@@ -350,13 +346,64 @@ def median_inplace(values: np.ndarray) -> float:
             lo = i
         else:
             break
-    upper = values[k]
+    return values[k]
+
+
+@numba.njit(cache=True)
+def median_inplace(values: np.ndarray) -> float:
+    """np.median of ``values`` (NaN if empty) by selection, no sort and no copy:
+    ``values`` is reordered."""
+    n = values.size
+    if n == 0:
+        return np.nan
+    k = n // 2
+    upper = _select(values, k)
     if n % 2:
         return upper
     lower = values[0]
     for j in range(1, k):
         lower = max(lower, values[j])
     return 0.5 * (lower + upper)
+
+
+@numba.njit(cache=True)
+def percentile_inplace(values: np.ndarray, q: float) -> float:
+    """np.percentile(values, q) (its default 'linear' method, same rounding) of a
+    non-empty ``values`` by selection: ``values`` is reordered."""
+    n = values.size
+    virtual = (n - 1) * (q / 100)
+    below = np.floor(virtual)
+    if virtual >= n - 1:
+        return values.max()
+    k = int(below)
+    previous = _select(values, k)
+    following = values[k + 1]
+    for j in range(k + 2, n):
+        following = min(following, values[j])
+    gamma = virtual - below
+    diff = following - previous
+    if gamma >= 0.5:
+        return following - diff * (1 - gamma)
+    return previous + diff * gamma
+
+
+@numba.njit(cache=True)
+def near_window(t: np.ndarray, r: np.ndarray, centre: float,
+                half_width: float) -> tuple[np.ndarray, np.ndarray]:
+    """t and r (float64, in order) of the points with |r - centre| <= half_width."""
+    n = 0
+    for i in range(r.size):
+        if abs(r[i] - centre) <= half_width:
+            n += 1
+    t_near = np.empty(n)
+    r_near = np.empty(n)
+    k = 0
+    for i in range(r.size):
+        if abs(r[i] - centre) <= half_width:
+            t_near[k] = t[i]
+            r_near[k] = r[i]
+            k += 1
+    return t_near, r_near
 
 
 @numba.njit(cache=True)

@@ -105,14 +105,17 @@ def velocity_at(psi: Psi, t_us: np.ndarray, r_m: np.ndarray, radius_m: float, de
     """
     if psi.time_at(radius_m) is None:
         return None
-    near = np.abs(r_m - radius_m) <= half_width_m
-    if near.sum() < 4 * (degree + 1):
+    t_near, r_near = _kernels.near_window(np.asarray(t_us), np.asarray(r_m, float),
+                                          float(radius_m), float(half_width_m))
+    if r_near.size < 4 * (degree + 1):
         return None
     if check_coverage:
-        lo, hi = np.percentile(r_m[near], [1.0, 99.0])
+        work = r_near.copy()
+        lo = _kernels.percentile_inplace(work, 1.0)
+        hi = _kernels.percentile_inplace(work, 99.0)
         if lo > radius_m - 0.75 * half_width_m or hi < radius_m + 0.75 * half_width_m:
             return None
-    local, _ = robust_polyfit(t_us[near], r_m[near], degree, outlier_sigma,
+    local, _ = robust_polyfit(t_near, r_near, degree, outlier_sigma,
                               iterations=iterations, quantile=quantile,
                               quantile_iterations=quantile_iterations)
     t_at = local.time_at(radius_m)
