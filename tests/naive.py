@@ -374,3 +374,8 @@ def median(values):
 def percentile(values, q):
     """What ``percentile_inplace`` returns."""
     return float(np.percentile(values, q))
+
+
+def interp_rows(x, rows, xp, fp):
+    """np.interp of each point on its own row of ``xp``."""
+    return np.array([np.interp(v, xp[k], fp) for v, k in zip(x, rows, strict=True)])

@@ -309,3 +309,17 @@ def test_near_window_keeps_the_points_within_the_half_width():
     near = np.abs(r - 4.0) <= 1.0
     np.testing.assert_array_equal(t_near, t[near])
     np.testing.assert_array_equal(r_near, r[near])
+
+
+def test_interp_rows_is_np_interp_per_row():
+    rng = np.random.default_rng(17)
+    fp = np.arange(0.0, 50.0, 0.5)
+    xp = np.cumsum(rng.uniform(0.0, 0.2, (6, fp.size)), axis=1)
+    xp[2, 10:13] = xp[2, 10]  # repeated values, as np.interp allows
+    rows = rng.integers(0, 6, 400)
+    x = rng.uniform(-1.0, 12.0, 400)
+    x[:6] = xp[np.arange(6), [0, 5, 10, 11, -1, 3]]  # exactly on knots
+    x[6] = np.nan
+    rows[:6] = np.arange(6)
+    found = _kernels.interp_rows(x, rows, xp, fp)
+    np.testing.assert_array_equal(found, naive.interp_rows(x, rows, xp, fp))

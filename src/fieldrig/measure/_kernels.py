@@ -870,3 +870,41 @@ def extract_fronts(d: np.ndarray, t: np.ndarray, offsets: np.ndarray, todo: np.n
             seeds[s] = seed
             front[offsets[s]:offsets[s + 1]] = mine
     return status, rois, seeds, front
+
+
+@numba.njit(cache=True)
+def interp_rows(x: np.ndarray, rows: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """np.interp(x[i], xp[rows[i]], fp) for every i (its edge and NaN rules too):
+    one call for points on many profiles sharing ``fp``."""
+    n = fp.size
+    out = np.empty(x.size)
+    for i in range(x.size):
+        row = xp[rows[i]]
+        v = x[i]
+        if np.isnan(v):
+            out[i] = v
+        elif v < row[0]:
+            out[i] = fp[0]
+        elif v > row[n - 1]:
+            out[i] = fp[n - 1]
+        else:
+            lo = 0
+            hi = n
+            while lo < hi:  # j = the last index with row[j] <= v
+                mid = (lo + hi) // 2
+                if v < row[mid]:
+                    hi = mid
+                else:
+                    lo = mid + 1
+            j = lo - 1
+            if j == n - 1 or row[j] == v:
+                out[i] = fp[j]
+            else:
+                slope = (fp[j + 1] - fp[j]) / (row[j + 1] - row[j])
+                value = slope * (v - row[j]) + fp[j]
+                if np.isnan(value):
+                    value = slope * (v - row[j + 1]) + fp[j + 1]
+                    if np.isnan(value) and fp[j] == fp[j + 1]:
+                        value = fp[j]
+                out[i] = value
+    return out

@@ -47,8 +47,7 @@ def surface_radius(coefficients: np.ndarray, directions: np.ndarray) -> np.ndarr
 def _limb_points(polar: PolarMap, sectors: np.ndarray, radii: np.ndarray) -> np.ndarray:
     """Tangent points N (k, 3) of the limb of radius ``radii[i]`` on the centre line
     of ``sectors[i]`` (Eq. 17: |N - C|^2 = zeta^2 - r^2, |N - Q| = r)."""
-    d = np.array([float(polar.distance_at_radius(int(s), r)) for s, r in zip(sectors, radii,
-                                                                            strict=True)])
+    d = polar.distances_at_radii(sectors, radii)
     angle = np.radians(np.asarray(polar.sector_centres_deg)[sectors])
     x = polar.centre_px[0] + d * np.cos(angle)
     y = polar.centre_px[1] + d * np.sin(angle)

@@ -124,11 +124,25 @@ class PolarMap:
 
     def distance_at_radius(self, sector: int, radius_m: np.ndarray) -> np.ndarray:
         """Image distance (pixels) at which the sector's centre line reaches ``radius_m``."""
+        d, r = self._profile(sector)
+        return np.interp(radius_m, r, d)  # r grows monotonically with d away from B
+
+    def distances_at_radii(self, sectors: np.ndarray, radii_m: np.ndarray) -> np.ndarray:
+        """:meth:`distance_at_radius` of each (sector, radius) pair, in one call."""
+        key = "radius table"
+        if key not in self._profiles:
+            self._profiles[key] = np.stack([self._profile(s)[1]
+                                            for s in range(len(self.sector_centres_deg))])
+        d, _ = self._profile(0)
+        return _kernels.interp_rows(np.asarray(radii_m, float), np.asarray(sectors, np.int64),
+                                    self._profiles[key], d)
+
+    def _profile(self, sector: int) -> tuple[np.ndarray, np.ndarray]:
+        """(d, r) along the sector's centre line, every half pixel."""
         if sector not in self._profiles:
             d = np.arange(0.0, float(np.hypot(self.camera.width, self.camera.height)), 0.5)
             self._profiles[sector] = (d, self.radius_along(sector, d))
-        d, r = self._profiles[sector]
-        return np.interp(radius_m, r, d)  # r grows monotonically with d away from B
+        return self._profiles[sector]
 
 
 _CACHE: dict[tuple, PolarMap] = {}
