@@ -143,13 +143,13 @@ def test_robust_polyfit_rejects_outliers_and_reaches_the_quantile():
     y = truth + rng.normal(0, 0.01, x.size)
     y[::50] += 3.0  # outliers
     mask = np.ones(x.size, bool)
-    coefficients, inlier = _kernels.robust_polyfit(x, y, mask, 3, 3.0, 8, 0.5, 0)
+    coefficients, inlier, _ = _kernels.robust_polyfit(x, y, mask, 3, 3.0, 8, 0.5, 0)
     fitted = np.polynomial.polynomial.polyval(x, coefficients)
     assert np.abs(fitted - truth).max() < 2e-3  # a fifth of the noise; outliers would be 0.06
     assert not inlier[::50].any() and inlier.sum() > 0.97 * (x.size - x.size // 50)
     reference = np.polynomial.polynomial.polyfit(x[inlier], y[inlier], 3)
     np.testing.assert_allclose(coefficients, reference, atol=1e-10)
-    coefficients, inlier = _kernels.robust_polyfit(x, y, mask, 3, 3.0, 8, 0.9, 30)
+    coefficients, inlier, _ = _kernels.robust_polyfit(x, y, mask, 3, 3.0, 8, 0.9, 30)
     above = y[inlier] > np.polynomial.polynomial.polyval(x[inlier], coefficients)
     assert above.mean() == pytest.approx(0.1, abs=0.01)
 
@@ -204,9 +204,10 @@ def test_robust_polyfit_matches_numpy(degree, quantile, quantile_iterations):
     y[rng.random(x.size) < 0.03] -= rng.uniform(0.2, 1.0, 1)  # stragglers far behind
     mask = rng.random(x.size) < 0.95
     args = (x, y, mask, degree, 3.0, 5, quantile, quantile_iterations)
-    coefficients, inlier = _kernels.robust_polyfit(*args)
+    coefficients, inlier, residual = _kernels.robust_polyfit(*args)
     ref_coefficients, ref_inlier = naive.robust_polyfit(*args)
     np.testing.assert_array_equal(inlier, ref_inlier)
+    np.testing.assert_array_equal(residual, y - np.polynomial.polynomial.polyval(x, coefficients))
     # The quantile's reweighting (weights up to 1000x apart) is ill-conditioned in the
     # coefficients, not in the curve: compare curves, to 1/2000 of the data's spread.
     P = np.polynomial.polynomial

@@ -409,7 +409,7 @@ def near_window(t: np.ndarray, r: np.ndarray, centre: float,
 @numba.njit(cache=True)
 def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
                    outlier_sigma: float, iterations: int, quantile: float,
-                   quantile_iterations: int) -> tuple[np.ndarray, np.ndarray]:
+                   quantile_iterations: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Polynomial fit (coefficients low to high) with outlier rejection, then a quantile.
 
     Least squares from ``mask``; each round keeps the points of ``mask`` whose
@@ -418,6 +418,8 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
     reweighted least squares moves the curve to the ``quantile`` of the residuals
     (0.5: the median; higher: towards the upper envelope), ``quantile_iterations``
     steps (0: stay with least squares). ``x`` should be scaled to about [-1, 1].
+    Returns the coefficients, the inliers and every point's residual y - fit (the
+    same numbers as y - numpy.polynomial.polynomial.polyval(x, coefficients)).
     """
     n = x.size
     m = degree + 1
@@ -468,7 +470,7 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
                 weight[i] = 0.0
         coefficients = _weighted_polyfit(powers, y, weight, m)
         _residuals(x, y, coefficients, residual)
-    return coefficients, inlier
+    return coefficients, inlier, residual
 
 
 @numba.njit(cache=True)

@@ -67,25 +67,28 @@ def robust_polyfit(t_us: np.ndarray, r_m: np.ndarray, degree: int, outlier_sigma
     """
     t = np.asarray(t_us, dtype=float)
     r = np.asarray(r_m, dtype=float)
-    chosen = np.arange(t.size) if mask is None else np.flatnonzero(mask)
-    if max_points is not None and chosen.size > max_points:
+    chosen = None if mask is None else np.flatnonzero(mask)
+    if max_points is not None and (t.size if chosen is None else chosen.size) > max_points:
+        chosen = np.arange(t.size) if chosen is None else chosen
         chosen = chosen[np.linspace(0, chosen.size - 1, max_points).astype(np.int64)]
     # The kernel sees only the chosen points: masks would still cost a pass each.
-    t_fit = np.ascontiguousarray(t[chosen])
-    r_fit = np.ascontiguousarray(r[chosen])
+    t_fit = np.ascontiguousarray(t if chosen is None else t[chosen])
+    r_fit = np.ascontiguousarray(r if chosen is None else r[chosen])
     t_lo, t_hi = float(t_fit.min()), float(t_fit.max())
     t_mid = 0.5 * (t_lo + t_hi)
     t_scale = max(0.5 * (t_hi - t_lo), 1.0)
     x = (t_fit - t_mid) / t_scale
-    coefficients, kept = _kernels.robust_polyfit(x, r_fit, np.ones(x.size, np.bool_), degree,
-                                                 outlier_sigma, iterations, quantile,
-                                                 quantile_iterations)
-    residual = r_fit[kept] - P.polyval(x[kept], coefficients)
-    inlier = np.zeros(t.size, bool)
-    inlier[chosen[kept]] = True
+    coefficients, kept, residual = _kernels.robust_polyfit(
+        x, r_fit, np.ones(x.size, np.bool_), degree, outlier_sigma, iterations, quantile,
+        quantile_iterations)
+    if chosen is None:
+        inlier = kept
+    else:
+        inlier = np.zeros(t.size, bool)
+        inlier[chosen[kept]] = True
     psi = Psi(tuple(float(c) for c in coefficients), t_mid, t_scale,
               float(t_fit[kept].min()), float(t_fit[kept].max()),
-              float(np.sqrt(np.mean(residual**2))), int(kept.sum()))
+              float(np.sqrt(np.mean(residual[kept]**2))), int(kept.sum()))
     return psi, inlier
 
 
