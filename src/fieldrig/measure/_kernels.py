@@ -716,23 +716,6 @@ def _band_width(gap, d, t, t1, d1, t2, d2, band_lo, band_hi, growth):
 
 
 @numba.njit(cache=True)
-def _percentile_sorted(values, q):
-    """np.percentile(values, q) ('linear') of sorted ``values``, rounding included."""
-    n = values.size
-    virtual = (n - 1) * (q / 100)
-    below = np.floor(virtual)
-    if virtual >= n - 1:
-        return values[n - 1]
-    previous = values[int(below)]
-    following = values[int(below) + 1]
-    gamma = virtual - below
-    diff = following - previous
-    if gamma >= 0.5:
-        return following - diff * (1 - gamma)
-    return previous + diff * gamma
-
-
-@numba.njit(cache=True)
 def _slope_iterative(d, t, t1, d1, t2, d2, band, gap, d_bin, t_bin, radius_d, radius_t,
                      seed_separation, slope_tolerance, rebase, front, seeds):
     """Eq. 8-11 and Algorithm 1 on the ROI's candidates: marks S' in ``front``, the
@@ -855,9 +838,9 @@ def extract_fronts(d: np.ndarray, t: np.ndarray, offsets: np.ndarray, todo: np.n
                 status[s] = 2
                 break
             # The 2nd and 98th percentiles of the front's gaps stand for min and max.
-            front_gap = np.sort(gap[mine])
-            near = _percentile_sorted(front_gap, 2.0)
-            far = _percentile_sorted(front_gap, 98.0)
+            front_gap = gap[mine]
+            near = percentile_inplace(front_gap, 2.0)
+            far = percentile_inplace(front_gap, 98.0)
             corrected = epsilon
             if near < tolerance and far + (tolerance - near) <= band - tolerance:
                 corrected = epsilon + (tolerance - near)
