@@ -565,33 +565,26 @@ def pixel_census(x: np.ndarray, y: np.ndarray, width: int, height: int, first: i
     """One pass over a camera's (time-ordered) events: events per pixel over all of
     them, (height, width) int32, and the indices of each pixel's first ``first_k``
     events from index ``first`` on, in input order. Out-of-frame events are ignored."""
-    # Bytes for the per-pixel "first events seen" when they suffice: a quarter of the
-    # cache the random accesses need.
-    if first_k < 255:
-        return _census(x, y, width, height, first, first_k, np.zeros(height * width, np.uint8))
-    return _census(x, y, width, height, first, first_k, np.zeros(height * width, np.int32))
-
-
-@numba.njit(cache=True)
-def _census(x, y, width, height, first, first_k, seen):
     counts = np.zeros(height * width, np.int32)
     kept = np.empty(first_k * height * width, np.int64)
     n = 0
-    for i in range(min(first, x.size)):
-        xi = np.int64(x[i])
-        yi = np.int64(y[i])
-        if xi < width and yi < height:
-            counts[yi * width + xi] += 1
+    # Events from ``first`` on before the earlier ones: the running count is then the
+    # number of the pixel's events seen since ``first``, so one per-pixel array
+    # (one random access per event) serves both the counts and the first events.
     for i in range(max(first, 0), x.size):
         xi = np.int64(x[i])
         yi = np.int64(y[i])
         if xi < width and yi < height:
             pixel = yi * width + xi
-            counts[pixel] += 1
-            if seen[pixel] < first_k:
-                seen[pixel] += 1
+            if counts[pixel] < first_k:
                 kept[n] = i
                 n += 1
+            counts[pixel] += 1
+    for i in range(min(first, x.size)):
+        xi = np.int64(x[i])
+        yi = np.int64(y[i])
+        if xi < width and yi < height:
+            counts[yi * width + xi] += 1
     return counts.reshape(height, width), kept[:n]
 
 
