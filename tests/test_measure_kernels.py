@@ -174,9 +174,10 @@ def test_sorted_rate_histogram(events):
 def test_pixel_census_counts_every_event_and_keeps_first_events(events, first_k):
     x, y, t = events["x"], events["y"], events["t"]
     first = 1700
-    counts, kept = _kernels.pixel_census(x, y, 64, 36, first, first_k)
+    counts, kept, pixel = _kernels.pixel_census(x, y, 64, 36, first, first_k)
     np.testing.assert_array_equal(counts, naive.pixel_counts(x, y, t, -10**9, 10**9, 64, 36))
     np.testing.assert_array_equal(kept, naive.first_events(x, y, 64, 36, first, first_k))
+    np.testing.assert_array_equal(pixel, y[kept].astype(np.int64) * 64 + x[kept])
 
 
 @pytest.mark.parametrize("first_k", [1, 3])
@@ -185,9 +186,9 @@ def test_census_then_grouping_equals_the_two_pass_split(events, first_k):
     sectors = rng.integers(-1, 5, (36, 64)).astype(np.int16)
     x, y, t = events["x"], events["y"], events["t"]
     first = int(np.searchsorted(t, 0))
-    _, kept = _kernels.pixel_census(x, y, 64, 36, first, first_k)
+    _, kept, pixel = _kernels.pixel_census(x, y, 64, 36, first, first_k)
     distance = rng.uniform(0, 100, sectors.shape)
-    offsets, index, d, t_grouped = _kernels.group_by_sector(kept, x, y, t, sectors, distance, 5)
+    offsets, index, d, t_grouped = _kernels.group_by_sector(kept, pixel, t, sectors, distance, 5)
     two_pass = _kernels.sector_split(x, y, t, sectors, 0, int(t[-1]) + 1, 5, first_k)
     np.testing.assert_array_equal(offsets, two_pass[0])
     np.testing.assert_array_equal(index, two_pass[1])

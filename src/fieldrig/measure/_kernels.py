@@ -561,12 +561,13 @@ def sorted_rate_histogram(t: np.ndarray, t0: int, bin_us: int, n_bins: int) -> n
 
 @numba.njit(cache=True)
 def pixel_census(x: np.ndarray, y: np.ndarray, width: int, height: int, first: int,
-                 first_k: int) -> tuple[np.ndarray, np.ndarray]:
+                 first_k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One pass over a camera's (time-ordered) events: events per pixel over all of
-    them, (height, width) int32, and the indices of each pixel's first ``first_k``
-    events from index ``first`` on, in input order. Out-of-frame events are ignored."""
+    them, (height, width) int32, and each pixel's first ``first_k`` events from index
+    ``first`` on, in input order: their indices and pixels (y width + x)."""
     counts = np.zeros(height * width, np.int32)
     kept = np.empty(first_k * height * width, np.int64)
+    kept_pixel = np.empty(first_k * height * width, np.int32)
     n = 0
     # Events from ``first`` on before the earlier ones: the running count is then the
     # number of the pixel's events seen since ``first``, so one per-pixel array
@@ -578,6 +579,7 @@ def pixel_census(x: np.ndarray, y: np.ndarray, width: int, height: int, first: i
             pixel = yi * width + xi
             if counts[pixel] < first_k:
                 kept[n] = i
+                kept_pixel[n] = pixel
                 n += 1
             counts[pixel] += 1
     for i in range(min(first, x.size)):
@@ -585,24 +587,23 @@ def pixel_census(x: np.ndarray, y: np.ndarray, width: int, height: int, first: i
         yi = np.int64(y[i])
         if xi < width and yi < height:
             counts[yi * width + xi] += 1
-    return counts.reshape(height, width), kept[:n]
+    return counts.reshape(height, width), kept[:n], kept_pixel[:n]
 
 
 @numba.njit(cache=True)
-def group_by_sector(index: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray,
+def group_by_sector(index: np.ndarray, pixel: np.ndarray, t: np.ndarray,
                     sector_of_pixel: np.ndarray, distance: np.ndarray,
                     n_sectors: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Event indices grouped by their pixel's sector (a stable counting sort); events
-    of pixels in no sector (-1) are dropped. Returns ``offsets`` (n_sectors + 1), the
-    grouped indices (sector s holds ``grouped[offsets[s]:offsets[s + 1]]``) and, in
-    the same order, each event's ``distance`` (the per-pixel d table) and time:
-    the gathers the sectors need, done here while the events are read anyway."""
-    sector = np.empty(index.size, np.int16)
+    """Events (``index`` into ``t``, ``pixel`` = y width + x each) grouped by their
+    pixel's sector, a stable counting sort; events of pixels in no sector (-1) are
+    dropped. ``sector_of_pixel`` and ``distance`` are per-pixel tables. Returns
+    ``offsets`` (n_sectors + 1) and, sector s in ``[offsets[s]:offsets[s + 1]]``, the
+    grouped indices, each event's distance (from the table) and its time."""
+    sectors = sector_of_pixel.ravel()
+    distances = distance.ravel()
     counts = np.zeros(n_sectors + 1, np.int64)
     for j in range(index.size):
-        i = index[j]
-        s = sector_of_pixel[y[i], x[i]]
-        sector[j] = s
+        s = sectors[pixel[j]]
         if s >= 0:
             counts[s + 1] += 1
     offsets = np.cumsum(counts)
@@ -611,12 +612,13 @@ def group_by_sector(index: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarr
     grouped_d = np.empty(offsets[-1])
     grouped_t = np.empty(offsets[-1], t.dtype)
     for j in range(index.size):
-        s = sector[j]
+        p = pixel[j]
+        s = sectors[p]
         if s >= 0:
             i = index[j]
             k = fill[s]
             grouped[k] = i
-            grouped_d[k] = distance[y[i], x[i]]
+            grouped_d[k] = distances[p]
             grouped_t[k] = t[i]
             fill[s] = k + 1
     return offsets, grouped, grouped_d, grouped_t

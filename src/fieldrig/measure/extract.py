@@ -131,13 +131,13 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
     first = _kernels.first_at_or_after(t, t_min)  # skip the pre-trigger window and the flash
     # Hot pixels are counted over the whole recording: pre-trigger noise and the
     # flash add a few events per pixel, a hot pixel hundreds.
-    counts, first_events = _kernels.pixel_census(x, y, cam.width, cam.height, first,
-                                                 config.first_events_per_pixel)
+    counts, first_events, first_pixels = _kernels.pixel_census(
+        x, y, cam.width, cam.height, first, config.first_events_per_pixel)
     hot = counts > config.hot_pixel_events
     sector_lut = np.where(hot, -1, polar.sector).astype(np.int16)
     if config.first_events_per_pixel > 0:
         offsets, index, d_all, t_all = _kernels.group_by_sector(
-            first_events, x, y, t, sector_lut, polar.distance_px, config.sector_count)
+            first_events, first_pixels, t, sector_lut, polar.distance_px, config.sector_count)
     else:
         offsets, index = _kernels.sector_split(x[first:], y[first:], t[first:], sector_lut,
                                                t_min, t_max, config.sector_count, 0)
