@@ -53,8 +53,10 @@ def daemon(station, tmp_path_factory):
     tokens.write_text(f'[[token]]\nname = "bunker"\nrole = "operator"\nsha256 = "{hash_token(OPERATOR)}"\n'
                       f'[[token]]\nname = "laptop"\nrole = "viewer"\nsha256 = "{hash_token(VIEWER)}"\n')
     light = station.model_copy(update={"sim": LIGHT_SIM})
+    # Half real time: these tests check behaviour, and the live-vs-offline comparison
+    # needs an extractor that skipped nothing, even on a loaded CI machine.
     settings = ServiceSettings(station=Path("unused.toml"), port=_free_port(), tokens_file=tokens,
-                               shots_dir=root / "shots", speed=1.0, flush_interval_s=0.2)
+                               shots_dir=root / "shots", speed=0.5, flush_interval_s=0.2)
     app = create_app(lambda s: compose_rig(light, s), settings)
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=settings.port, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)

@@ -6,6 +6,8 @@ from typing import Any
 
 from pydantic import BaseModel
 
+from fieldrig.clock import ClockModel
+from fieldrig.live.bus import SubscriptionStats
 from fieldrig.live.controller import ControllerStatus
 from fieldrig.live.rig import SyncReport
 from fieldrig.live.shot import ShotWindow, Transition
@@ -42,7 +44,7 @@ class ShotStatus(BaseModel):
     state: str
     shot_id: str | None
     fire_time_us: int | None
-    window: dict[str, Any] | None
+    window: ShotWindow | None
     last_fault: str | None
 
 
@@ -58,19 +60,8 @@ class CameraStatus(BaseModel):
     backlog: int
     temperature_c: float | None
     last_t_master_us: int | None
-    clock: dict[str, Any] | None
+    clock: ClockModel | None
     clock_locked: bool
-
-
-class BusStatus(BaseModel):
-    name: str
-    delivered_events: int
-    dropped_events: int
-    dropped_packets: int
-    queued_events: int
-    max_events: int
-    high_water_events: int
-    dropped_by_camera: dict[str, int]
 
 
 class Status(BaseModel):
@@ -79,7 +70,7 @@ class Status(BaseModel):
     shot: ShotStatus
     cameras: dict[str, CameraStatus]
     controller: ControllerStatus
-    bus: list[BusStatus]
+    bus: list[SubscriptionStats]
     recorder: dict[str, int]
     live: dict[str, Any] | None
     sync: SyncReport | None
