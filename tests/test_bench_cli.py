@@ -13,7 +13,7 @@ def test_bench_prints_ratios_and_targets(monkeypatch, tmp_path, capsys):
     ])
     monkeypatch.setattr(bench_command, "_sections", lambda: {"fake": section})
     out = tmp_path / "bench.json"
-    args = types.SimpleNamespace(only=None, quick=True, json=str(out))
+    args = types.SimpleNamespace(only=None, quick=True, json=str(out), verbose=False)
     assert bench_command.run(args) == 0
     text = capsys.readouterr().out
     assert "x3.00 vs peer" in text

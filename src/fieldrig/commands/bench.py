@@ -29,7 +29,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import logging
+
     from fieldrig.errors import FieldrigError
+
+    if not args.verbose:
+        # The live section runs whole shots and an HTTP server: keep their logs out of the table.
+        for noisy in ("fieldrig", "httpx", "uvicorn"):
+            logging.getLogger(noisy).setLevel(logging.WARNING)
 
     sections = _sections()
     chosen = args.only or list(sections)
