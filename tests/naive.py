@@ -379,3 +379,35 @@ def percentile(values, q):
 def interp_rows(x, rows, xp, fp):
     """np.interp of each point on its own row of ``xp``."""
     return np.array([np.interp(v, xp[k], fp) for v, k in zip(x, rows, strict=True)])
+
+
+def local_velocity(psi, t, r, radius, half_width, degree, outlier_sigma, iterations, quantile,
+                   quantile_iterations, check_coverage=True):
+    """velocity_at in NumPy: (velocity m/s, time us) of a local robust fit, None if none."""
+    P = np.polynomial.polynomial
+    if polynomial_time_at(psi.coefficients, psi.t_mid_us, psi.t_scale_us, psi.t_lo_us,
+                          psi.t_hi_us, radius) is None:
+        return None
+    near = np.abs(r - radius) <= half_width
+    t_near, r_near = t[near], r[near]
+    if r_near.size < 4 * (degree + 1):
+        return None
+    if check_coverage and (np.percentile(r_near, 1.0) > radius - 0.75 * half_width
+                           or np.percentile(r_near, 99.0) < radius + 0.75 * half_width):
+        return None
+    mid = 0.5 * (t_near.min() + t_near.max())
+    scale = max(0.5 * (t_near.max() - t_near.min()), 1.0)
+    coefficients, kept = robust_polyfit((t_near - mid) / scale, r_near, np.ones(r_near.size, bool),
+                                        degree, outlier_sigma, iterations, quantile,
+                                        quantile_iterations)
+    t_at = polynomial_time_at(coefficients, mid, scale, t_near[kept].min(), t_near[kept].max(),
+                              radius)
+    if t_at is None:
+        return None
+    return float(P.polyval((t_at - mid) / scale, P.polyder(coefficients))) / scale * 1e6, t_at
+
+
+def front_points(event_index, front, t, x, y, radius):
+    """Time (float) and table radius of the events ``event_index[front]``."""
+    index = event_index[front]
+    return t[front].astype(float), radius[y[index], x[index]]

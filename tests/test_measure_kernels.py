@@ -325,3 +325,39 @@ def test_interp_rows_is_np_interp_per_row():
     rows[:6] = np.arange(6)
     found = _kernels.interp_rows(x, rows, xp, fp)
     np.testing.assert_array_equal(found, naive.interp_rows(x, rows, xp, fp))
+
+
+@pytest.mark.parametrize("check_coverage", [True, False])
+def test_local_velocity_matches_numpy(check_coverage):
+    from fieldrig.measure.fit import robust_polyfit, velocity_at
+
+    rng = np.random.default_rng(18)
+    t = np.sort(rng.uniform(2_000.0, 20_000.0, 6000))
+    r = 1.0 + 6e-4 * t - 1e-8 * t**2 - rng.exponential(0.02, t.size)  # ~1.6-9 m, lagging events
+    r[rng.random(t.size) < 0.03] -= 0.5
+    psi, _ = robust_polyfit(t, r, 5, 3.0, quantile=0.85, quantile_iterations=12)
+    found = 0
+    for radius in (1.2, 2.0, 4.0, 6.0, 8.0, 8.7, 12.0):
+        got = velocity_at(psi, t, r, radius, 3, 1.0, 3.0, 5, 0.85, 12,
+                          check_coverage=check_coverage)
+        expected = naive.local_velocity(psi, t, r, radius, 1.0, 3, 3.0, 5, 0.85, 12,
+                                        check_coverage)
+        if expected is None:
+            assert got is None
+            continue
+        found += 1
+        assert got[0] == pytest.approx(expected[0], rel=1e-4)
+        assert got[1] == pytest.approx(expected[1], abs=0.05)
+    assert found >= 3
+
+
+def test_front_points_gathers_time_and_table_radius(events):
+    rng = np.random.default_rng(19)
+    radius = rng.uniform(0, 12, (events["y"].max() + 1, events["x"].max() + 1))
+    event_index = np.sort(rng.choice(events.size, 5000, replace=False))
+    t = events["t"][event_index]
+    front = np.flatnonzero(rng.random(event_index.size) < 0.4)
+    args = (event_index, front, t, events["x"], events["y"], radius)
+    for found, expected in zip(_kernels.front_points(*args), naive.front_points(*args), strict=True):
+        assert found.dtype == np.float64
+        np.testing.assert_array_equal(found, expected)

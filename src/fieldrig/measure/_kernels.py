@@ -519,6 +519,64 @@ def polynomial_time_at(coefficients: np.ndarray, derivative: np.ndarray, t_mid: 
 
 
 @numba.njit(cache=True)
+def _derivative(coefficients: np.ndarray) -> np.ndarray:
+    """Coefficients of d/dx of a polynomial (low to high; [0] for a constant)."""
+    m = coefficients.size
+    if m < 2:
+        return np.zeros(1)
+    out = np.empty(m - 1)
+    for k in range(1, m):
+        out[k - 1] = k * coefficients[k]
+    return out
+
+
+@numba.njit(cache=True)
+def local_velocity(coefficients: np.ndarray, derivative: np.ndarray, t_mid: float,
+                   t_scale: float, t_lo: float, t_hi: float, t: np.ndarray, r: np.ndarray,
+                   radius: float, half_width: float, degree: int, outlier_sigma: float,
+                   iterations: int, quantile: float, quantile_iterations: int,
+                   check_coverage: bool) -> tuple[float, float]:
+    """:func:`fieldrig.measure.fit.velocity_at` in one call: (velocity m/s, time us), NaN
+    and NaN when there is none. The first six arguments are the sector's Psi (as in
+    :func:`polynomial_time_at`); ``t`` and ``r`` (float64) its front events. The local
+    fit is :func:`robust_polyfit` on the points of :func:`near_window`, time scaled
+    as ``fit.robust_polyfit`` scales it; the same arithmetic in the same order."""
+    if np.isnan(polynomial_time_at(coefficients, derivative, t_mid, t_scale, t_lo, t_hi,
+                                   radius)):
+        return np.nan, np.nan
+    t_near, r_near = near_window(t, r, radius, half_width)
+    n = r_near.size
+    if n < 4 * (degree + 1):
+        return np.nan, np.nan
+    if check_coverage:
+        work = r_near.copy()
+        lo = percentile_inplace(work, 1.0)
+        hi = percentile_inplace(work, 99.0)
+        if lo > radius - 0.75 * half_width or hi < radius + 0.75 * half_width:
+            return np.nan, np.nan
+    first = t_near.min()
+    last = t_near.max()
+    mid = 0.5 * (first + last)
+    scale = max(0.5 * (last - first), 1.0)
+    x = np.empty(n)
+    for i in range(n):
+        x[i] = (t_near[i] - mid) / scale
+    local, kept, _ = robust_polyfit(x, r_near, np.ones(n, np.bool_), degree, outlier_sigma,
+                                    iterations, quantile, quantile_iterations)
+    kept_lo = np.inf
+    kept_hi = -np.inf
+    for i in range(n):
+        if kept[i]:
+            kept_lo = min(kept_lo, t_near[i])
+            kept_hi = max(kept_hi, t_near[i])
+    slope = _derivative(local)
+    t_at = polynomial_time_at(local, slope, mid, scale, kept_lo, kept_hi, radius)
+    if np.isnan(t_at):
+        return np.nan, np.nan
+    return _polyval(slope, (t_at - mid) / scale) / scale * 1e6, t_at
+
+
+@numba.njit(cache=True)
 def is_sorted(t: np.ndarray) -> bool:
     """Whether ``t`` never decreases."""
     # Blocks without an early exit inside, so that the comparisons vectorise.
@@ -622,6 +680,23 @@ def group_by_sector(index: np.ndarray, pixel: np.ndarray, t: np.ndarray,
             grouped_t[k] = t[i]
             fill[s] = k + 1
     return offsets, grouped, grouped_d, grouped_t
+
+
+@numba.njit(cache=True)
+def front_points(event_index: np.ndarray, front: np.ndarray, t: np.ndarray, x: np.ndarray,
+                 y: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Time (float64) and radius (``radius[y, x]``, the per-pixel table) of the events
+    ``event_index[front]``: ``t`` is per grouped event (as ``event_index``), ``x`` and
+    ``y`` per camera event."""
+    n = front.size
+    t_out = np.empty(n)
+    r_out = np.empty(n)
+    for k in range(n):
+        j = front[k]
+        i = event_index[j]
+        t_out[k] = t[j]
+        r_out[k] = radius[y[i], x[i]]
+    return t_out, r_out
 
 
 # --- ROI (Eq. 5-7) and slope-iterative extraction (Eq. 8-11) of every sector --------------

@@ -154,9 +154,8 @@ def _fit_camera(fronts: CameraFronts, events: np.ndarray, distances_m: Sequence[
         angles.append(angle)
         if not sector.ok:
             continue
-        index = sector.event_index[sector.front]
-        r = polar.radius_m[events["y"][index], events["x"][index]]
-        t = sector.t_us[sector.front].astype(float)
+        t, r = _kernels.front_points(sector.event_index, sector.front, sector.t_us, events["x"],
+                                     events["y"], polar.radius_m)
         quantile = {"quantile": config.front_quantile,
                     "quantile_iterations": config.quantile_iterations}
         # The global Psi draws the curves; a thousand or two events pin a quintic.

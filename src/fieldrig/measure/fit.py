@@ -106,22 +106,10 @@ def velocity_at(psi: Psi, t_us: np.ndarray, r_m: np.ndarray, radius_m: float, de
     ``check_coverage=False`` skips that (for the Eq. 21 bounds, whose radii are
     shifted by design).
     """
-    if psi.time_at(radius_m) is None:
-        return None
-    t_near, r_near = _kernels.near_window(np.asarray(t_us), np.asarray(r_m, float),
-                                          float(radius_m), float(half_width_m))
-    if r_near.size < 4 * (degree + 1):
-        return None
-    if check_coverage:
-        work = r_near.copy()
-        lo = _kernels.percentile_inplace(work, 1.0)
-        hi = _kernels.percentile_inplace(work, 99.0)
-        if lo > radius_m - 0.75 * half_width_m or hi < radius_m + 0.75 * half_width_m:
-            return None
-    local, _ = robust_polyfit(t_near, r_near, degree, outlier_sigma,
-                              iterations=iterations, quantile=quantile,
-                              quantile_iterations=quantile_iterations)
-    t_at = local.time_at(radius_m)
-    if t_at is None:
-        return None
-    return float(local.velocity(t_at)), t_at
+    c = psi.coefficients
+    v, t_at = _kernels.local_velocity(
+        np.asarray(c, float), _derivative(c), psi.t_mid_us, psi.t_scale_us, psi.t_lo_us,
+        psi.t_hi_us, np.asarray(t_us, float), np.asarray(r_m, float), float(radius_m),
+        float(half_width_m), int(degree), float(outlier_sigma), int(iterations),
+        float(quantile), int(quantile_iterations), bool(check_coverage))
+    return None if np.isnan(t_at) else (float(v), float(t_at))
