@@ -62,7 +62,7 @@ class PolarMap:
     ground_z_m: float
     blast_centre_m: tuple[float, float, float]
     _profiles: dict = field(default_factory=dict, repr=False, compare=False)
-    """Per sector, computed on first use: (d, r) along its centre line, visible extent."""
+    """Computed on first use: every sector's (d, r) along its centre line, visible extent."""
 
     @classmethod
     def cached(cls, station: Station, camera: Camera, config: MeasureConfig) -> PolarMap:
@@ -109,18 +109,7 @@ class PolarMap:
 
     def visible_extent_px(self, sector: int) -> float:
         """How far from B (pixels) the sector's centre line stays in frame and above ground."""
-        key = ("extent", sector)
-        if key not in self._profiles:
-            self._profiles[key] = self._visible_extent(sector)
-        return self._profiles[key]
-
-    def _visible_extent(self, sector: int, step_px: float = 1.0) -> float:
-        d = np.arange(0.0, float(np.hypot(self.camera.width, self.camera.height)), step_px)
-        x, y = self.along(sector, d)
-        ok = self.camera.in_frame(x, y)
-        ok &= tangent_points(self.camera, np.asarray(self.blast_centre_m), x, y)[:, 2] > self.ground_z_m
-        bad = np.flatnonzero(~ok[1:])
-        return float(d[bad[0]]) if bad.size else float(d[-1])
+        return self._centre_lines()["extent"][sector]
 
     def distance_at_radius(self, sector: int, radius_m: np.ndarray) -> np.ndarray:
         """Image distance (pixels) at which the sector's centre line reaches ``radius_m``."""
@@ -129,20 +118,43 @@ class PolarMap:
 
     def distances_at_radii(self, sectors: np.ndarray, radii_m: np.ndarray) -> np.ndarray:
         """:meth:`distance_at_radius` of each (sector, radius) pair, in one call."""
-        key = "radius table"
-        if key not in self._profiles:
-            self._profiles[key] = np.stack([self._profile(s)[1]
-                                            for s in range(len(self.sector_centres_deg))])
-        d, _ = self._profile(0)
+        lines = self._centre_lines()
         return _kernels.interp_rows(np.asarray(radii_m, float), np.asarray(sectors, np.int64),
-                                    self._profiles[key], d)
+                                    lines["r"], lines["d"])
 
     def _profile(self, sector: int) -> tuple[np.ndarray, np.ndarray]:
         """(d, r) along the sector's centre line, every half pixel."""
-        if sector not in self._profiles:
-            d = np.arange(0.0, float(np.hypot(self.camera.width, self.camera.height)), 0.5)
-            self._profiles[sector] = (d, self.radius_along(sector, d))
-        return self._profiles[sector]
+        lines = self._centre_lines()
+        return lines["d"], lines["r"][sector]
+
+    def _centre_lines(self) -> dict:
+        """Every sector's centre line at once, on first use: ``d`` every half pixel and
+        ``r`` (n_sectors, d.size) along it (Eq. 12-14); ``extent`` per sector, the
+        first whole-pixel distance past which the line leaves the frame or its tangent
+        point goes below ground. The same element-wise NumPy as :meth:`radius_along`
+        per sector, so the same numbers."""
+        lines = self._profiles.get("lines")
+        if lines is not None:
+            return lines
+        cam = self.camera
+        angles = [np.radians(c) for c in self.sector_centres_deg]
+        cos_a = np.array([np.cos(a) for a in angles])[:, None]
+        sin_a = np.array([np.sin(a) for a in angles])[:, None]
+        xb, yb = self.centre_px
+        xo, yo = cam.principal_px
+        span = float(np.hypot(cam.width, cam.height))
+        d = np.arange(0.0, span, 0.5)
+        r = limb_radius(xb + d * cos_a, yb + d * sin_a, xb, yb, xo, yo, cam.focal_px, self.zeta_m)
+        step = np.arange(0.0, span, 1.0)
+        x, y = xb + step * cos_a, yb + step * sin_a
+        ok = cam.in_frame(x, y)
+        ok &= tangent_points(cam, np.asarray(self.blast_centre_m), x, y)[..., 2] > self.ground_z_m
+        extent = []
+        for row in ok:
+            bad = np.flatnonzero(~row[1:])
+            extent.append(float(step[bad[0]]) if bad.size else float(step[-1]))
+        lines = self._profiles["lines"] = {"d": d, "r": r, "extent": extent}
+        return lines
 
 
 _CACHE: dict[tuple, PolarMap] = {}
