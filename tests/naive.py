@@ -411,3 +411,12 @@ def front_points(event_index, front, t, x, y, radius):
     """Time (float) and table radius of the events ``event_index[front]``."""
     index = event_index[front]
     return t[front].astype(float), radius[y[index], x[index]]
+
+
+def bound_velocity(bound, bound_slope, table_r, distance, psi, velocity, t_us):
+    """uncertainty.velocity_bound in NumPy: g'(r*) v(r*), r* = g^-1(distance)."""
+    r_star = np.interp(distance, bound, table_r)
+    t_star = polynomial_time_at(psi.coefficients, psi.t_mid_us, psi.t_scale_us, psi.t_lo_us,
+                                psi.t_hi_us, r_star)
+    v_star = velocity if t_star is None else velocity * psi.velocity(t_star) / psi.velocity(t_us)
+    return float(np.interp(r_star, table_r, bound_slope) * v_star)

@@ -361,3 +361,19 @@ def test_front_points_gathers_time_and_table_radius(events):
     for found, expected in zip(_kernels.front_points(*args), naive.front_points(*args), strict=True):
         assert found.dtype == np.float64
         np.testing.assert_array_equal(found, expected)
+
+
+def test_bound_velocity_matches_numpy():
+    from fieldrig.measure.fit import Psi
+    from fieldrig.measure.uncertainty import bound_slope, velocity_bound
+
+    psi = Psi((6.0, 3.0, -0.6, 0.1, -0.02), 10_000.0, 8_000.0, 2_500.0, 18_000.0, 0.0, 100)
+    table_r = np.linspace(0.5, 14.0, 48)
+    for scale, distance in [(0.98, 4.0), (1.02, 6.0), (1.03, 8.5), (0.97, 13.9), (1.2, 0.2)]:
+        bound = table_r * scale + 0.01 * np.sin(table_r)
+        slope = bound_slope(bound, table_r)
+        t_us = psi.time_at(distance) or 9_000.0
+        v = float(psi.velocity(t_us))
+        expected = naive.bound_velocity(bound, slope, table_r, distance, psi, v, t_us)
+        assert velocity_bound(bound, slope, table_r, distance, psi, v, t_us) == pytest.approx(
+            expected, rel=1e-9)

@@ -928,38 +928,57 @@ def extract_fronts(d: np.ndarray, t: np.ndarray, offsets: np.ndarray, todo: np.n
 
 
 @numba.njit(cache=True)
+def _interp(v: float, row: np.ndarray, fp: np.ndarray) -> float:
+    """np.interp(v, row, fp) of one point (its edge and NaN rules, same rounding)."""
+    n = fp.size
+    if np.isnan(v):
+        return v
+    if v < row[0]:
+        return fp[0]
+    if v > row[n - 1]:
+        return fp[n - 1]
+    lo = 0
+    hi = n
+    while lo < hi:  # j = the last index with row[j] <= v
+        mid = (lo + hi) // 2
+        if v < row[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    j = lo - 1
+    if j == n - 1 or row[j] == v:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (row[j + 1] - row[j])
+    value = slope * (v - row[j]) + fp[j]
+    if np.isnan(value):
+        value = slope * (v - row[j + 1]) + fp[j + 1]
+        if np.isnan(value) and fp[j] == fp[j + 1]:
+            value = fp[j]
+    return value
+
+
+@numba.njit(cache=True)
 def interp_rows(x: np.ndarray, rows: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
     """np.interp(x[i], xp[rows[i]], fp) for every i (its edge and NaN rules too):
     one call for points on many profiles sharing ``fp``."""
-    n = fp.size
     out = np.empty(x.size)
     for i in range(x.size):
-        row = xp[rows[i]]
-        v = x[i]
-        if np.isnan(v):
-            out[i] = v
-        elif v < row[0]:
-            out[i] = fp[0]
-        elif v > row[n - 1]:
-            out[i] = fp[n - 1]
-        else:
-            lo = 0
-            hi = n
-            while lo < hi:  # j = the last index with row[j] <= v
-                mid = (lo + hi) // 2
-                if v < row[mid]:
-                    hi = mid
-                else:
-                    lo = mid + 1
-            j = lo - 1
-            if j == n - 1 or row[j] == v:
-                out[i] = fp[j]
-            else:
-                slope = (fp[j + 1] - fp[j]) / (row[j + 1] - row[j])
-                value = slope * (v - row[j]) + fp[j]
-                if np.isnan(value):
-                    value = slope * (v - row[j + 1]) + fp[j + 1]
-                    if np.isnan(value) and fp[j] == fp[j + 1]:
-                        value = fp[j]
-                out[i] = value
+        out[i] = _interp(x[i], xp[rows[i]], fp)
     return out
+
+
+@numba.njit(cache=True)
+def bound_velocity(bound: np.ndarray, bound_slope: np.ndarray, table_r: np.ndarray,
+                   distance: float, coefficients: np.ndarray, derivative: np.ndarray,
+                   t_mid: float, t_scale: float, t_lo: float, t_hi: float, velocity: float,
+                   t_us: float) -> float:
+    """:func:`fieldrig.measure.uncertainty.velocity_bound` in one call: the first six
+    arguments after ``distance`` are the sector's Psi (as in :func:`polynomial_time_at`)."""
+    r_star = _interp(distance, bound, table_r)
+    t_star = polynomial_time_at(coefficients, derivative, t_mid, t_scale, t_lo, t_hi, r_star)
+    v_star = velocity
+    if not np.isnan(t_star):
+        at_star = _polyval(derivative, (t_star - t_mid) / t_scale) / t_scale * 1e6
+        at_t = _polyval(derivative, (t_us - t_mid) / t_scale) / t_scale * 1e6
+        v_star = velocity * (at_star / at_t)
+    return _interp(r_star, table_r, bound_slope) * v_star

@@ -14,7 +14,7 @@ import numpy as np
 
 from fieldrig.measure import _kernels
 from fieldrig.measure.config import MeasureConfig
-from fieldrig.measure.fit import Psi
+from fieldrig.measure.fit import Psi, _derivative
 from fieldrig.measure.polar import PolarMap
 
 
@@ -49,12 +49,11 @@ def velocity_bound(bound: np.ndarray, bound_slope: np.ndarray, table_r: np.ndarr
     g'(r*) v(r*). v(r*) is the measured ``velocity_mps`` (at ``t_us``) scaled by
     the sector's Psi from there to r* (the two radii are a few percent apart).
     """
-    r_star = float(np.interp(distance_m, bound, table_r))
-    t_star = psi.time_at(r_star)
-    v_star = velocity_mps if t_star is None else \
-        velocity_mps * float(psi.velocity(t_star) / psi.velocity(t_us))
-    slope = float(np.interp(r_star, table_r, bound_slope))
-    return slope * v_star
+    c = psi.coefficients
+    return float(_kernels.bound_velocity(
+        np.asarray(bound, float), np.asarray(bound_slope, float), np.asarray(table_r, float),
+        float(distance_m), np.asarray(c, float), _derivative(c), psi.t_mid_us, psi.t_scale_us,
+        psi.t_lo_us, psi.t_hi_us, float(velocity_mps), float(t_us)))
 
 
 def bound_slope(bound: np.ndarray, table_r: np.ndarray) -> np.ndarray:
