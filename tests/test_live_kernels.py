@@ -38,30 +38,58 @@ def test_local_to_master_on_a_field_of_a_structured_array():
 
 
 def naive_accumulate(hist, x, y, t, cell_lut, t0, t_bin):
+    """Each pixel's first event from t0 on within the time bins, by a plain loop."""
     out = hist.astype(np.int64).copy()
-    cell = cell_lut[y, x]
-    kt = (t - t0) // t_bin
-    ok = (t >= t0) & (kt < hist.shape[0]) & (cell >= 0)
-    np.add.at(out, (kt[ok], cell[ok]), 1)
-    return np.minimum(out, 65535), int(ok.sum())
+    seen = set()
+    added = 0
+    for xi, yi, ti in zip(x.tolist(), y.tolist(), t.tolist(), strict=True):
+        kt = (ti - t0) // t_bin
+        if ti < t0 or kt >= hist.shape[0] or (yi, xi) in seen:
+            continue
+        seen.add((yi, xi))
+        if cell_lut[yi, xi] >= 0:
+            out[kt, cell_lut[yi, xi]] += 1
+            added += 1
+    return out, seen, added
 
 
-def test_accumulate_dt_matches_reference():
+def test_accumulate_dt_takes_each_pixels_first_event_as_the_reference():
     from fieldrig.live._kernels import accumulate_dt
 
     rng = np.random.default_rng(2)
     width, height, cells, n_t = 64, 48, 30, 50
     cell_lut = rng.integers(-1, cells, (height, width)).astype(np.int32)
-    n = 50_000
+    n = 20_000
     x = rng.integers(0, width, n).astype(np.uint16)
     y = rng.integers(0, height, n).astype(np.uint16)
     t = np.sort(rng.integers(900, 12_000, n)).astype(np.int64)
     hist = np.zeros((n_t, cells), np.uint16)
-    hist[4, 3] = 65534  # saturates instead of wrapping
-    expected, count = naive_accumulate(hist, x, y, t, cell_lut, 1000, 200)
-    added = accumulate_dt(hist, x, y, t, cell_lut, np.int64(1000), np.int64(200))
+    seen = np.zeros((height, width), np.bool_)
+    # Two packets: the second sees the pixels the first marked.
+    half = n // 2
+    expected, seen_expected, count = naive_accumulate(hist, x, y, t, cell_lut, 1000, 200)
+    added = sum(accumulate_dt(hist, seen, x[part], y[part], t[part], cell_lut, np.int64(1000),
+                              np.int64(200)) for part in (slice(0, half), slice(half, n)))
     np.testing.assert_array_equal(hist, expected)
     assert added == count
+    assert {tuple(p) for p in np.argwhere(seen).tolist()} == seen_expected
+
+
+def test_accumulate_dt_events_outside_the_bins_do_not_mark_their_pixel():
+    from fieldrig.live._kernels import accumulate_dt
+
+    cell_lut = np.array([[0, 1], [-1, 1]], np.int32)
+    hist = np.zeros((3, 2), np.uint16)
+    seen = np.zeros((2, 2), np.bool_)
+    # (x, y) = (0, 0): before t0, then bin 1; (1, 0): bin 2, twice; (0, 1), outside every
+    # sector: marked, not counted; (1, 1): past the last bin only.
+    x = np.array([0, 0, 1, 1, 0, 1], np.uint16)
+    y = np.array([0, 0, 0, 0, 1, 1], np.uint16)
+    t = np.array([50, 350, 560, 570, 580, 900], np.int64)
+    added = accumulate_dt(hist, seen, x, y, t, cell_lut, np.int64(100), np.int64(200))
+    assert added == 2
+    np.testing.assert_array_equal(hist, [[0, 0], [1, 0], [0, 1]])
+    np.testing.assert_array_equal(seen, [[True, True], [True, False]])
 
 
 def naive_leading_edge(hist, n_t, min_count, fraction):

@@ -15,15 +15,20 @@ def local_to_master_inplace(t: np.ndarray, offset_us: float, drift: float, refer
 
 
 @numba.njit(cache=True, nogil=True)
-def accumulate_dt(hist: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray,
+def accumulate_dt(hist: np.ndarray, seen: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray,
                   cell_lut: np.ndarray, t0: np.int64, t_bin_us: np.int64) -> int:
-    """Add events to the d-t histograms of every sector, ``hist[t_bin, cell]``.
+    """Add each pixel's first event from ``t0`` on to the d-t histograms of every sector,
+    ``hist[t_bin, cell]``.
 
-    ``cell_lut[y, x]`` is the pixel's column of ``hist`` (sector * n_d + distance bin;
-    -1 for none), so each event costs one lookup. Time-major: a packet spans a few
-    time bins, so its increments stay within a few cache-friendly rows. Events before
-    ``t0`` or past the last time bin are left out; counts saturate at 65535. Returns
-    the events added.
+    As offline (measure's ``first_events_per_pixel = 1``): the front is the first
+    disturbance to reach a pixel, its later events trail it. ``seen[y, x]`` (per camera,
+    cleared at the fire) marks the pixels already counted, so a later event (the front's
+    OFF half, the products cloud, a hot pixel) costs one load. ``cell_lut[y, x]`` is the
+    pixel's column of ``hist`` (sector * n_d + distance bin; -1 for none). Time-major: a
+    packet spans a few time bins, so its increments stay within a few cache-friendly
+    rows. Events before ``t0`` or past the last time bin are left out (and do not mark
+    their pixel); a cell's count is at most its pixels, far below the uint16 range.
+    Returns the events added.
     """
     n_t = hist.shape[0]
     added = 0
@@ -33,11 +38,13 @@ def accumulate_dt(hist: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray,
         kt = (t[i] - t0) // t_bin_us
         if kt >= n_t:
             continue
+        if seen[y[i], x[i]]:
+            continue
+        seen[y[i], x[i]] = True
         cell = cell_lut[y[i], x[i]]
         if cell < 0:
             continue
-        if hist[kt, cell] < 65535:
-            hist[kt, cell] += 1
+        hist[kt, cell] += 1
         added += 1
     return added
 

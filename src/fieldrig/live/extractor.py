@@ -3,8 +3,8 @@
 It is measure's chain cut to what can run on packets as they arrive. Built from
 the same parts: measure's polar lookup tables (d, sector per pixel) and Eq. 12-14
 radius along each sector (``PolarMap.radius_along``), measure's robust Psi fit.
-Per camera and sector a d-t histogram accumulates the events after the fire pulse
-(numba kernel); at ``refit_hz`` each sector's front is taken as the leading edge
+Per camera and sector a d-t histogram accumulates each pixel's first event after
+the flash, as offline (numba kernel); at ``refit_hz`` each sector's front is taken as the leading edge
 of activity per time column, turned into r(t) and fitted with Psi, whose value and
 slope at the newest time are the live radius and velocity.
 
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import os
+import statistics
 import threading
 import time
 from collections import deque
@@ -136,7 +137,8 @@ class _SectorFront:
             self.r.append(r)
             self.bins.append(kd)
             self.last_column = col
-            self.floor_bin = max(self.floor_bin, int(np.median(self.bins[-FLOOR_POINTS:])))
+            # statistics.median: the value np.median gives, without its overhead per point.
+            self.floor_bin = max(self.floor_bin, int(statistics.median(self.bins[-FLOOR_POINTS:])))
             kept = True
         return kept
 
@@ -161,6 +163,8 @@ class _ShotTrack:
         self.n_t = n_t
         self.hist = {name: np.zeros((n_t, tab.sector_count * tab.n_d), np.uint16)
                      for name, tab in tables.items()}
+        self.seen = {name: np.zeros(tab.cell_lut.shape, np.bool_) for name, tab in tables.items()}
+        """Per camera, the pixels whose first event after the flash is already counted."""
         self.fronts = {name: [_SectorFront() for _ in range(tab.sector_count)]
                        for name, tab in tables.items()}
         self.last_valid: dict[str, dict[str, Any]] = {}
@@ -229,8 +233,8 @@ class LiveExtractor:
         # The same array layouts as in a shot (fields of packets, sector blocks of the histogram).
         events = np.zeros(1, EVENT_DTYPE)
         tab = next(iter(self.tables.values()))
-        accumulate_dt(np.zeros((1, 1), np.uint16), events["x"], events["y"], events["t"],
-                      tab.cell_lut, np.int64(1), np.int64(T_BIN_US))
+        accumulate_dt(np.zeros((1, 1), np.uint16), np.zeros(tab.cell_lut.shape, np.bool_),
+                      events["x"], events["y"], events["t"], tab.cell_lut, np.int64(1), np.int64(T_BIN_US))
         leading_edges(np.zeros((2, 4), np.uint16)[0:1], 2, np.ones(2, np.bool_), MIN_CELL_EVENTS,
                       EDGE_FRACTION)
 
@@ -293,7 +297,7 @@ class LiveExtractor:
             if cut > start:
                 part = events[start:cut]
                 track.events[name] += accumulate_dt(
-                    track.hist[name], part["x"], part["y"], part["t"], tab.cell_lut,
+                    track.hist[name], track.seen[name], part["x"], part["y"], part["t"], tab.cell_lut,
                     np.int64(track.start_us), np.int64(T_BIN_US))
                 self._pending.append((delivery.arrived_ns, cut - start))
             start = cut
