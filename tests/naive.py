@@ -407,10 +407,9 @@ def local_velocity(psi, t, r, radius, half_width, degree, outlier_sigma, iterati
     return float(P.polyval((t_at - mid) / scale, P.polyder(coefficients))) / scale * 1e6, t_at
 
 
-def front_points(event_index, front, t, x, y, radius):
-    """Time (float) and table radius of the events ``event_index[front]``."""
-    index = event_index[front]
-    return t[front].astype(float), radius[y[index], x[index]]
+def front_points(pixel, front, t, radius):
+    """Time (float) and table radius of the events ``front`` (pixel = y width + x)."""
+    return t[front].astype(float), radius.ravel()[pixel[front]]
 
 
 def bound_velocity(bound, bound_slope, table_r, distance, psi, velocity, t_us):

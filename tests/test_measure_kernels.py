@@ -174,10 +174,11 @@ def test_sorted_rate_histogram(events):
 def test_pixel_census_counts_every_event_and_keeps_first_events(events, first_k):
     x, y, t = events["x"], events["y"], events["t"]
     first = 1700
-    counts, kept, pixel = _kernels.pixel_census(x, y, 64, 36, first, first_k)
+    counts, kept, pixel, kept_t = _kernels.pixel_census(x, y, t, 64, 36, first, first_k)
     np.testing.assert_array_equal(counts, naive.pixel_counts(x, y, t, -10**9, 10**9, 64, 36))
     np.testing.assert_array_equal(kept, naive.first_events(x, y, 64, 36, first, first_k))
     np.testing.assert_array_equal(pixel, y[kept].astype(np.int64) * 64 + x[kept])
+    np.testing.assert_array_equal(kept_t, t[kept])
 
 
 @pytest.mark.parametrize("first_k", [1, 3])
@@ -186,14 +187,16 @@ def test_census_then_grouping_equals_the_two_pass_split(events, first_k):
     sectors = rng.integers(-1, 5, (36, 64)).astype(np.int16)
     x, y, t = events["x"], events["y"], events["t"]
     first = int(np.searchsorted(t, 0))
-    _, kept, pixel = _kernels.pixel_census(x, y, 64, 36, first, first_k)
+    _, kept, pixel, kept_t = _kernels.pixel_census(x, y, t, 64, 36, first, first_k)
     distance = rng.uniform(0, 100, sectors.shape)
-    offsets, index, d, t_grouped = _kernels.group_by_sector(kept, pixel, t, sectors, distance, 5)
+    offsets, index, pixel_grouped, d, t_grouped = _kernels.group_by_sector(
+        kept, pixel, kept_t, sectors, distance, 5)
     two_pass = _kernels.sector_split(x, y, t, sectors, 0, int(t[-1]) + 1, 5, first_k)
     np.testing.assert_array_equal(offsets, two_pass[0])
     np.testing.assert_array_equal(index, two_pass[1])
     np.testing.assert_array_equal(d, distance[y[index], x[index]])
     np.testing.assert_array_equal(t_grouped, t[index])
+    np.testing.assert_array_equal(pixel_grouped, y[index].astype(np.int64) * 64 + x[index])
 
 
 @pytest.mark.parametrize(("degree", "quantile", "quantile_iterations"),
@@ -354,10 +357,10 @@ def test_local_velocity_matches_numpy(check_coverage):
 def test_front_points_gathers_time_and_table_radius(events):
     rng = np.random.default_rng(19)
     radius = rng.uniform(0, 12, (events["y"].max() + 1, events["x"].max() + 1))
-    event_index = np.sort(rng.choice(events.size, 5000, replace=False))
-    t = events["t"][event_index]
-    front = np.flatnonzero(rng.random(event_index.size) < 0.4)
-    args = (event_index, front, t, events["x"], events["y"], radius)
+    index = np.sort(rng.choice(events.size, 5000, replace=False))
+    pixel = (events["y"][index].astype(np.int32) * radius.shape[1] + events["x"][index])
+    front = np.flatnonzero(rng.random(index.size) < 0.4)
+    args = (pixel, front, events["t"][index], radius)
     for found, expected in zip(_kernels.front_points(*args), naive.front_points(*args), strict=True):
         assert found.dtype == np.float64
         np.testing.assert_array_equal(found, expected)

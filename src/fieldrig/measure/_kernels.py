@@ -618,14 +618,17 @@ def sorted_rate_histogram(t: np.ndarray, t0: int, bin_us: int, n_bins: int) -> n
 
 
 @numba.njit(cache=True)
-def pixel_census(x: np.ndarray, y: np.ndarray, width: int, height: int, first: int,
-                 first_k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def pixel_census(x: np.ndarray, y: np.ndarray, t: np.ndarray, width: int, height: int,
+                 first: int, first_k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                    np.ndarray]:
     """One pass over a camera's (time-ordered) events: events per pixel over all of
     them, (height, width) int32, and each pixel's first ``first_k`` events from index
-    ``first`` on, in input order: their indices and pixels (y width + x)."""
+    ``first`` on, in input order: their indices, pixels (y width + x) and times (read
+    with the event's pixel, from the same record)."""
     counts = np.zeros(height * width, np.int32)
     kept = np.empty(first_k * height * width, np.int64)
     kept_pixel = np.empty(first_k * height * width, np.int32)
+    kept_t = np.empty(first_k * height * width, t.dtype)
     n = 0
     # Events from ``first`` on before the earlier ones: the running count is then the
     # number of the pixel's events seen since ``first``, so one per-pixel array
@@ -638,6 +641,7 @@ def pixel_census(x: np.ndarray, y: np.ndarray, width: int, height: int, first: i
             if counts[pixel] < first_k:
                 kept[n] = i
                 kept_pixel[n] = pixel
+                kept_t[n] = t[i]
                 n += 1
             counts[pixel] += 1
     for i in range(min(first, x.size)):
@@ -645,18 +649,18 @@ def pixel_census(x: np.ndarray, y: np.ndarray, width: int, height: int, first: i
         yi = np.int64(y[i])
         if xi < width and yi < height:
             counts[yi * width + xi] += 1
-    return counts.reshape(height, width), kept[:n], kept_pixel[:n]
+    return counts.reshape(height, width), kept[:n], kept_pixel[:n], kept_t[:n]
 
 
 @numba.njit(cache=True)
 def group_by_sector(index: np.ndarray, pixel: np.ndarray, t: np.ndarray,
-                    sector_of_pixel: np.ndarray, distance: np.ndarray,
-                    n_sectors: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Events (``index`` into ``t``, ``pixel`` = y width + x each) grouped by their
+                    sector_of_pixel: np.ndarray, distance: np.ndarray, n_sectors: int
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Events (``index``, ``pixel`` = y width + x and time ``t`` each) grouped by their
     pixel's sector, a stable counting sort; events of pixels in no sector (-1) are
     dropped. ``sector_of_pixel`` and ``distance`` are per-pixel tables. Returns
     ``offsets`` (n_sectors + 1) and, sector s in ``[offsets[s]:offsets[s + 1]]``, the
-    grouped indices, each event's distance (from the table) and its time."""
+    grouped indices, pixels, each event's distance (from the table) and its time."""
     sectors = sector_of_pixel.ravel()
     distances = distance.ravel()
     counts = np.zeros(n_sectors + 1, np.int64)
@@ -667,35 +671,35 @@ def group_by_sector(index: np.ndarray, pixel: np.ndarray, t: np.ndarray,
     offsets = np.cumsum(counts)
     fill = offsets[:-1].copy()
     grouped = np.empty(offsets[-1], np.int64)
+    grouped_pixel = np.empty(offsets[-1], np.int32)
     grouped_d = np.empty(offsets[-1])
     grouped_t = np.empty(offsets[-1], t.dtype)
     for j in range(index.size):
         p = pixel[j]
         s = sectors[p]
         if s >= 0:
-            i = index[j]
             k = fill[s]
-            grouped[k] = i
+            grouped[k] = index[j]
+            grouped_pixel[k] = p
             grouped_d[k] = distances[p]
-            grouped_t[k] = t[i]
+            grouped_t[k] = t[j]
             fill[s] = k + 1
-    return offsets, grouped, grouped_d, grouped_t
+    return offsets, grouped, grouped_pixel, grouped_d, grouped_t
 
 
 @numba.njit(cache=True)
-def front_points(event_index: np.ndarray, front: np.ndarray, t: np.ndarray, x: np.ndarray,
-                 y: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Time (float64) and radius (``radius[y, x]``, the per-pixel table) of the events
-    ``event_index[front]``: ``t`` is per grouped event (as ``event_index``), ``x`` and
-    ``y`` per camera event."""
+def front_points(pixel: np.ndarray, front: np.ndarray, t: np.ndarray,
+                 radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Time (float64) and radius (from the per-pixel table ``radius``, (height,
+    width)) of the events ``front`` (positions into ``pixel`` = y width + x and ``t``)."""
+    table = radius.ravel()
     n = front.size
     t_out = np.empty(n)
     r_out = np.empty(n)
     for k in range(n):
         j = front[k]
-        i = event_index[j]
         t_out[k] = t[j]
-        r_out[k] = radius[y[i], x[i]]
+        r_out[k] = table[pixel[j]]
     return t_out, r_out
 
 

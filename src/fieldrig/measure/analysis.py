@@ -106,7 +106,7 @@ def analyze(station: Station, events: Mapping[str, np.ndarray], *,
         fronts = extract_camera(camera_events, polar, config, hint)
         timings[f"extract[{name}]"] = time.perf_counter() - start
         start = time.perf_counter()
-        fits, angles = _fit_camera(fronts, camera_events, distances_m, config)
+        fits, angles = _fit_camera(fronts, distances_m, config)
         timings[f"fit[{name}]"] = time.perf_counter() - start
         measurement.fronts[name] = fronts
         measurement.fits[name] = fits
@@ -143,8 +143,8 @@ def analyze(station: Station, events: Mapping[str, np.ndarray], *,
     return measurement
 
 
-def _fit_camera(fronts: CameraFronts, events: np.ndarray, distances_m: Sequence[float],
-                config: MeasureConfig) -> tuple[list[SectorFit], list[AngleResult]]:
+def _fit_camera(fronts: CameraFronts, distances_m: Sequence[float], config: MeasureConfig
+                ) -> tuple[list[SectorFit], list[AngleResult]]:
     polar = fronts.polar
     fits: list[SectorFit] = []
     angles: list[AngleResult] = []
@@ -154,8 +154,7 @@ def _fit_camera(fronts: CameraFronts, events: np.ndarray, distances_m: Sequence[
         angles.append(angle)
         if not sector.ok:
             continue
-        t, r = _kernels.front_points(sector.event_index, sector.front, sector.t_us, events["x"],
-                                     events["y"], polar.radius_m)
+        t, r = _kernels.front_points(sector.pixel, sector.front, sector.t_us, polar.radius_m)
         quantile = {"quantile": config.front_quantile,
                     "quantile_iterations": config.quantile_iterations}
         # The global Psi draws the curves; a thousand or two events pin a quintic.

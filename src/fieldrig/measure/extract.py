@@ -55,6 +55,8 @@ class SectorFront:
     alpha_deg: float
     event_index: np.ndarray
     """Indices (into the camera's events) of every event of the sector in the analysed window."""
+    pixel: np.ndarray
+    """Each event's pixel, y width + x."""
     d_px: np.ndarray
     t_us: np.ndarray
     front: np.ndarray
@@ -131,18 +133,20 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
     first = _kernels.first_at_or_after(t, t_min)  # skip the pre-trigger window and the flash
     # Hot pixels are counted over the whole recording: pre-trigger noise and the
     # flash add a few events per pixel, a hot pixel hundreds.
-    counts, first_events, first_pixels = _kernels.pixel_census(
-        x, y, cam.width, cam.height, first, config.first_events_per_pixel)
+    counts, first_events, first_pixels, first_t = _kernels.pixel_census(
+        x, y, t, cam.width, cam.height, first, config.first_events_per_pixel)
     hot = counts > config.hot_pixel_events
     sector_lut = np.where(hot, -1, polar.sector).astype(np.int16)
     if config.first_events_per_pixel > 0:
-        offsets, index, d_all, t_all = _kernels.group_by_sector(
-            first_events, first_pixels, t, sector_lut, polar.distance_px, config.sector_count)
+        offsets, index, pixel_all, d_all, t_all = _kernels.group_by_sector(
+            first_events, first_pixels, first_t, sector_lut, polar.distance_px,
+            config.sector_count)
     else:
         offsets, index = _kernels.sector_split(x[first:], y[first:], t[first:], sector_lut,
                                                t_min, t_max, config.sector_count, 0)
         index += first
         d_all, t_all = polar.distance_px[y[index], x[index]], t[index]
+        pixel_all = y[index].astype(np.int32) * cam.width + x[index]
     result = CameraFronts(camera=cam.name, polar=polar, flash_onset_us=flash, t_min_us=t_min,
                           t_max_us=t_max, hot_pixels=int(hot.sum()))
     todo, d_start, d_end, reasons = sector_windows(polar, offsets, config)
@@ -154,8 +158,9 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
         config.seed_separation, config.slope_tolerance, config.rebase_px, config.min_front_events)
     for s, alpha in enumerate(polar.sector_centres_deg):
         part = slice(offsets[s], offsets[s + 1])
-        sector = SectorFront(sector=s, alpha_deg=alpha, event_index=index[part], d_px=d_all[part],
-                             t_us=t_all[part], front=np.empty(0, np.int64))
+        sector = SectorFront(sector=s, alpha_deg=alpha, event_index=index[part],
+                             pixel=pixel_all[part], d_px=d_all[part], t_us=t_all[part],
+                             front=np.empty(0, np.int64))
         if status[s] < 0:
             sector.status = reasons[s]
         elif status[s] == 1:
