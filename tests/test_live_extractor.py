@@ -69,3 +69,30 @@ def test_estimate_after_the_front_left_the_frame_holds_its_last_valid_value(extr
         expected = float(physics.empirical_velocity(camera["radius_m"], station.blast.charge_kg))
         assert camera["velocity_mps"] == pytest.approx(expected, rel=0.03)
         assert camera["sectors_left_view"] > 0
+
+
+def test_a_shot_counts_only_the_events_skipped_while_it_ran(station, tmp_path):
+    import numpy as np
+
+    from fieldrig.events import EVENT_DTYPE, empty_triggers
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
+                          settings=RigSettings(shots_dir=tmp_path))
+    live = LiveExtractor(rig, queue_events=10)  # not started: the queue stays full
+
+    def publish(n: int) -> None:
+        rig.bus.publish(Packet("middle", np.zeros(n, EVENT_DTYPE), empty_triggers(), 0, 1000))
+
+    publish(10)
+    publish(7)  # skipped before the shot
+    machine.begin("s1", ShotWindow(post_trigger_ms=10), "test", "armed")
+    machine.fire_time_us = FIRE_US
+    machine.transition(ShotState.TRIGGERED, "controller", "fire")
+    live._sync_shot()
+    publish(5)  # skipped during the shot
+    machine.transition(ShotState.RECORDING, "recorder", "recording")
+    machine.transition(ShotState.FINALIZING, "recorder", "window complete")
+    live._sync_shot()
+    assert live.stats()["skipped_events"] == 12
+    assert live.shot_summary("s1", timeout_s=0)["skipped_events"] == 5

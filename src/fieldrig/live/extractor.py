@@ -156,8 +156,10 @@ class _ShotTrack:
     """The histograms and latest fits of one shot."""
 
     def __init__(self, shot_id: str, fire_us: int, start_us: int, n_t: int,
-                 tables: dict[str, _CameraTables]) -> None:
+                 tables: dict[str, _CameraTables], skipped_before: int) -> None:
         self.shot_id = shot_id
+        self.skipped_before = skipped_before
+        """The queue's skipped events when the shot began: the shot's own are counted from here."""
         self.fire_us = fire_us
         self.start_us = start_us
         self.n_t = n_t
@@ -268,14 +270,17 @@ class LiveExtractor:
         if track is not None and (shot_id != track.shot_id or state in (ShotState.IDLE,
                                                                          ShotState.FINALIZING)):
             self._refit(force=True)
-            self._finished[track.shot_id] = self._shot_result(track)
+            self._finished[track.shot_id] = {
+                **self._shot_result(track),
+                "skipped_events": self.subscription.stats().dropped_events - track.skipped_before}
             self._track = None
         if self._track is None and fire is not None and state in (ShotState.TRIGGERED,
                                                                    ShotState.RECORDING):
             assert shot_id is not None and window is not None
             start = fire + self.config.flash_skip_us
             n_t = max(1, int(window.post_trigger_ms * 1000) // T_BIN_US + 1)
-            self._track = _ShotTrack(shot_id, fire, start, n_t, self.tables)
+            self._track = _ShotTrack(shot_id, fire, start, n_t, self.tables,
+                                     self.subscription.stats().dropped_events)
             self._started.add(shot_id)
             with self._lock:  # latency is reported per shot
                 self._latency.clear()
@@ -459,8 +464,7 @@ class LiveExtractor:
             time.sleep(0.01)
         result = self._finished.get(shot_id)
         if result is not None:
-            result = {**result, **{k: v for k, v in self.stats().items() if k.startswith("latency")
-                                   or k == "skipped_events"}}
+            result = {**result, **{k: v for k, v in self.stats().items() if k.startswith("latency")}}
         return result
 
     @staticmethod
