@@ -189,24 +189,29 @@ def radius_bounds(xa: np.ndarray, ya: np.ndarray, xb: float, yb: float, xo: floa
     zeta +- err_zeta: 2^8 corners per point.
     """
     n = xa.size
-    lo = np.empty(n)
-    hi = np.empty(n)
+    lo = np.full(n, np.inf)
+    hi = np.full(n, -np.inf)
     s = np.empty(8)
-    for i in range(n):
-        best_lo = np.inf
-        best_hi = -np.inf
-        for corner in range(256):
-            for b in range(8):
-                s[b] = 1.0 if (corner >> b) & 1 else -1.0
-            pix = s[5] * err_pi
-            piy = s[6] * err_pi
-            r = _limb_radius(xa[i] + s[3] * err_a + pix, ya[i] + s[4] * err_a + piy,
-                             xb + pix, yb + piy, xo + s[1] * err_o, yo + s[2] * err_o,
-                             f + s[0] * err_f, zeta + s[7] * err_zeta)
-            best_lo = min(best_lo, r)
-            best_hi = max(best_hi, r)
-        lo[i] = best_lo
-        hi[i] = best_hi
+    # Corners outside, points inside: the loop over points vectorises; each point
+    # still meets the corners in the same order, so the same bounds.
+    for corner in range(256):
+        for b in range(8):
+            s[b] = 1.0 if (corner >> b) & 1 else -1.0
+        pix = s[5] * err_pi
+        piy = s[6] * err_pi
+        shift_x = s[3] * err_a
+        shift_y = s[4] * err_a
+        xb_c = xb + pix
+        yb_c = yb + piy
+        xo_c = xo + s[1] * err_o
+        yo_c = yo + s[2] * err_o
+        f_c = f + s[0] * err_f
+        zeta_c = zeta + s[7] * err_zeta
+        for i in range(n):
+            r = _limb_radius(xa[i] + shift_x + pix, ya[i] + shift_y + piy, xb_c, yb_c, xo_c,
+                             yo_c, f_c, zeta_c)
+            lo[i] = min(lo[i], r)
+            hi[i] = max(hi[i], r)
     return lo, hi
 
 
