@@ -419,3 +419,8 @@ def bound_velocity(bound, bound_slope, table_r, distance, psi, velocity, t_us):
                                 psi.t_hi_us, r_star)
     v_star = velocity if t_star is None else velocity * psi.velocity(t_star) / psi.velocity(t_us)
     return float(np.interp(r_star, table_r, bound_slope) * v_star)
+
+
+def gradient(f, x):
+    """What ``gradient`` returns."""
+    return np.gradient(f, x)

@@ -380,3 +380,12 @@ def test_bound_velocity_matches_numpy():
         expected = naive.bound_velocity(bound, slope, table_r, distance, psi, v, t_us)
         assert velocity_bound(bound, slope, table_r, distance, psi, v, t_us) == pytest.approx(
             expected, rel=1e-9)
+
+
+def test_gradient_is_np_gradient():
+    rng = np.random.default_rng(20)
+    for n in (2, 3, 48):
+        x = np.cumsum(rng.uniform(0.01, 0.5, n))
+        f = rng.normal(size=n)
+        for grid in (x, np.arange(n) * 0.25, np.linspace(0.5, 14.0, n)):
+            np.testing.assert_array_equal(_kernels.gradient(f, grid), naive.gradient(f, grid))

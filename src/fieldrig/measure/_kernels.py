@@ -977,6 +977,35 @@ def interp_rows(x: np.ndarray, rows: np.ndarray, xp: np.ndarray, fp: np.ndarray)
 
 
 @numba.njit(cache=True)
+def gradient(f: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """np.gradient(f, x) of a 1-D ``f`` (at least 2 points): second-order differences
+    inside, first-order at the ends, with NumPy's formulas (its uniform-spacing one
+    when every step of ``x`` is the same), so the same numbers."""
+    n = f.size
+    dx = np.empty(n - 1)
+    for i in range(n - 1):
+        dx[i] = x[i + 1] - x[i]
+    uniform = True
+    for i in range(1, n - 1):
+        uniform &= dx[i] == dx[0]
+    out = np.empty(n)
+    if uniform:
+        for i in range(1, n - 1):
+            out[i] = (f[i + 1] - f[i - 1]) / (2.0 * dx[0])
+    else:
+        for i in range(1, n - 1):
+            dx1 = dx[i - 1]
+            dx2 = dx[i]
+            a = -dx2 / (dx1 * (dx1 + dx2))
+            b = (dx2 - dx1) / (dx1 * dx2)
+            c = dx1 / (dx2 * (dx1 + dx2))
+            out[i] = a * f[i - 1] + b * f[i] + c * f[i + 1]
+    out[0] = (f[1] - f[0]) / dx[0]
+    out[n - 1] = (f[n - 1] - f[n - 2]) / dx[n - 2]
+    return out
+
+
+@numba.njit(cache=True)
 def bound_velocity(bound: np.ndarray, bound_slope: np.ndarray, table_r: np.ndarray,
                    distance: float, coefficients: np.ndarray, derivative: np.ndarray,
                    t_mid: float, t_scale: float, t_lo: float, t_hi: float, velocity: float,

@@ -58,4 +58,4 @@ def velocity_bound(bound: np.ndarray, bound_slope: np.ndarray, table_r: np.ndarr
 
 def bound_slope(bound: np.ndarray, table_r: np.ndarray) -> np.ndarray:
     """g'(r) of one column of a sector's table (once per sector, not per distance)."""
-    return np.gradient(bound, table_r)
+    return _kernels.gradient(np.asarray(bound, float), np.asarray(table_r, float))
