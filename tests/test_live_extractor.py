@@ -71,7 +71,7 @@ def test_estimate_after_the_front_left_the_frame_holds_its_last_valid_value(extr
         assert camera["sectors_left_view"] > 0
 
 
-def test_a_shot_counts_only_the_events_skipped_while_it_ran(station, tmp_path):
+def test_a_shot_counts_only_the_skipped_events_of_its_window(station, tmp_path):
     import numpy as np
 
     from fieldrig.events import EVENT_DTYPE, empty_triggers
@@ -81,18 +81,22 @@ def test_a_shot_counts_only_the_events_skipped_while_it_ran(station, tmp_path):
                           settings=RigSettings(shots_dir=tmp_path))
     live = LiveExtractor(rig, queue_events=10)  # not started: the queue stays full
 
-    def publish(n: int) -> None:
-        rig.bus.publish(Packet("middle", np.zeros(n, EVENT_DTYPE), empty_triggers(), 0, 1000))
+    def publish(*t_us: int) -> None:
+        events = np.zeros(len(t_us), EVENT_DTYPE)
+        events["t"] = t_us
+        rig.bus.publish(Packet("middle", events, empty_triggers(), t_us[0], t_us[-1] + 1))
 
-    publish(10)
-    publish(7)  # skipped before the shot
+    publish(*range(10))
+    publish(1, 2, 3)  # skipped before the shot
     machine.begin("s1", ShotWindow(post_trigger_ms=10), "test", "armed")
     machine.fire_time_us = FIRE_US
     machine.transition(ShotState.TRIGGERED, "controller", "fire")
+    # Skipped before the extractor saw the fire: the flash (first 600 us), 2 in the window, 1 after.
+    publish(FIRE_US + 100, FIRE_US + 700, FIRE_US + 9_000, FIRE_US + 10_000)
     live._sync_shot()
-    publish(5)  # skipped during the shot
+    publish(FIRE_US + 5_000, FIRE_US + 5_001)
     machine.transition(ShotState.RECORDING, "recorder", "recording")
     machine.transition(ShotState.FINALIZING, "recorder", "window complete")
     live._sync_shot()
-    assert live.stats()["skipped_events"] == 12
-    assert live.shot_summary("s1", timeout_s=0)["skipped_events"] == 5
+    assert live.stats()["skipped_events"] == 9  # since start
+    assert live.shot_summary("s1", timeout_s=0)["skipped_events"] == 4

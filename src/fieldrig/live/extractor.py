@@ -156,10 +156,8 @@ class _ShotTrack:
     """The histograms and latest fits of one shot."""
 
     def __init__(self, shot_id: str, fire_us: int, start_us: int, n_t: int,
-                 tables: dict[str, _CameraTables], skipped_before: int) -> None:
+                 tables: dict[str, _CameraTables]) -> None:
         self.shot_id = shot_id
-        self.skipped_before = skipped_before
-        """The queue's skipped events when the shot began: the shot's own are counted from here."""
         self.fire_us = fire_us
         self.start_us = start_us
         self.n_t = n_t
@@ -224,6 +222,9 @@ class LiveExtractor:
         self._pending: list[tuple[int, int]] = []
         """(arrival ns, events) of slices accumulated since the last published estimate."""
         self._latency: deque[tuple[float, int]] = deque(maxlen=LATENCY_SAMPLES)
+        self._skipped_in_shot: dict[str, int] = {}
+        """Per shot, the events of its window (after the flash) that the queue skipped."""
+        self.subscription.on_drop = self._count_skipped
         self._last_fit = 0.0
         self.fits = 0
         self._stop = threading.Event()
@@ -248,6 +249,21 @@ class LiveExtractor:
         self.subscription.close()
         self._thread.join(5.0)
 
+    def _count_skipped(self, packet: Any) -> None:
+        """(Producer's thread, on a drop) count the packet's events inside the current shot's
+        window, from the machine's fire time: the extractor may not have seen the fire yet."""
+        machine = self.rig.machine
+        with machine.lock:
+            shot_id, fire, window = machine.shot_id, machine.fire_time_us, machine.window
+        if shot_id is None or fire is None or window is None:
+            return
+        t = packet.events["t"]
+        lo, hi = np.searchsorted(t, [fire + self.config.flash_skip_us,
+                                     fire + int(window.post_trigger_ms * 1000)]).tolist()
+        if hi > lo:
+            with self._lock:
+                self._skipped_in_shot[shot_id] = self._skipped_in_shot.get(shot_id, 0) + hi - lo
+
     # --- the loop -------------------------------------------------------------------
     def _run(self) -> None:
         _lower_priority()
@@ -270,17 +286,16 @@ class LiveExtractor:
         if track is not None and (shot_id != track.shot_id or state in (ShotState.IDLE,
                                                                          ShotState.FINALIZING)):
             self._refit(force=True)
-            self._finished[track.shot_id] = {
-                **self._shot_result(track),
-                "skipped_events": self.subscription.stats().dropped_events - track.skipped_before}
+            with self._lock:
+                skipped = self._skipped_in_shot.pop(track.shot_id, 0)
+            self._finished[track.shot_id] = {**self._shot_result(track), "skipped_events": skipped}
             self._track = None
         if self._track is None and fire is not None and state in (ShotState.TRIGGERED,
                                                                    ShotState.RECORDING):
             assert shot_id is not None and window is not None
             start = fire + self.config.flash_skip_us
             n_t = max(1, int(window.post_trigger_ms * 1000) // T_BIN_US + 1)
-            self._track = _ShotTrack(shot_id, fire, start, n_t, self.tables,
-                                     self.subscription.stats().dropped_events)
+            self._track = _ShotTrack(shot_id, fire, start, n_t, self.tables)
             self._started.add(shot_id)
             with self._lock:  # latency is reported per shot
                 self._latency.clear()
