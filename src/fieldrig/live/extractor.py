@@ -19,7 +19,6 @@ is bounded and lossy, and every event skipped is counted.
 from __future__ import annotations
 
 import logging
-import os
 import statistics
 import threading
 import time
@@ -65,7 +64,6 @@ SLICE_US = 1000
 ends on complete columns): a catch-up packet of 20 ms does not hold back the estimate
 of its first millisecond."""
 LATENCY_SAMPLES = 20_000
-EXTRACTOR_NICE = 10
 DISTANCES_M = (4.0, 6.0, 8.0)
 """Where the summary compares live and offline velocity (``fieldrig analyze``'s default)."""
 
@@ -179,15 +177,6 @@ class _ShotTrack:
         self.dirty_cameras: set[str] = set()
 
 
-def _lower_priority() -> None:
-    """Nice this thread (Linux): when the CPU is short the recorder goes first, and the
-    extractor, which may skip, falls behind and skips."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), EXTRACTOR_NICE)
-    except (AttributeError, OSError) as error:  # not Linux, or not permitted
-        log.debug("live extractor keeps its priority: %s", error)
-
-
 def _event_percentile(samples: np.ndarray, q: float) -> float | None:
     """Percentile over events of ``samples`` rows (latency, events): a slice of a million
     events weighs a million times one of a single event."""
@@ -266,7 +255,6 @@ class LiveExtractor:
 
     # --- the loop -------------------------------------------------------------------
     def _run(self) -> None:
-        _lower_priority()
         while not self._stop.is_set():
             try:
                 delivery = self.subscription.get(0.01)
