@@ -203,7 +203,9 @@ def _throughput(quick: bool) -> list[BenchResult]:
             BenchResult(NAME, "live latency p99 at that rate (synthetic)",
                         (best_p99 if best_p99 is not None else float("nan")) * 1000, "ms",
                         target=50.0, lower_is_better=True,
-                        note="uniform random events: the extractor's worst case; it skips, counted")]
+                        note="uniform random pixels, the same in every packet: after the first "
+                             "millisecond each event is a pixel already seen since the fire (one "
+                             "load, as the products cloud); it skips, counted")]
 
 
 # --- arm round trip under 10 live clients -------------------------------------------------
