@@ -173,3 +173,20 @@ def test_cli_errors_name_the_problem(tmp_path):
     with pytest.raises(FieldrigError, match="no camera 'top'"):
         load_raw(str(DEFAULT_STATION), ["top=x.raw"])
     assert main(["analyze"]) == 1
+
+
+def test_raw_form_names_what_is_wrong(tmp_path, capsys):
+    from fieldrig.cli import main
+
+    from .conftest import DEFAULT_STATION
+
+    station, out = str(DEFAULT_STATION), str(tmp_path / "out.json")
+    cases = [
+        (["--raw", "middle"], "expected NAME=FILE.raw"),
+        (["--raw", "nosuch=a.raw"], "no camera 'nosuch'"),
+        (["--raw", "middle=a.raw", "--raw", "middle=b.raw"], "camera 'middle' given twice"),
+        (["--raw", "middle=a.raw"], "no file for camera(s) left, right"),
+    ]
+    for raw, message in cases:
+        assert main(["analyze", "--station", station, *raw, "--json", out]) == 1
+        assert message in capsys.readouterr().err

@@ -72,7 +72,7 @@ def load_raw(station_path: str, raw: list[str]) -> tuple[Station, dict[str, np.n
     from fieldrig.sync import fit_clocks
 
     station = load_station(station_path)
-    recordings = {}
+    files: dict[str, str] = {}
     for item in raw:
         name, sep, file = item.partition("=")
         if not sep or not name or not file:
@@ -80,9 +80,14 @@ def load_raw(station_path: str, raw: list[str]) -> tuple[Station, dict[str, np.n
         if name not in station.cameras:
             raise FieldrigError(f"--raw {item!r}: no camera {name!r} in {station_path} "
                                 f"(it has {', '.join(station.cameras)})")
-        if name in recordings:
+        if name in files:
             raise FieldrigError(f"--raw: camera {name!r} given twice")
-        recordings[name] = read_raw(file)
+        files[name] = file
+    missing = [name for name in station.cameras if name not in files]
+    if missing:
+        raise FieldrigError(f"--raw: no file for camera(s) {', '.join(missing)} of "
+                            f"{station_path}: give one NAME=FILE.raw per camera")
+    recordings = {name: read_raw(file) for name, file in files.items()}
     clocks = fit_clocks(station, {name: rec.triggers for name, rec in recordings.items()})
     events = {}
     for name, rec in recordings.items():
