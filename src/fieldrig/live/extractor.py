@@ -229,6 +229,15 @@ class LiveExtractor:
                       events["x"], events["y"], events["t"], tab.cell_lut, np.int64(1), np.int64(T_BIN_US))
         leading_edges(np.zeros((2, 4), np.uint16)[0:1], 2, np.ones(2, np.bool_), MIN_CELL_EVENTS,
                       EDGE_FRACTION)
+        # measure's fit kernels too: compiled mid-shot on a cold cache they stalled a first shot.
+        from fieldrig.measure.fit import robust_polyfit
+        from fieldrig.measure.fit import velocity_at as local_velocity
+
+        t = np.linspace(0.0, 20_000.0, 64)
+        r = 2.0 + 4e-4 * t
+        psi, _ = robust_polyfit(t, r, PSI_DEGREE, self.config.outlier_sigma)
+        local_velocity(psi, t, r, 6.0, self.config.local_degree, self.config.local_half_width_m,
+                       self.config.outlier_sigma)
 
     def start(self) -> None:
         self._thread.start()
