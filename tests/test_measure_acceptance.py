@@ -197,3 +197,16 @@ def test_asymmetric_shot_motion_field_by_direction(asymmetric_analysis):
         surface = surface_radius(np.asarray(moment.coefficients), directions)
         np.testing.assert_allclose(surface, expected, rtol=0.004, err_msg=f"{moment.t_us}")
         assert np.ptp(surface) == pytest.approx(np.ptp(expected), rel=0.15)
+
+
+def test_report_writes_every_plot(default_analysis, tmp_path):
+    from fieldrig.measure.report import write_report
+
+    _, measurement = default_analysis
+    paths = write_report(measurement, tmp_path)
+    names = sorted(p.name for p in paths)
+    assert names == ["dt_left.png", "dt_middle.png", "dt_right.png", "motion_field.png",
+                     "radius_velocity.png", "tables.png", "velocity_distance.png"]
+    for path in paths:
+        head = path.read_bytes()[:8]
+        assert head == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000, path.name

@@ -33,6 +33,13 @@ def _plt():
     return plt
 
 
+def _save(fig, path: Path, dpi: int = 110) -> Path:
+    """Write a figure as PNG and free it (reports run inside the daemon too)."""
+    fig.savefig(path, dpi=dpi)
+    _plt().close(fig)
+    return path
+
+
 def _colours(measurement: Measurement) -> dict[str, str]:
     return {name: CAMERA_COLOURS[i % len(CAMERA_COLOURS)]
             for i, name in enumerate(measurement.result.cameras)}
@@ -105,10 +112,7 @@ def _dt_diagram(measurement: Measurement, name: str, out: Path) -> Path | None:
     right.set_title(f"slope-iterative extraction (q' = {roi.band_px:.0f} px, "
                     f"epsilon = {roi.epsilon_px:.1f} px)")
     right.legend(loc="upper left")
-    path = out / f"dt_{name}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / f"dt_{name}.png")
 
 
 def _radius_velocity(measurement: Measurement, out: Path) -> Path:
@@ -139,10 +143,7 @@ def _radius_velocity(measurement: Measurement, out: Path) -> Path:
     bottom.set_xlabel("time since detonation (ms)")
     bottom.set_ylim(320, 520)
     bottom.set_title("Velocity per sector and view")
-    path = out / "radius_velocity.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "radius_velocity.png")
 
 
 def _velocity_distance(measurement: Measurement, out: Path) -> Path:
@@ -180,10 +181,7 @@ def _velocity_distance(measurement: Measurement, out: Path) -> Path:
     ax.set_ylim(330, 480)
     ax.set_title("Velocity against distance")
     ax.legend()
-    path = out / "velocity_distance.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "velocity_distance.png")
 
 
 def _tables(measurement: Measurement, out: Path, truth_velocity: dict[float, float] | None,
@@ -201,10 +199,7 @@ def _tables(measurement: Measurement, out: Path, truth_velocity: dict[float, flo
              va="top", fontsize=12, weight="bold")
     fig.text(0.02, 1 - 0.65 / fig.get_figheight(), text, va="top", family="monospace",
              fontsize=9.5, linespacing=1.25)
-    path = out / "tables.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "tables.png")
 
 
 def _motion_field(measurement: Measurement, out: Path) -> Path:
@@ -251,7 +246,4 @@ def _motion_field(measurement: Measurement, out: Path) -> Path:
         ax.set_title(f"{name}: fitted surface's limb (grey, {len(field.times)} times); "
                      f"points at {(moment.t_us - origin) / 1000:.1f} ms", fontsize=9)
         ax.legend(fontsize=8, loc="lower right")
-    path = out / "motion_field.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "motion_field.png", dpi=100)
