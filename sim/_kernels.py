@@ -182,26 +182,38 @@ def poisson_events(x, y, start, rate_per_us, keys, slot_us, t0, t1):
 
 
 @numba.njit(cache=True, nogil=True)
-def count_times(t, t0, counts):
-    """Add the events of one part to the histogram ``counts[t - t0 + 1]`` of a window."""
+def count_times(t, shift, t0, counts):
+    """Add the events of one part (times ``t + shift``) to the histogram
+    ``counts[t + shift - t0 + 1]`` of a window."""
     for i in range(len(t)):
-        counts[t[i] - t0 + 1] += 1
+        counts[t[i] + shift - t0 + 1] += 1
 
 
 @numba.njit(cache=True, nogil=True)
-def scatter_sorted(x, y, p, t, t0, next_slot, out_x, out_y, out_p, out_t):
-    """Counting sort, second half: place one part's events at ``next_slot[t - t0]``.
+def scatter_sorted(x, y, p, t, shift, t0, next_slot, out_x, out_y, out_p, out_t):
+    """Counting sort, second half: place one part's events at ``next_slot[t + shift - t0]``.
 
     ``next_slot`` starts as the running sum of the window's histogram and advances as
     events land, so parts scattered in order give a stable sort of their
-    concatenation, without building it. The outputs are the (strided) fields of one
-    EVENT_DTYPE array.
+    concatenation, without building it. ``shift`` moves a part's times (a
+    pre-rendered blast is stored relative to detonation). The outputs are the
+    (strided) fields of one EVENT_DTYPE array, or plain arrays of any integer type.
     """
     for i in range(len(t)):
-        k = t[i] - t0
+        ti = t[i] + shift
+        k = ti - t0
         j = next_slot[k]
         next_slot[k] = j + 1
         out_x[j] = x[i]
         out_y[j] = y[i]
         out_p[j] = p[i]
-        out_t[j] = t[i]
+        out_t[j] = ti
+
+
+@numba.njit(cache=True, nogil=True)
+def master_to_local(t, offset_us, drift_times_reference_us, one_plus_drift):
+    """In place: ``rint((t - offset + k ref) / (1 + k))``, ClockModel.to_local's exact
+    float operations in its order, so the stamps are those NumPy gives."""
+    for i in range(len(t)):
+        t[i] = np.int64(np.rint((float(t[i]) - offset_us + drift_times_reference_us)
+                                / one_plus_drift))

@@ -101,6 +101,10 @@ class SimConfig(_Strict):
     """Events at each LED edge from the blob's centre pixel (fewer towards its rim)."""
     led_latency_us: float = Field(default=5.0, ge=0)
     """Mean delay of the LED events after the drive edge."""
+    prerender_ms: float | None = Field(default=None, gt=0)
+    """How long after detonation the live path pre-renders the blast (flash, front,
+    cloud); unset: until the camera's last front event plus 10 ms. Beyond it the cloud
+    is generated window by window (the same events, more CPU)."""
     pulse_epoch_us: int = 0
     """Master time of pulse 0 of the controller's train (the LED is driven in phase)."""
     max_offset_s: float = Field(default=2.0, ge=0)

@@ -8,6 +8,7 @@ consecutive windows concatenate to exactly what one large window gives.
 
 from __future__ import annotations
 
+import threading
 import zlib
 
 import numpy as np
@@ -51,6 +52,8 @@ class SimRig:
         self._led_position = None if led is None else np.asarray(led.position_m, float)
         self._led_period_us = 1e6 / led.flicker_hz if led else 0.0
         self._sensors: dict[str, SensorModel] = {}
+        self._sensors_lock = threading.Lock()
+        self._sensor_locks: dict[str, threading.Lock] = {}
 
     def _check_camera_names(self) -> None:
         known = set(self.station.cameras)
@@ -78,10 +81,13 @@ class SimRig:
     # -- the parts ---------------------------------------------------------------
     def sensor(self, camera: str) -> SensorModel:
         """The camera's pixel model (built on first use: it is the expensive part)."""
-        if camera not in self._sensors:
-            cam = self._camera(camera)
-            self._sensors[camera] = SensorModel(cam, self.front, self.config,
-                                                self._led_position, self._led_period_us)
+        with self._sensors_lock:  # one lock per camera: sensors build in parallel, each once
+            lock = self._sensor_locks.setdefault(camera, threading.Lock())
+        with lock:
+            if camera not in self._sensors:
+                cam = self._camera(camera)
+                self._sensors[camera] = SensorModel(cam, self.front, self.config,
+                                                    self._led_position, self._led_period_us)
         return self._sensors[camera]
 
     def _camera(self, name: str) -> Camera:
@@ -113,8 +119,16 @@ class SimRig:
             raise SimError(f"window [{t0}, {t1}) us ends before it starts")
         clock = self.clocks[self._camera(camera).name]
         events = self.sensor(camera).events(t0, t1, self._detonation_us, self.led_epoch_us)
-        events["t"] = self.master_to_local(clock, events["t"])
+        k = clock.drift_ppm * 1e-6
+        _kernels.master_to_local(events["t"], float(clock.offset_us), k * clock.reference_us,
+                                 1.0 + k)
         return events, self._triggers(camera, t0, t1)
+
+    def prerender(self, camera: str) -> None:
+        """Build the camera's sensor and render its blast once (SensorModel.prerender), so
+        that windows after a detonation are slices. Call it before the windows that
+        need speed (the live path); one large window gains nothing from it."""
+        self.sensor(camera).prerender()
 
     @property
     def led_epoch_us(self) -> float:

@@ -10,6 +10,9 @@ draw every random number as a hash of the pixel, so windows concatenate exactly.
 
 from __future__ import annotations
 
+import logging
+import threading
+import time
 import zlib
 from dataclasses import dataclass
 
@@ -36,6 +39,11 @@ FLASH_OFF_WIDTH_US = 100.0
 """...and spread over this long."""
 LED_ON_WIDTH_US = 10.0
 """Spread of one blob pixel's events after an LED edge (plus the latency jitter)."""
+PRERENDER_MARGIN_US = 10_000
+"""Pre-rendered blast beyond its last burst: the cloud of a shot's first post-front
+milliseconds, so a shot window's tail after the front is still a slice."""
+
+log = logging.getLogger(__name__)
 
 # Tags that keep the random streams of different sources apart.
 _TEXTURE, _FRONT, _FLASH, _CLOUD, _HOT, _BACKGROUND, _LED = range(1, 8)
@@ -73,6 +81,7 @@ class Bursts:
         latest = np.maximum(self.on_start + self.on_width, self.off_start + self.off_width)
         object.__setattr__(self, "_earliest", earliest[order])
         object.__setattr__(self, "_longest", float((latest - earliest[order]).max(initial=0.0)))
+        object.__setattr__(self, "latest_us", float(latest.max(initial=-np.inf)))
 
     def events(self, jitter_us: float, t_min: float, t0: int, t1: int) -> tuple[np.ndarray, ...]:
         margin = _kernels.JITTER_CLIP * jitter_us + 1.0
@@ -137,6 +146,9 @@ class SensorModel:
         self._hot = self._hot_pixels(rng)
         self.led_pixels, self._led_means = self._led_blob(led_position_m)
         self.led_period_us = led_period_us
+        self._prerender_lock = threading.Lock()
+        self._blast: tuple[np.ndarray, ...] | None = None
+        self._blast_horizon_us = 0
 
     # -- per-pixel set-up ------------------------------------------------------
     def front_arrival_us(self) -> np.ndarray:
@@ -224,23 +236,88 @@ class SensorModel:
         keep = (means >= 1e-3) & self.camera.in_frame(px, py)
         return np.stack([px[keep], py[keep]], axis=1).astype(np.uint16), means[keep]
 
+    # -- the pre-rendered blast ---------------------------------------------------
+    def blast_horizon_us(self) -> int:
+        """How long after detonation :meth:`prerender` covers, whole slots of master us.
+
+        ``config.prerender_ms`` if set; else until the last flash or front burst ends
+        (the front leaving the largest radius this camera sees, jitter included) plus
+        PRERENDER_MARGIN_US: past that only the cloud still emits, generated directly.
+        """
+        if self.config.prerender_ms is not None:
+            horizon = self.config.prerender_ms * 1e3
+        else:
+            margin = _kernels.JITTER_CLIP * self.config.latency_jitter_us + 1.0
+            ends = [b.latest_us + margin for b in (self._flash, self._front) if b is not None]
+            horizon = max(ends, default=0.0) + PRERENDER_MARGIN_US
+        return int(np.ceil(horizon / SLOT_US)) * SLOT_US
+
+    def prerender(self) -> None:
+        """Render the flash, front and cloud once over ``[0, blast_horizon_us())`` after
+        detonation, so that later windows inside it only slice, shift and merge.
+
+        Idempotent and thread-safe. The events are those direct generation gives, in
+        its order: every source is a function of the seed, and a stable sort of the
+        parts (flash, front, cloud) keeps the kernels' order among equal times.
+        """
+        with self._prerender_lock:
+            if self._blast is not None:
+                return
+            start = time.perf_counter()
+            horizon = self.blast_horizon_us()
+            parts = self._blast_direct(0, horizon)
+            counts = np.zeros(horizon + 1, np.int64)
+            for part in parts:
+                _kernels.count_times(part[3], np.int64(0), np.int64(0), counts)
+            n = int(counts.sum())
+            # Compact storage: times relative to detonation fit int32, polarity int8.
+            blast = (np.empty(n, np.uint16), np.empty(n, np.uint16), np.empty(n, np.int8),
+                     np.empty(n, np.int32))
+            next_slot = np.cumsum(counts)
+            for x, y, p, t in parts:
+                _kernels.scatter_sorted(x, y, p, t, np.int64(0), np.int64(0), next_slot, *blast)
+            self._blast = blast
+            self._blast_horizon_us = horizon
+            log.info("camera %r: blast pre-rendered over %.1f ms after detonation: %.1f M events, "
+                     "%.0f MB, %.2f s", self.camera.name, horizon / 1e3, n / 1e6,
+                     self.prerendered_bytes / 1e6, time.perf_counter() - start)
+
+    @property
+    def prerendered_bytes(self) -> int:
+        """Memory held by the pre-rendered blast (0 before :meth:`prerender`)."""
+        return 0 if self._blast is None else sum(a.nbytes for a in self._blast)
+
+    def _blast_direct(self, rel0: int, rel1: int) -> list[tuple[np.ndarray, ...]]:
+        """Flash, front and cloud events in ``[rel0, rel1)`` us after detonation, generated."""
+        jitter = self.config.latency_jitter_us
+        sources = [self._flash.events(jitter, 0.0, rel0, rel1) if self._flash else None,
+                   self._front.events(jitter, 0.0, rel0, rel1),
+                   self._cloud.events(rel0, rel1) if self._cloud else None]
+        return [part for part in sources if part is not None]
+
     # -- windows -----------------------------------------------------------------
     def events(self, t0: int, t1: int, detonation_us: int | None, led_epoch_us: float) -> np.ndarray:
-        """Every event with master time in ``[t0, t1)``, sorted by time (stable)."""
+        """Every event with master time in ``[t0, t1)``, sorted by time (stable).
+
+        Inside the pre-rendered horizon the blast is a slice of :meth:`prerender`'s
+        arrays; beyond it (or before pre-rendering) it is generated: the same events.
+        """
         parts: list[tuple[np.ndarray, ...]] = []
-        jitter = self.config.latency_jitter_us
+        shift = np.int64(0 if detonation_us is None else detonation_us)
         if detonation_us is not None and t1 > detonation_us:
-            rel0, rel1 = t0 - detonation_us, t1 - detonation_us
             # Relative to detonation (an integer), so floor(det + t) = det + floor(t)
-            sources = [self._flash.events(jitter, 0.0, rel0, rel1) if self._flash else None,
-                       self._front.events(jitter, 0.0, rel0, rel1),
-                       self._cloud.events(rel0, rel1) if self._cloud else None]
-            for part in sources:
-                if part is not None:
-                    parts.append((*part[:3], part[3] + detonation_us))
-        parts.append(self._led_events(t0, t1, led_epoch_us))
-        parts.append(self._hot.events(t0, t1))
-        parts.append(self._background(t0, t1))
+            rel0, rel1 = t0 - detonation_us, t1 - detonation_us
+            if self._blast is not None and rel1 <= self._blast_horizon_us:
+                t = self._blast[3]
+                i0 = int(np.searchsorted(t, max(rel0, 0), side="left"))
+                i1 = int(np.searchsorted(t, rel1, side="left"))
+                parts.append((*(a[i0:i1] for a in self._blast), shift))
+            else:
+                parts.extend((*part, shift) for part in self._blast_direct(rel0, rel1))
+        zero = np.int64(0)
+        parts.append((*self._led_events(t0, t1, led_epoch_us), zero))
+        parts.append((*self._hot.events(t0, t1), zero))
+        parts.append((*self._background(t0, t1), zero))
         return _sorted_events(parts, t0, t1)
 
     def _led_events(self, t0: int, t1: int, epoch_us: float) -> tuple[np.ndarray, ...]:
@@ -287,20 +364,22 @@ class SensorModel:
 
 
 def _sorted_events(parts: list[tuple[np.ndarray, ...]], t0: int, t1: int) -> np.ndarray:
-    """The parts' events in one EVENT_DTYPE array, stably sorted by time (part order
-    breaks ties, so any window gives the same order)."""
+    """The parts' events ``(x, y, p, t, shift)``, times ``t + shift``, in one EVENT_DTYPE
+    array, stably sorted by time (part order breaks ties, so any window gives the
+    same order)."""
     n = sum(len(part[3]) for part in parts)
     out = np.empty(n, EVENT_DTYPE)
     if t1 - t0 > 8 * n + (1 << 20):  # a long, sparse window: the histogram would dwarf it
-        for name, column in zip(EVENT_DTYPE.names, zip(*parts, strict=True), strict=True):
+        for name, column in zip(("x", "y", "p"), zip(*parts, strict=True), strict=True):
             out[name] = np.concatenate(column)
+        out["t"] = np.concatenate([part[3].astype(np.int64) + part[4] for part in parts])
         return out[np.argsort(out["t"], kind="stable")]
     counts = np.zeros(t1 - t0 + 1, np.int64)
     for part in parts:
-        _kernels.count_times(part[3], np.int64(t0), counts)
+        _kernels.count_times(part[3], part[4], np.int64(t0), counts)
     next_slot = np.cumsum(counts)
-    for x, y, p, t in parts:
-        _kernels.scatter_sorted(x, y, p, t, np.int64(t0), next_slot,
+    for x, y, p, t, shift in parts:
+        _kernels.scatter_sorted(x, y, p, t, shift, np.int64(t0), next_slot,
                                 out["x"], out["y"], out["p"], out["t"])
     return out
 

@@ -162,11 +162,45 @@ def test_counting_sort_scatter_is_a_stable_sort_of_the_concatenation():
                       rng.integers(t0, t1, n).astype(np.int64)))
     counts = np.zeros(t1 - t0 + 1, np.int64)
     for part in parts:
-        _kernels.count_times(part[3], np.int64(t0), counts)
+        _kernels.count_times(part[3], np.int64(0), np.int64(t0), counts)
     next_slot = np.cumsum(counts)
     out = np.empty(2000, EVENT_DTYPE)
     for part in parts:
-        _kernels.scatter_sorted(*part, np.int64(t0), next_slot, out["x"], out["y"], out["p"], out["t"])
+        _kernels.scatter_sorted(*part, np.int64(0), np.int64(t0), next_slot, out["x"], out["y"], out["p"], out["t"])
     order = np.argsort(np.concatenate([p[3] for p in parts]), kind="stable")
     for k, name in enumerate(EVENT_DTYPE.names):
         assert np.array_equal(out[name], np.concatenate([p[k] for p in parts])[order])
+
+
+def test_counting_sort_shifts_each_part():
+    from fieldrig.events import EVENT_DTYPE
+
+    t0, shift = 5_000, np.int64(4_900)
+    relative = (np.zeros(3, np.uint16), np.ones(3, np.uint16), np.ones(3, np.int8),
+                np.array([100, 100, 150], np.int32))
+    absolute = (np.full(2, 7, np.uint16), np.full(2, 8, np.uint16), np.zeros(2, np.int16),
+                np.array([5_000, 5_049], np.int64))
+    counts = np.zeros(101, np.int64)
+    for part, s in ((relative, shift), (absolute, np.int64(0))):
+        _kernels.count_times(part[3], s, np.int64(t0), counts)
+    next_slot = np.cumsum(counts)
+    out = np.empty(5, EVENT_DTYPE)
+    for part, s in ((relative, shift), (absolute, np.int64(0))):
+        _kernels.scatter_sorted(*part, s, np.int64(t0), next_slot, out["x"], out["y"], out["p"],
+                                out["t"])
+    assert out["t"].tolist() == [5_000, 5_000, 5_000, 5_049, 5_050]
+    assert out["x"].tolist() == [0, 0, 7, 7, 0] and out["p"].tolist() == [1, 1, 0, 0, 1]
+
+
+@pytest.mark.parametrize("offset_us, drift_ppm, reference_us",
+                         [(0.0, 0.0, 0.0), (-1_234_567.5, 37.3, 0.0), (-0.5, -49.9, 123_456.0)])
+def test_master_to_local_is_clock_model_to_local_rounded(offset_us, drift_ppm, reference_us):
+    from fieldrig.clock import ClockModel
+
+    clock = ClockModel(offset_us=offset_us, drift_ppm=drift_ppm, reference_us=reference_us)
+    rng = np.random.default_rng(4)
+    t = np.concatenate([rng.integers(0, 10**10, 100_000), np.arange(-3, 3)]).astype(np.int64)
+    k = drift_ppm * 1e-6
+    got = t.copy()
+    _kernels.master_to_local(got, offset_us, k * reference_us, 1.0 + k)
+    assert np.array_equal(got, np.rint(clock.to_local(t)).astype(np.int64))
