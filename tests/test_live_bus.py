@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -48,6 +49,32 @@ def test_an_oversized_packet_still_passes_an_empty_queue():
     sub = bus.subscribe("r", 5)
     bus.publish(packet("cam", 50))
     assert len(sub.get(0).packet.events) == 50
+
+
+def test_an_age_bound_drops_stale_packets_counts_them_and_keeps_the_newest():
+    bus = PacketBus()
+    live = bus.subscribe("live", 1000, max_age_s=0.010)
+    dropped = []
+    live.on_drop = dropped.append
+    old_ns = time.monotonic_ns() - 50_000_000  # 50 ms ago
+    bus.publish(packet("left", 10, 0), old_ns)
+    bus.publish(packet("right", 7, 10), old_ns)
+    bus.publish(packet("left", 5, 20))
+    assert live.get(0).packet.t_start == 20
+    stats = live.stats()
+    assert stats.dropped_events == 17 and stats.dropped_packets == 2
+    assert stats.dropped_by_camera == {"left": 10, "right": 7}
+    assert [p.t_start for p in dropped] == [0, 10]
+    assert stats.queued_events == 0 and stats.delivered_events == 5
+    # All stale: the newest still comes through (progress over bounds).
+    bus.publish(packet("left", 3, 30), old_ns)
+    bus.publish(packet("left", 4, 40), old_ns)
+    assert live.get(0).packet.t_start == 40
+
+
+def test_an_age_bound_needs_a_lossy_consumer():
+    with pytest.raises(ValueError, match="lossy"):
+        PacketBus().subscribe("recorder", 10, lossless=True, max_age_s=0.01)
 
 
 def test_lossless_consumer_logs_its_drops(caplog):

@@ -53,6 +53,18 @@ def naive_accumulate(hist, x, y, t, cell_lut, t0, t_bin):
     return out, seen, added
 
 
+def test_time_cuts_match_searchsorted_on_a_strided_field():
+    from fieldrig.events import EVENT_DTYPE
+    from fieldrig.live._kernels import time_cuts
+
+    rng = np.random.default_rng(4)
+    events = np.zeros(5000, EVENT_DTYPE)
+    events["t"] = np.sort(rng.integers(0, 3000, 5000))  # many equal times
+    ends = np.array([-5, 0, 1, 999, 1000, 1500, 2999, 3000, 10_000], np.int64)
+    np.testing.assert_array_equal(time_cuts(events["t"], ends), np.searchsorted(events["t"], ends))
+    assert time_cuts(events["t"][:0], ends).tolist() == [0] * len(ends)
+
+
 def test_accumulate_dt_takes_each_pixels_first_event_as_the_reference():
     from fieldrig.live._kernels import accumulate_dt
 

@@ -15,6 +15,22 @@ def local_to_master_inplace(t: np.ndarray, offset_us: float, drift: float, refer
 
 
 @numba.njit(cache=True, nogil=True)
+def time_cuts(t: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """``np.searchsorted(t, ends)`` (left) for sorted ``t``, without copying a strided ``t``."""
+    out = np.empty(ends.shape[0], np.int64)
+    for j in range(ends.shape[0]):
+        lo, hi = 0, t.shape[0]
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if t[mid] < ends[j]:
+                lo = mid + 1
+            else:
+                hi = mid
+        out[j] = lo
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
 def accumulate_dt(hist: np.ndarray, seen: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray,
                   cell_lut: np.ndarray, t0: np.int64, t_bin_us: np.int64) -> int:
     """Add each pixel's first event from ``t0`` on to the d-t histograms of every sector,

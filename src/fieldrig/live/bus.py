@@ -2,7 +2,10 @@
 
 Producers (one acquisition thread per camera) never block on a slow consumer: a
 full queue drops the packet and counts its events against that consumer only, so
-a stalled live view cannot stall the recorder. A consumer marked ``lossless``
+a stalled live view cannot stall the recorder. A lossy consumer may also bound the
+age of what it gets (``max_age_s``): a live view wants the newest data, so packets
+that waited longer are dropped as it asks for the next one, and counted the same
+way. A consumer marked ``lossless``
 (the recorder) gets a large bound, and every drop it suffers is logged at WARNING
 and reported by :meth:`Subscription.stats`, which reaches the status endpoint,
 ``/metrics`` and the shot file.
@@ -54,10 +57,15 @@ class BusClosed(Exception):
 class Subscription:
     """One consumer's bounded queue of packets."""
 
-    def __init__(self, name: str, max_events: int, lossless: bool = False) -> None:
+    def __init__(self, name: str, max_events: int, lossless: bool = False,
+                 max_age_s: float | None = None) -> None:
         if max_events <= 0:
             raise ValueError(f"subscription {name!r}: max_events must be positive")
+        if max_age_s is not None and (lossless or max_age_s <= 0):
+            raise ValueError(f"subscription {name!r}: max_age_s needs a lossy consumer and a "
+                             "positive age")
         self.name = name
+        self.max_age_ns = None if max_age_s is None else int(max_age_s * 1e9)
         self.max_events = max_events
         self.lossless = lossless
         self._queue: deque[Delivery] = deque()
@@ -71,7 +79,8 @@ class Subscription:
         self._closed = False
         self._last_drop_log = 0.0
         self.on_drop: Callable[[Packet], None] | None = None
-        """Called (from the producer's thread) with each packet dropped here."""
+        """Called with each packet dropped here: from the producer's thread when the queue is
+        full, from the consumer's for a packet older than ``max_age_s``."""
 
     def put(self, packet: Packet, arrived_ns: int | None = None) -> bool:
         """Queue ``packet``; False (and counted) when the queue has no room for it."""
@@ -82,10 +91,7 @@ class Subscription:
             # An empty queue always takes one packet, however large: progress over bounds.
             dropped = bool(self._queue) and self._queued + n > self.max_events
             if dropped:
-                self._dropped += n
-                self._dropped_packets += 1
-                self._dropped_by_camera[packet.camera] = self._dropped_by_camera.get(packet.camera, 0) + n
-                self._log_drop()
+                self._count_drop(packet)
             else:
                 self._queue.append(Delivery(packet, arrived_ns or time.monotonic_ns()))
                 self._queued += n
@@ -95,6 +101,13 @@ class Subscription:
             self.on_drop(packet)
         return not dropped
 
+    def _count_drop(self, packet: Packet) -> None:
+        n = len(packet.events)
+        self._dropped += n
+        self._dropped_packets += 1
+        self._dropped_by_camera[packet.camera] = self._dropped_by_camera.get(packet.camera, 0) + n
+        self._log_drop()
+
     def _log_drop(self) -> None:
         now = time.monotonic()
         if self.lossless and now - self._last_drop_log >= _DROP_LOG_INTERVAL_S:
@@ -103,18 +116,37 @@ class Subscription:
                         self.name, self._dropped, self._dropped_by_camera)
 
     def get(self, timeout_s: float | None = None) -> Delivery | None:
-        """The oldest packet; None after ``timeout_s``; :class:`BusClosed` once closed and drained."""
+        """The oldest packet (younger than ``max_age_s``, when set); None after ``timeout_s``;
+        :class:`BusClosed` once closed and drained."""
         with self._cond:
             if not self._queue and not self._closed:
                 self._cond.wait(timeout_s)
-            if self._queue:
-                delivery = self._queue.popleft()
+            stale = self._drop_stale()
+            delivery = self._queue.popleft() if self._queue else None
+            if delivery is not None:
                 self._queued -= len(delivery.packet.events)
                 self._delivered += len(delivery.packet.events)
-                return delivery
-            if self._closed:
-                raise BusClosed(self.name)
-            return None
+            closed = self._closed
+        if self.on_drop is not None:
+            for packet in stale:
+                self.on_drop(packet)
+        if delivery is None and closed:
+            raise BusClosed(self.name)
+        return delivery
+
+    def _drop_stale(self) -> list[Packet]:
+        """(Lock held) drop the packets older than ``max_age_s``, keeping the newest one
+        (progress, as in :meth:`put`)."""
+        stale: list[Packet] = []
+        if self.max_age_ns is None:
+            return stale
+        oldest_ns = time.monotonic_ns() - self.max_age_ns
+        while len(self._queue) > 1 and self._queue[0].arrived_ns < oldest_ns:
+            packet = self._queue.popleft().packet
+            self._queued -= len(packet.events)
+            self._count_drop(packet)
+            stale.append(packet)
+        return stale
 
     def queued(self) -> int:
         """Packets waiting now (no lock: a consumer's hint of whether it is behind)."""
@@ -150,8 +182,9 @@ class PacketBus:
         self.published_events = 0
         self.published_packets = 0
 
-    def subscribe(self, name: str, max_events: int, lossless: bool = False) -> Subscription:
-        subscription = Subscription(name, max_events, lossless)
+    def subscribe(self, name: str, max_events: int, lossless: bool = False,
+                  max_age_s: float | None = None) -> Subscription:
+        subscription = Subscription(name, max_events, lossless, max_age_s)
         with self._lock:
             if any(s.name == name for s in self._subscriptions):
                 raise ValueError(f"bus already has a consumer named {name!r}")
