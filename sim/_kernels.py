@@ -217,3 +217,36 @@ def master_to_local(t, offset_us, drift_times_reference_us, one_plus_drift):
     for i in range(len(t)):
         t[i] = np.int64(np.rint((float(t[i]) - offset_us + drift_times_reference_us)
                                 / one_plus_drift))
+
+
+@numba.njit(cache=True, nogil=True)
+def local_stamps(t0, n, offset_us, drift_times_reference_us, one_plus_drift):
+    """The stamps of master times ``t0 .. t0 + n - 1`` (see master_to_local): a window's
+    lookup table, so that each event costs a load, not a division."""
+    out = np.empty(n, np.int64)
+    for i in range(n):
+        out[i] = np.int64(np.rint((float(t0 + i) - offset_us + drift_times_reference_us)
+                                  / one_plus_drift))
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def merge_sorted(ax, ay, ap, at, a_shift, bx, by, bp, bt, t0, stamps, ox, oy, op, ot):
+    """Merge two time-sorted runs into the outputs, stably: ``a`` (times ``at + a_shift``)
+    before ``b`` at equal times; each time ``t`` is written as ``stamps[t - t0]``."""
+    na, nb = len(at), len(bt)
+    i = 0
+    k = 0
+    for j in range(na + nb):
+        if k >= nb or (i < na and at[i] + a_shift <= bt[k]):
+            ox[j] = ax[i]
+            oy[j] = ay[i]
+            op[j] = ap[i]
+            ot[j] = stamps[at[i] + a_shift - t0]
+            i += 1
+        else:
+            ox[j] = bx[k]
+            oy[j] = by[k]
+            op[j] = bp[k]
+            ot[j] = stamps[bt[k] - t0]
+            k += 1

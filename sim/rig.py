@@ -118,10 +118,8 @@ class SimRig:
         if t1 < t0:
             raise SimError(f"window [{t0}, {t1}) us ends before it starts")
         clock = self.clocks[self._camera(camera).name]
-        events = self.sensor(camera).events(t0, t1, self._detonation_us, self.led_epoch_us)
-        k = clock.drift_ppm * 1e-6
-        _kernels.master_to_local(events["t"], float(clock.offset_us), k * clock.reference_us,
-                                 1.0 + k)
+        events = self.sensor(camera).events(t0, t1, self._detonation_us, self.led_epoch_us,
+                                            clock)
         return events, self._triggers(camera, t0, t1)
 
     def prerender(self, camera: str) -> None:

@@ -21,6 +21,7 @@ from scipy import ndimage
 from scipy.special import erf
 
 from fieldrig import physics
+from fieldrig.clock import ClockModel
 from fieldrig.events import EVENT_DTYPE
 from fieldrig.station import Camera
 
@@ -39,9 +40,9 @@ FLASH_OFF_WIDTH_US = 100.0
 """...and spread over this long."""
 LED_ON_WIDTH_US = 10.0
 """Spread of one blob pixel's events after an LED edge (plus the latency jitter)."""
-PRERENDER_MARGIN_US = 10_000
-"""Pre-rendered blast beyond its last burst: the cloud of a shot's first post-front
-milliseconds, so a shot window's tail after the front is still a slice."""
+PRERENDER_MARGIN_US = 20_000
+"""Pre-rendered blast beyond its last burst (the cloud only): for the default scene the
+horizon then covers a live shot's default window (60 ms after the fire pulse)."""
 
 log = logging.getLogger(__name__)
 
@@ -148,6 +149,7 @@ class SensorModel:
         self.led_period_us = led_period_us
         self._prerender_lock = threading.Lock()
         self._blast: tuple[np.ndarray, ...] | None = None
+        self._blast_first = np.zeros(1, np.int64)
         self._blast_horizon_us = 0
 
     # -- per-pixel set-up ------------------------------------------------------
@@ -273,10 +275,12 @@ class SensorModel:
             # Compact storage: times relative to detonation fit int32, polarity int8.
             blast = (np.empty(n, np.uint16), np.empty(n, np.uint16), np.empty(n, np.int8),
                      np.empty(n, np.int32))
-            next_slot = np.cumsum(counts)
+            first = np.cumsum(counts)
+            next_slot = first.copy()
             for x, y, p, t in parts:
                 _kernels.scatter_sorted(x, y, p, t, np.int64(0), np.int64(0), next_slot, *blast)
             self._blast = blast
+            self._blast_first = first
             self._blast_horizon_us = horizon
             log.info("camera %r: blast pre-rendered over %.1f ms after detonation: %.1f M events, "
                      "%.0f MB, %.2f s", self.camera.name, horizon / 1e3, n / 1e6,
@@ -285,7 +289,9 @@ class SensorModel:
     @property
     def prerendered_bytes(self) -> int:
         """Memory held by the pre-rendered blast (0 before :meth:`prerender`)."""
-        return 0 if self._blast is None else sum(a.nbytes for a in self._blast)
+        if self._blast is None:
+            return 0
+        return sum(a.nbytes for a in self._blast) + self._blast_first.nbytes
 
     def _blast_direct(self, rel0: int, rel1: int) -> list[tuple[np.ndarray, ...]]:
         """Flash, front and cloud events in ``[rel0, rel1)`` us after detonation, generated."""
@@ -296,29 +302,39 @@ class SensorModel:
         return [part for part in sources if part is not None]
 
     # -- windows -----------------------------------------------------------------
-    def events(self, t0: int, t1: int, detonation_us: int | None, led_epoch_us: float) -> np.ndarray:
-        """Every event with master time in ``[t0, t1)``, sorted by time (stable).
+    def events(self, t0: int, t1: int, detonation_us: int | None, led_epoch_us: float,
+               clock: ClockModel | None = None) -> np.ndarray:
+        """Every event with master time in ``[t0, t1)``, sorted by time (stable), stamped
+        by ``clock`` (``rint(clock.to_local(t))``) if given, else in master time.
 
         Inside the pre-rendered horizon the blast is a slice of :meth:`prerender`'s
-        arrays; beyond it (or before pre-rendering) it is generated: the same events.
+        arrays, merged with the other sources; beyond it (or before pre-rendering) it is
+        generated: the same events either way.
         """
-        parts: list[tuple[np.ndarray, ...]] = []
-        shift = np.int64(0 if detonation_us is None else detonation_us)
+        terms = _clock_terms(clock)
+        noise = [(*self._led_events(t0, t1, led_epoch_us), _ZERO), (*self._hot.events(t0, t1), _ZERO),
+                 (*self._background(t0, t1), _ZERO)]
+        blast: list[tuple[np.ndarray, ...]] = []
         if detonation_us is not None and t1 > detonation_us:
+            shift = np.int64(detonation_us)
             # Relative to detonation (an integer), so floor(det + t) = det + floor(t)
             rel0, rel1 = t0 - detonation_us, t1 - detonation_us
             if self._blast is not None and rel1 <= self._blast_horizon_us:
-                t = self._blast[3]
-                i0 = int(np.searchsorted(t, max(rel0, 0), side="left"))
-                i1 = int(np.searchsorted(t, rel1, side="left"))
-                parts.append((*(a[i0:i1] for a in self._blast), shift))
-            else:
-                parts.extend((*part, shift) for part in self._blast_direct(rel0, rel1))
-        zero = np.int64(0)
-        parts.append((*self._led_events(t0, t1, led_epoch_us), zero))
-        parts.append((*self._hot.events(t0, t1), zero))
-        parts.append((*self._background(t0, t1), zero))
-        return _sorted_events(parts, t0, t1)
+                # first[r]: the index of the first event at or after r us
+                i0, i1 = int(self._blast_first[max(rel0, 0)]), int(self._blast_first[rel1])
+                rest = _sorted_events(noise, t0, t1)
+                out = np.empty(i1 - i0 + len(rest), EVENT_DTYPE)
+                # The blast's parts come first in the direct order, so it wins ties.
+                _kernels.merge_sorted(*(a[i0:i1] for a in self._blast), shift, rest["x"],
+                                      rest["y"], rest["p"], rest["t"], np.int64(t0),
+                                      _kernels.local_stamps(np.int64(t0), t1 - t0, *terms),
+                                      out["x"], out["y"], out["p"], out["t"])
+                return out
+            blast = [(*part, shift) for part in self._blast_direct(rel0, rel1)]
+        out = _sorted_events(blast + noise, t0, t1)
+        if clock is not None:
+            _kernels.master_to_local(out["t"], *terms)
+        return out
 
     def _led_events(self, t0: int, t1: int, epoch_us: float) -> tuple[np.ndarray, ...]:
         n_pix = len(self._led_means)
@@ -363,6 +379,14 @@ class SensorModel:
         return (np.concatenate(xs), np.concatenate(ys), np.concatenate(ps), np.concatenate(ts))
 
 
+def _clock_terms(clock: ClockModel | None) -> tuple[float, float, float]:
+    """``(offset, k reference, 1 + k)`` of ClockModel.to_local, k the drift; master: exact."""
+    if clock is None:
+        return 0.0, 0.0, 1.0
+    k = clock.drift_ppm * 1e-6
+    return float(clock.offset_us), k * clock.reference_us, 1.0 + k
+
+
 def _sorted_events(parts: list[tuple[np.ndarray, ...]], t0: int, t1: int) -> np.ndarray:
     """The parts' events ``(x, y, p, t, shift)``, times ``t + shift``, in one EVENT_DTYPE
     array, stably sorted by time (part order breaks ties, so any window gives the
@@ -384,5 +408,6 @@ def _sorted_events(parts: list[tuple[np.ndarray, ...]], t0: int, t1: int) -> np.
     return out
 
 
+_ZERO = np.int64(0)
 _NO_EVENTS = (np.zeros(0, np.uint16), np.zeros(0, np.uint16), np.zeros(0, np.int16),
               np.zeros(0, np.int64))
