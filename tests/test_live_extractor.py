@@ -100,3 +100,32 @@ def test_a_shot_counts_only_the_skipped_events_of_its_window(station, tmp_path):
     live._sync_shot()
     assert live.stats()["skipped_events"] == 9  # since start
     assert live.shot_summary("s1", timeout_s=0)["skipped_events"] == 4
+
+
+def test_packets_that_waited_too_long_are_skipped_and_counted_in_the_shot(station, tmp_path):
+    import numpy as np
+
+    from fieldrig.events import EVENT_DTYPE, empty_triggers
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
+                          settings=RigSettings(shots_dir=tmp_path, live_max_age_s=0.005))
+    live = LiveExtractor(rig)  # not started: packets wait in its queue
+    machine.begin("s1", ShotWindow(post_trigger_ms=10), "test", "armed")
+    machine.fire_time_us = FIRE_US
+    machine.transition(ShotState.TRIGGERED, "controller", "fire")
+    live._sync_shot()
+    for t0 in (FIRE_US + 1_000, FIRE_US + 2_000, FIRE_US + 3_000):
+        events = np.zeros(5, EVENT_DTYPE)
+        events["t"] = t0 + np.arange(5)
+        rig.bus.publish(Packet("middle", events, empty_triggers(), t0, t0 + 1_000))
+    time.sleep(0.02)  # all three are now older than 5 ms
+    live.start()
+    wait_for(lambda: live.latest() is not None, what="the newest packet's estimate")
+    assert live.latest()["cameras"]["middle"]["t_after_fire_ms"] == 4.0
+    machine.transition(ShotState.RECORDING, "recorder", "recording")
+    machine.transition(ShotState.FINALIZING, "recorder", "window complete")
+    wait_for(lambda: live.shot_summary("s1", timeout_s=0) is not None, what="the shot's live result")
+    live.stop()
+    assert live.stats()["skipped_events"] == 10
+    assert live.shot_summary("s1", timeout_s=0)["skipped_events"] == 10

@@ -4,7 +4,8 @@ It is measure's chain cut to what can run on packets as they arrive. Built from
 the same parts: measure's polar lookup tables (d, sector per pixel) and Eq. 12-14
 radius along each sector (``PolarMap.radius_along``), measure's robust Psi fit.
 Per camera and sector a d-t histogram accumulates each pixel's first event after
-the flash, as offline (numba kernel); at ``refit_hz`` each sector's front is taken as the leading edge
+the flash, as offline (numba kernel); after each packet (at most ``REFIT_MIN_S`` apart,
+and every ``refit_hz`` while behind) each sector's front is taken as the leading edge
 of activity per time column, turned into r(t) and fitted with Psi, whose value and
 slope at the newest time are the live radius and velocity.
 
@@ -13,7 +14,8 @@ ROI and the slope-iterative search (Eq. 5-11) need the whole d-t diagram, so the
 live path uses the leading edge instead, which sits up to a band width ahead of the
 front's densest events; the shot summary lists live and offline velocities at the
 same distances and their difference. The extractor may skip work: its bus queue
-is bounded and lossy, and every event skipped is counted.
+is bounded in events and in age (``RigSettings.live_max_age_s``: a live view wants
+the newest data, not a backlog), and every event skipped is counted.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from fieldrig.events import EVENT_DTYPE
-from fieldrig.live._kernels import accumulate_dt, leading_edges
+from fieldrig.live._kernels import accumulate_dt, leading_edges, time_cuts
 from fieldrig.live.bus import BusClosed, Delivery
 from fieldrig.live.shot import ShotState
 
@@ -63,6 +65,9 @@ SLICE_US = 1000
 """Packets are accumulated in slices of this span (a multiple of ``T_BIN_US``, so a slice
 ends on complete columns): a catch-up packet of 20 ms does not hold back the estimate
 of its first millisecond."""
+REFIT_MIN_S = 0.01
+"""Caught up, an estimate follows each packet, but at most this often (one refit of a
+camera costs about half a millisecond)."""
 LATENCY_SAMPLES = 20_000
 DISTANCES_M = (4.0, 6.0, 8.0)
 """Where the summary compares live and offline velocity (``fieldrig analyze``'s default)."""
@@ -190,7 +195,7 @@ def _event_percentile(samples: np.ndarray, q: float) -> float | None:
 class LiveExtractor:
     """A bus consumer in its own thread; :meth:`latest` is what the HTTP stream shows."""
 
-    def __init__(self, rig: LiveRig, refit_hz: float = 40.0, queue_events: int | None = None) -> None:
+    def __init__(self, rig: LiveRig, refit_hz: float = 50.0, queue_events: int | None = None) -> None:
         from fieldrig.measure.config import MeasureConfig
         from fieldrig.measure.polar import PolarMap
 
@@ -198,7 +203,8 @@ class LiveExtractor:
         self.config = MeasureConfig()
         self.refit_period_s = 1.0 / refit_hz
         self.subscription = rig.bus.subscribe(
-            "live", queue_events or rig.settings.live_queue_events, lossless=False)
+            "live", queue_events or rig.settings.live_queue_events, lossless=False,
+            max_age_s=rig.settings.live_max_age_s)
         self.tables = {cam.name: _CameraTables(PolarMap.build(rig.station, cam, self.config),
                                                self.config.sector_count)
                        for cam in rig.station.camera}
@@ -227,6 +233,7 @@ class LiveExtractor:
         tab = next(iter(self.tables.values()))
         accumulate_dt(np.zeros((1, 1), np.uint16), np.zeros(tab.cell_lut.shape, np.bool_),
                       events["x"], events["y"], events["t"], tab.cell_lut, np.int64(1), np.int64(T_BIN_US))
+        time_cuts(events["t"], np.zeros(1, np.int64))
         leading_edges(np.zeros((2, 4), np.uint16)[0:1], 2, np.ones(2, np.bool_), MIN_CELL_EVENTS,
                       EDGE_FRACTION)
         # measure's fit kernels too: compiled mid-shot on a cold cache they stalled a first shot.
@@ -272,6 +279,8 @@ class LiveExtractor:
             self._sync_shot()
             if delivery is not None:
                 self._consume(delivery)
+            else:  # idle: publish what the last packets added (held back by REFIT_MIN_S)
+                self._refit()
 
     def _sync_shot(self) -> None:
         self._synced_ns = time.monotonic_ns()
@@ -308,7 +317,8 @@ class LiveExtractor:
         # Slice ends on the SLICE_US grid (events are time-sorted), the last one at the packet's end.
         first = (int(t[0]) // SLICE_US + 1) * SLICE_US if len(t) else packet.t_end
         ends = [*range(first, packet.t_end, SLICE_US), packet.t_end]
-        cuts = [*np.searchsorted(t, ends[:-1]).tolist(), len(t)]
+        # (np.searchsorted would first copy the strided time field of the whole packet.)
+        cuts = [*time_cuts(t, np.array(ends[:-1], np.int64)).tolist(), len(t)]
         start = 0
         for end, cut in zip(ends, cuts, strict=True):
             if cut > start:
@@ -323,8 +333,9 @@ class LiveExtractor:
             track.dirty_cameras.add(name)
             # Caught up: publish now; behind: at most every refit period, so refits do not
             # eat the time the backlog needs.
-            if not self.subscription.queued() or \
-                    time.monotonic() - self._last_fit >= self.refit_period_s:
+            since_fit = time.monotonic() - self._last_fit
+            if since_fit >= self.refit_period_s or \
+                    (since_fit >= REFIT_MIN_S and not self.subscription.queued()):
                 self._refit()
 
     # --- fits -------------------------------------------------------------------------
@@ -397,10 +408,10 @@ class LiveExtractor:
                 "sectors_left_view": states.count(FrontState.LEFT_VIEW), "sectors": sectors}
 
     def _refit(self, force: bool = False) -> None:
-        self._last_fit = time.monotonic()
         track = self._track
         if track is None or not (track.dirty or force):
             return
+        self._last_fit = time.monotonic()
         for name in track.hist if force else track.dirty_cameras:
             track.cameras[name] = self._camera_estimate(track, name)
         track.dirty_cameras.clear()

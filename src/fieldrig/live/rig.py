@@ -63,6 +63,9 @@ class RigSettings(BaseModel):
     recorder_queue_events: int = Field(default=200_000_000 // EVENT_DTYPE.itemsize, gt=0)
     """Bound of the recorder's queue (default: 200 MB of events)."""
     live_queue_events: int = Field(default=4_000_000, gt=0)
+    live_max_age_s: float = Field(default=0.015, gt=0)
+    """The live extractor skips (and counts) packets that waited longer than this: it
+    shows the newest data; the offline pass at the end of the shot sees everything."""
     flush_interval_s: float = Field(default=1.0, gt=0)
     ring_margin_ms: float = Field(default=200.0, ge=0)
     min_free_bytes: int = Field(default=256 * 1024 * 1024, ge=0)
