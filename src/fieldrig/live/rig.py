@@ -60,8 +60,10 @@ class RigSettings(BaseModel):
     """Tuning of the live rig (from the daemon's settings)."""
 
     shots_dir: Path = Path("shots")
-    recorder_queue_events: int = Field(default=200_000_000 // EVENT_DTYPE.itemsize, gt=0)
-    """Bound of the recorder's queue (default: 200 MB of events)."""
+    recorder_queue_events: int = Field(default=(1 << 30) // EVENT_DTYPE.itemsize, gt=0)
+    """Bound of the recorder's queue (default: 1 GiB of events). A blast is a burst: the
+    default simulated shot brings 21 M events (340 MB) in 45 ms, which the recorder
+    writes over about half a second; the queue holds the difference."""
     live_queue_events: int = Field(default=4_000_000, gt=0)
     live_max_age_s: float = Field(default=0.015, gt=0)
     """The live extractor skips (and counts) packets that waited longer than this: it
