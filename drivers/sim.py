@@ -9,7 +9,11 @@ simulated pulse box detonates the charge through :meth:`SimSession.detonate`.
 
 from __future__ import annotations
 
+import logging
+import os
 import threading
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -32,18 +36,63 @@ DETONATION_LEAD_US = 3000
 """The detonator's delay after the fire pulse: longer than a packet, so no window is revised."""
 _MAX_CATCH_UP_PACKETS = 20  # after a stall, catch up in packets of at most 20 x packet_us
 _SESSION_KEY = "sim"
+log = logging.getLogger(__name__)
 
 
 class SimSession:
     """One simulated rig and its master clock, shared by the station's sim cameras."""
 
-    def __init__(self, rig: Any, clock: PaceClock) -> None:
+    def __init__(self, rig: Any, clock: PaceClock, cameras: list[str] | None = None) -> None:
         self.rig = rig
         self.clock = clock
+        self.cameras = list(cameras or [])
+        """The sim cameras, pre-rendered together when the first of them opens."""
         self._lock = threading.Lock()
         self.unplugged: set[str] = set()
         """Cameras made to fail (fault injection for drills and tests)."""
         self.last_detonation_us: int | None = None
+        self._prepared: dict[str, Future[None]] = {}
+
+    def prepare(self, camera: str) -> None:
+        """Wait until the camera's blast is pre-rendered (rigs without ``prerender``: no-op).
+
+        The first call starts every sim camera's rendering, in parallel (the kernels
+        release the GIL), so that the cameras opened next wait less; a camera opens
+        only when a shot's packets will be slices, never rendered in a packet's time.
+        """
+        prerender = getattr(self.rig, "prerender", None)
+        if prerender is None:
+            return
+        with self._lock:
+            if not self._prepared:
+                self._start_prerender(prerender)
+            future = self._prepared.get(camera)
+            if future is None:  # not among the sim cameras named at creation
+                future = self._prepared[camera] = _run_now(prerender, camera)
+        try:
+            future.result()
+        except Exception as error:
+            raise CameraError(f"camera {camera!r} (sim): pre-rendering the blast failed: "
+                              f"{type(error).__name__}: {error}") from error
+
+    def _start_prerender(self, prerender: Any) -> None:
+        start = time.perf_counter()
+        pool = ThreadPoolExecutor(max_workers=max(1, min(len(self.cameras), os.cpu_count() or 1)),
+                                  thread_name_prefix="sim-prerender")
+        self._prepared = {name: pool.submit(prerender, name) for name in self.cameras}
+        pool.shutdown(wait=False)
+        remaining = [len(self.cameras)]
+        counting = threading.Lock()
+
+        def report(_: Future[None]) -> None:
+            with counting:
+                remaining[0] -= 1
+                if remaining[0] == 0:  # each camera's own line (events, MB) comes from the rig
+                    log.info("sim: blast of camera(s) %s pre-rendered in %.1f s", self.cameras,
+                             time.perf_counter() - start)
+
+        for future in self._prepared.values():
+            future.add_done_callback(report)
 
     def window(self, camera: str, t0_us: int, t1_us: int) -> tuple[Any, Any]:
         # Each camera's windows depend on the seed alone: cameras generate in parallel.
@@ -66,6 +115,15 @@ class SimSession:
         return t
 
 
+def _run_now(function: Any, *args: Any) -> Future[None]:
+    future: Future[None] = Future()
+    try:
+        future.set_result(function(*args))
+    except Exception as error:
+        future.set_exception(error)
+    return future
+
+
 def _default_rig(station: Station) -> Any:
     from fieldrig.sim import SimRig, resolve_config
 
@@ -78,7 +136,8 @@ def sim_session(environment: AdapterEnvironment, rig: Any | None = None) -> SimS
     if session is None:
         if rig is None:
             rig = _default_rig(environment.station)
-        session = SimSession(rig, PaceClock(environment.speed))
+        cameras = [cam.name for cam in environment.station.camera if cam.driver == "sim"]
+        session = SimSession(rig, PaceClock(environment.speed), cameras)
         environment.shared[_SESSION_KEY] = session
     return session
 
@@ -94,6 +153,7 @@ class _SimAcquire:
     def open(self) -> None:
         if self.camera.name in self.session.unplugged:
             raise CameraError(f"camera {self.camera.name!r} (sim): not plugged in")
+        self.session.prepare(self.camera.name)
         self.opened = True
 
     def configure(self, settings: CameraSettings) -> None:
