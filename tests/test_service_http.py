@@ -53,10 +53,12 @@ def daemon(station, tmp_path_factory):
     tokens.write_text(f'[[token]]\nname = "bunker"\nrole = "operator"\nsha256 = "{hash_token(OPERATOR)}"\n'
                       f'[[token]]\nname = "laptop"\nrole = "viewer"\nsha256 = "{hash_token(VIEWER)}"\n')
     light = station.model_copy(update={"sim": LIGHT_SIM})
-    # Half real time: these tests check behaviour, and the live-vs-offline comparison
-    # needs an extractor that skipped nothing, even on a loaded CI machine.
+    # Half real time and no age bound on live packets: these tests check behaviour, and
+    # the live-vs-offline comparison needs an extractor that skipped nothing, even on a
+    # loaded CI machine (the bench measures latency and skips).
     settings = ServiceSettings(station=Path("unused.toml"), port=_free_port(), tokens_file=tokens,
-                               shots_dir=root / "shots", speed=0.5, flush_interval_s=0.2)
+                               shots_dir=root / "shots", speed=0.5, flush_interval_s=0.2,
+                               live_max_age_s=60.0)
     app = create_app(lambda s: compose_rig(light, s), settings)
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=settings.port, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
@@ -165,8 +167,9 @@ def test_shot_end_to_end(daemon):
     comparison = {row["distance_m"]: row for row in summary["live_vs_offline"]}
     offline = {row["distance_m"]: row["velocity_mps"] for row in summary["offline"]["velocity_at"]}
     assert offline[4.0] == pytest.approx(398.8, rel=0.03)
-    assert comparison[4.0]["offline_mps"] == offline[4.0]
-    assert comparison[4.0]["live_mps"] == pytest.approx(offline[4.0], rel=0.05)
+    for distance in (4.0, 6.0, 8.0):  # observed: live 0.1-0.6 % above offline
+        assert comparison[distance]["offline_mps"] == offline[distance]
+        assert comparison[distance]["live_mps"] == pytest.approx(offline[distance], rel=0.01)
     # The file is complete, valid, and served.
     from fieldrig.recording import ShotReader
 

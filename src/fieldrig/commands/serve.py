@@ -41,7 +41,8 @@ def compose_rig(station: Any, settings: Any) -> Any:
         box.configure(station.controller, station.led.flicker_hz if station.led else None)
         box.start()
         controller = PulseBoxControl(box, station.controller.pulse_period_us)
-    rig_settings = RigSettings(shots_dir=settings.shots_dir, flush_interval_s=settings.flush_interval_s)
+    rig_settings = RigSettings(shots_dir=settings.shots_dir, flush_interval_s=settings.flush_interval_s,
+                               live_max_age_s=settings.live_max_age_s)
     rig = LiveRig(station, adapters, controller, settings=rig_settings,
                   analyzer=analyze_shot_file, extractor_factory=LiveExtractor,
                   environment=environment)
