@@ -412,6 +412,19 @@ def front_points(pixel, front, t, radius):
     return t[front].astype(float), radius.ravel()[pixel[front]]
 
 
+def sector_table(alpha_deg, distance, visible, first_sector_deg, n_sectors, width_deg):
+    """Each pixel's sector: the nearest centre within half a width, -1 if none, if not
+    visible or within 1 px of B (the kernel's float arithmetic, element-wise)."""
+    spacing = 360.0 / n_sectors
+    rel = (alpha_deg - first_sector_deg) / spacing
+    k = np.floor(rel + 0.5)
+    off = np.abs(rel - k) * spacing
+    k -= n_sectors * np.floor(k / n_sectors)
+    sector = np.where(off <= width_deg / 2, k, -1).astype(np.int16)
+    sector[~visible | (distance < 1.0)] = -1
+    return sector
+
+
 def bound_velocity(bound, bound_slope, table_r, distance, psi, velocity, t_us):
     """uncertainty.velocity_bound in NumPy: g'(r*) v(r*), r* = g^-1(distance)."""
     r_star = np.interp(distance, bound, table_r)

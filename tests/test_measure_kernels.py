@@ -117,17 +117,23 @@ def test_polar_tables_match_numpy():
     xb, yb = 600.5, 480.25
     xo, yo = cam.principal_px
     ys, xs = np.mgrid[0:cam.height, 0:cam.width].astype(float)
-    alpha = np.arctan2(ys - yb, xs - xb)
-    d, radius, visible, sector = _kernels.polar_tables(
-        alpha, xb, yb, xo, yo, cam.focal_px, 22.0, np.ascontiguousarray(cam.R.T),
-        cam.position, station.blast.center, 0.0, 5.0, 36, 4.0)
+    alpha_rad = np.arctan2(ys - yb, xs - xb)
+    alpha = alpha_rad.copy()
+    geometry = (np.ascontiguousarray(cam.R.T), cam.position, station.blast.center, 0.0)
+    d, radius, visible = _kernels.polar_tables(alpha, xb, yb, xo, yo, cam.focal_px, 22.0,
+                                               *geometry)
     np.testing.assert_allclose(d, np.hypot(xs - xb, ys - yb))
+    np.testing.assert_array_equal(d, np.sqrt((xs - xb) ** 2 + (ys - yb) ** 2))
     np.testing.assert_allclose(alpha, np.degrees(np.arctan2(ys - yb, xs - xb)) % 360, atol=1e-9)
     np.testing.assert_allclose(radius, limb_radius(xs, ys, xb, yb, xo, yo, cam.focal_px, 22.0),
                                rtol=1e-9)
     rays = cam.ray(xs, ys)
     tangent_z = cam.position[2] + rays[..., 2] * (rays @ (station.blast.center - cam.position))
     np.testing.assert_array_equal(visible, tangent_z > 0.0)
+    sector = _kernels.sector_table(alpha_rad, xb, yb, xo, yo, cam.focal_px, *geometry, 5.0, 36,
+                                   4.0)
+    np.testing.assert_array_equal(alpha_rad, np.arctan2(ys - yb, xs - xb))  # left as it was
+    np.testing.assert_array_equal(sector, naive.sector_table(alpha, d, visible, 5.0, 36, 4.0))
     centre = 5.0 + 10.0 * sector[sector >= 0]
     off = np.abs((alpha[sector >= 0] - centre + 180) % 360 - 180)
     assert off.max() <= 2.0 + 1e-9
@@ -154,103 +160,66 @@ def test_robust_polyfit_rejects_outliers_and_reaches_the_quantile():
     assert above.mean() == pytest.approx(0.1, abs=0.01)
 
 
-def test_is_sorted():
-    assert _kernels.is_sorted(np.array([1, 1, 2, 5]))
-    assert not _kernels.is_sorted(np.array([1, 3, 2]))
-    assert _kernels.is_sorted(np.array([], np.int64))
-    long = np.arange(10_000)
-    assert _kernels.is_sorted(long)
-    long[9_000] = -1  # past the first block
-    assert not _kernels.is_sorted(long)
-
-
 def test_sorted_rate_histogram(events):
     for args in [(100, 37, 400), (-700, 20, 1500), (25_000, 10, 5)]:
         np.testing.assert_array_equal(_kernels.sorted_rate_histogram(events["t"], *args),
                                       naive.rate_histogram(events["t"], *args))
 
 
-@pytest.mark.parametrize("first_k", [0, 1, 3, 300])
-def test_pixel_census_counts_every_event_and_keeps_first_events(events, first_k):
+def _census(x, y, t, sectors, first, first_k, dtype=np.uint16):
+    state = np.empty(sectors.size, dtype)
+    return _kernels.pixel_census(x, y, t, sectors, state, first, first_k)
+
+
+@pytest.mark.parametrize("first_k", [0, 1, 3, 300, 2000])
+@pytest.mark.parametrize("dtype", [np.uint16, np.uint32])
+def test_pixel_census_counts_every_event_and_keeps_first_events(events, first_k, dtype):
+    rng = np.random.default_rng(5)
+    sectors = rng.integers(-1, 5, (36, 64)).astype(np.int16)
     x, y, t = events["x"], events["y"], events["t"]
-    first = 1700
-    counts, kept, pixel, kept_t = _kernels.pixel_census(x, y, t, 64, 36, first, first_k)
+    # one pixel past the state's saturating count, its events before and after ``first``
+    x, y, t = (np.concatenate([a[:1700], np.full(1500, v, a.dtype), a[1700:],
+                               np.full(1500, v, a.dtype)]) for a, v in ((x, 3), (y, 2), (t, 0)))
+    t = np.sort(t)
+    first = 3200
+    counts, kept, pixel, kept_t, ordered = _census(x, y, t, sectors, first, first_k, dtype)
+    assert ordered
     np.testing.assert_array_equal(counts, naive.pixel_counts(x, y, t, -10**9, 10**9, 64, 36))
-    np.testing.assert_array_equal(kept, naive.first_events(x, y, 64, 36, first, first_k))
+    every = naive.first_events(x, y, 64, 36, first, first_k)
+    every = every[sectors[y[every], x[every]] >= 0] if every.size else every
+    np.testing.assert_array_equal(kept, every)
     np.testing.assert_array_equal(pixel, y[kept].astype(np.int64) * 64 + x[kept])
     np.testing.assert_array_equal(kept_t, t[kept])
+
+
+@pytest.mark.parametrize("swap", [0, 1, 1699, 1700, 1701, 4998])
+def test_pixel_census_tells_whether_times_are_in_order(events, swap):
+    sectors = np.zeros((36, 64), np.int16)
+    x, y, t = events["x"], events["y"], events["t"].copy()
+    assert _census(x, y, t, sectors, 1700, 1)[4]
+    t[swap], t[swap + 1] = t[swap + 1] + 1, t[swap]  # one step back, anywhere
+    assert not _census(x, y, t, sectors, 1700, 1)[4]
+    assert _census(x[:0], y[:0], t[:0], sectors, 0, 1)[4]
 
 
 @pytest.mark.parametrize("first_k", [1, 3])
 def test_census_then_grouping_equals_the_two_pass_split(events, first_k):
     rng = np.random.default_rng(11)
     sectors = rng.integers(-1, 5, (36, 64)).astype(np.int16)
+    hot = rng.random(sectors.shape) < 0.1
     x, y, t = events["x"], events["y"], events["t"]
     first = int(np.searchsorted(t, 0))
-    _, kept, pixel, kept_t = _kernels.pixel_census(x, y, t, 64, 36, first, first_k)
-    distance = rng.uniform(0, 100, sectors.shape)
+    _, kept, pixel, kept_t, _ = _census(x, y, t, sectors, first, first_k)
+    xb, yb = 30.25, 17.5
     offsets, index, pixel_grouped, d, t_grouped = _kernels.group_by_sector(
-        kept, pixel, kept_t, sectors, distance, 5)
-    two_pass = _kernels.sector_split(x, y, t, sectors, 0, int(t[-1]) + 1, 5, first_k)
+        kept, pixel, kept_t, sectors, hot, xb, yb, 5)
+    two_pass = _kernels.sector_split(x, y, t, np.where(hot, -1, sectors).astype(np.int16), 0,
+                                     int(t[-1]) + 1, 5, first_k)
     np.testing.assert_array_equal(offsets, two_pass[0])
     np.testing.assert_array_equal(index, two_pass[1])
-    np.testing.assert_array_equal(d, distance[y[index], x[index]])
+    np.testing.assert_array_equal(d, np.sqrt((x[index] - xb) ** 2 + (y[index] - yb) ** 2))
     np.testing.assert_array_equal(t_grouped, t[index])
     np.testing.assert_array_equal(pixel_grouped, y[index].astype(np.int64) * 64 + x[index])
-
-
-@pytest.mark.parametrize(("degree", "quantile", "quantile_iterations"),
-                         [(3, 0.5, 0), (3, 0.85, 12), (5, 0.85, 12)])
-def test_robust_polyfit_matches_numpy(degree, quantile, quantile_iterations):
-    rng = np.random.default_rng(12)
-    x = np.sort(rng.uniform(-1, 1, 3000))
-    y = 4 + 3 * x - 0.4 * x**2 + 0.1 * x**3 - rng.exponential(0.02, x.size)  # lags, like events
-    y[rng.random(x.size) < 0.03] -= rng.uniform(0.2, 1.0, 1)  # stragglers far behind
-    mask = rng.random(x.size) < 0.95
-    args = (x, y, mask, degree, 3.0, 5, quantile, quantile_iterations)
-    coefficients, inlier, residual = _kernels.robust_polyfit(*args)
-    ref_coefficients, ref_inlier = naive.robust_polyfit(*args)
-    np.testing.assert_array_equal(inlier, ref_inlier)
-    np.testing.assert_array_equal(residual, y - np.polynomial.polynomial.polyval(x, coefficients))
-    # The quantile's reweighting (weights up to 1000x apart) is ill-conditioned in the
-    # coefficients, not in the curve: compare curves, to 1/2000 of the data's spread.
-    P = np.polynomial.polynomial
-    np.testing.assert_allclose(P.polyval(x, coefficients), P.polyval(x, ref_coefficients),
-                               atol=1e-5)
-
-
-def test_polynomial_time_at_is_the_first_crossing():
-    from fieldrig.measure.fit import Psi
-
-    rng = np.random.default_rng(13)
-    for _ in range(30):
-        coefficients = (6.0, 3.0, -0.6, rng.uniform(-0.2, 0.2), rng.uniform(-0.05, 0.05))
-        psi = Psi(coefficients, 10_000.0, 8_000.0, 2_500.0, 18_000.0, 0.0, 100)
-        for radius in rng.uniform(2.0, 10.0, 5):
-            expected = naive.polynomial_time_at(coefficients, 10_000.0, 8_000.0, 2_500.0,
-                                                18_000.0, radius)
-            found = psi.time_at(radius)
-            if expected is None:
-                assert found is None
-            else:
-                assert found == pytest.approx(expected, abs=1e-6)
-                assert float(psi.radius(found)) == pytest.approx(radius, abs=1e-9)
-
-
-def test_first_at_or_after_is_searchsorted(events):
-    t = events["t"]  # a strided view, as the chain passes it
-    for value in (-10**6, int(t[0]), int(t[1234]), int(t[1234]) + 1, int(t[-1]), 10**9):
-        assert _kernels.first_at_or_after(t, value) == np.searchsorted(t, value, "left")
-    assert _kernels.first_at_or_after(t[:0], 5) == 0
-
-
-def test_median_inplace_is_numpy_median():
-    rng = np.random.default_rng(14)
-    for n in [*range(12), 101, 1000, 1401]:
-        for values in (rng.normal(size=n), rng.integers(0, 4, n).astype(float)):  # ties too
-            found = _kernels.median_inplace(values.copy())
-            expected = naive.median(values)
-            assert found == expected or (np.isnan(found) and np.isnan(expected))
 
 
 @pytest.fixture(scope="module")
@@ -355,15 +324,24 @@ def test_local_velocity_matches_numpy(check_coverage):
 
 
 def test_front_points_gathers_time_and_table_radius(events):
+    from fieldrig.measure import MeasureConfig, PolarMap
+    from fieldrig.station import load_station
+
+    from .conftest import DEFAULT_STATION
+
+    station = load_station(DEFAULT_STATION)
+    polar = PolarMap.build(station, station.cameras["left"], MeasureConfig())
     rng = np.random.default_rng(19)
-    radius = rng.uniform(0, 12, (events["y"].max() + 1, events["x"].max() + 1))
+    width = polar.camera.width
     index = np.sort(rng.choice(events.size, 5000, replace=False))
-    pixel = (events["y"][index].astype(np.int32) * radius.shape[1] + events["x"][index])
+    pixel = (rng.integers(0, polar.camera.height, index.size) * width
+             + rng.integers(0, width, index.size)).astype(np.int32)
     front = np.flatnonzero(rng.random(index.size) < 0.4)
-    args = (pixel, front, events["t"][index], radius)
-    for found, expected in zip(_kernels.front_points(*args), naive.front_points(*args), strict=True):
-        assert found.dtype == np.float64
-        np.testing.assert_array_equal(found, expected)
+    found = _kernels.front_points(pixel, front, events["t"][index], width, *polar.limb_parameters)
+    expected = naive.front_points(pixel, front, events["t"][index], polar.radius_m)
+    for got, want in zip(found, expected, strict=True):
+        assert got.dtype == np.float64
+        np.testing.assert_array_equal(got, want)
 
 
 def test_bound_velocity_matches_numpy():

@@ -216,64 +216,110 @@ def radius_bounds(xa: np.ndarray, ya: np.ndarray, xb: float, yb: float, xo: floa
 
 
 @numba.njit(cache=True)
+def _distance(u: float, v: float, xb: float, yb: float) -> float:
+    """d of pixel (u, v): its distance to B = (xb, yb)."""
+    dx = u - xb
+    dy = v - yb
+    return np.sqrt(dx * dx + dy * dy)
+
+
+@numba.njit(cache=True)
+def _tangent_above(cx: float, cy: float, w: np.ndarray, position: np.ndarray, qx: float,
+                   qy: float, qz: float, ground_z: float) -> bool:
+    """Whether the ray through camera coordinates (cx, cy, 1) (world rotation ``w``)
+    passes closest to the blast centre (CQ = (qx, qy, qz)) above the ground."""
+    rx = w[0, 0] * cx + w[0, 1] * cy + w[0, 2]
+    ry = w[1, 0] * cx + w[1, 1] * cy + w[1, 2]
+    rz = w[2, 0] * cx + w[2, 1] * cy + w[2, 2]
+    norm2 = rx * rx + ry * ry + rz * rz
+    # height of the tangent point: C_z + r_z (r . CQ) / |r|^2
+    return position[2] + rz * (rx * qx + ry * qy + rz * qz) / norm2 > ground_z
+
+
+@numba.njit(cache=True)
+def _degrees(alpha: float) -> float:
+    """atan2's radians as degrees in [0, 360)."""
+    a = alpha * (180.0 / np.pi)
+    return a + 360.0 if a < 0.0 else a
+
+
+@numba.njit(cache=True)
+def _sector_of(a: float, first_sector_deg: float, spacing: float, n_sectors: int,
+               half_width: float) -> int:
+    """The nearest sector centre to angle ``a`` (degrees) within ``half_width``, or -1."""
+    rel = (a - first_sector_deg) / spacing
+    k = np.floor(rel + 0.5)  # the nearest centre, in floats: no integer modulo
+    off = abs(rel - k) * spacing
+    k -= n_sectors * np.floor(k / n_sectors)
+    return int(k) if off <= half_width else -1
+
+
+@numba.njit(cache=True)
 def polar_tables(alpha: np.ndarray, xb: float, yb: float, xo: float, yo: float,
                  focal: float, zeta: float, world_from_camera: np.ndarray, position: np.ndarray,
-                 centre: np.ndarray, ground_z: float, first_sector_deg: float, n_sectors: int,
-                 sector_width_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                   np.ndarray]:
-    """Per-pixel tables of one camera: d, radius (Eq. 12-14), visible, sector; and alpha.
+                 centre: np.ndarray, ground_z: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-pixel tables of one camera: d, radius (Eq. 12-14), visible; and alpha.
 
-    ``alpha`` (height, width) holds atan2(y - yb, x - xb) in radians on entry (NumPy's
-    arctan2 over the whole image is SIMD-vectorised, several times faster than a
-    scalar atan2 per pixel here) and in degrees [0, 360) on return (pixel axes, y
-    down). A pixel is visible when its ray's closest point to the blast centre (the
-    limb's tangent point) is above the ground; its sector is the nearest sector
-    centre within half a sector width, or -1.
+    ``alpha`` (height, width) holds atan2(y - yb, x - xb) in radians on entry and in
+    degrees [0, 360) on return (pixel axes, y down). A pixel is visible when its
+    ray's closest point to the blast centre (the limb's tangent point) is above the
+    ground. The chain itself needs only :func:`sector_table`; these are for the live
+    path and the report.
     """
     height, width = alpha.shape
     distance = np.empty((height, width))
     radius = np.empty((height, width))
     visible = np.empty((height, width), np.bool_)
-    sector = np.empty((height, width), np.int16)
-    spacing = 360.0 / n_sectors
     qx = centre[0] - position[0]
     qy = centre[1] - position[1]
     qz = centre[2] - position[2]
-    half_width = sector_width_deg / 2
-    w = world_from_camera
     ray_x = np.empty(width)
     for u in range(width):
         ray_x[u] = (u - xo) / focal
     # One simple loop per table and row, so that each vectorises.
     for v in range(height):
-        dy = v - yb
         for u in range(width):
-            dx = u - xb
-            distance[v, u] = np.sqrt(dx * dx + dy * dy)
+            distance[v, u] = _distance(u, v, xb, yb)
         for u in range(width):
             radius[v, u] = _limb_radius(u, v, xb, yb, xo, yo, focal, zeta)
         cy = (v - yo) / focal
         for u in range(width):
-            cx = ray_x[u]
-            rx = w[0, 0] * cx + w[0, 1] * cy + w[0, 2]
-            ry = w[1, 0] * cx + w[1, 1] * cy + w[1, 2]
-            rz = w[2, 0] * cx + w[2, 1] * cy + w[2, 2]
-            norm2 = rx * rx + ry * ry + rz * rz
-            # height of the tangent point: C_z + r_z (r . CQ) / |r|^2
-            visible[v, u] = position[2] + rz * (rx * qx + ry * qy + rz * qz) / norm2 > ground_z
+            visible[v, u] = _tangent_above(ray_x[u], cy, world_from_camera, position, qx, qy,
+                                           qz, ground_z)
         for u in range(width):
-            a = alpha[v, u] * (180.0 / np.pi)
-            a = a + 360.0 if a < 0.0 else a
-            alpha[v, u] = a
-            rel = (a - first_sector_deg) / spacing
-            k = np.floor(rel + 0.5)  # the nearest centre, in floats: no integer modulo
-            off = abs(rel - k) * spacing
-            k -= n_sectors * np.floor(k / n_sectors)
-            sector[v, u] = np.int16(k) if off <= half_width else np.int16(-1)
+            alpha[v, u] = _degrees(alpha[v, u])
+    return distance, radius, visible
+
+
+@numba.njit(cache=True)
+def sector_table(alpha: np.ndarray, xb: float, yb: float, xo: float, yo: float, focal: float,
+                 world_from_camera: np.ndarray, position: np.ndarray, centre: np.ndarray,
+                 ground_z: float, first_sector_deg: float, n_sectors: int,
+                 sector_width_deg: float) -> np.ndarray:
+    """Each pixel's sector (int16): the nearest sector centre to its alpha within half
+    a sector width, -1 if none or if the pixel is not visible (see :func:`polar_tables`,
+    the same arithmetic) or within 1 px of B. ``alpha`` holds atan2(y - yb, x - xb)
+    in radians (NumPy's arctan2 over the image is SIMD-vectorised, several times
+    faster than a scalar atan2 per pixel here); it is not changed. Only in-sector
+    pixels pay for the visibility test."""
+    height, width = alpha.shape
+    sector = np.empty((height, width), np.int16)
+    spacing = 360.0 / n_sectors
+    half_width = sector_width_deg / 2
+    qx = centre[0] - position[0]
+    qy = centre[1] - position[1]
+    qz = centre[2] - position[2]
+    for v in range(height):
+        cy = (v - yo) / focal
         for u in range(width):
-            if not visible[v, u] or distance[v, u] < 1.0:
-                sector[v, u] = -1
-    return distance, radius, visible, sector
+            k = _sector_of(_degrees(alpha[v, u]), first_sector_deg, spacing, n_sectors,
+                           half_width)
+            if k >= 0 and (_distance(u, v, xb, yb) < 1.0 or not _tangent_above(
+                    (u - xo) / focal, cy, world_from_camera, position, qx, qy, qz, ground_z)):
+                k = -1
+            sector[v, u] = k
+    return sector
 
 
 @numba.njit(cache=True, fastmath={"reassoc"})
@@ -582,19 +628,6 @@ def local_velocity(coefficients: np.ndarray, derivative: np.ndarray, t_mid: floa
 
 
 @numba.njit(cache=True)
-def is_sorted(t: np.ndarray) -> bool:
-    """Whether ``t`` never decreases."""
-    # Blocks without an early exit inside, so that the comparisons vectorise.
-    for start in range(1, t.size, 4096):
-        decreases = False
-        for i in range(start, min(start + 4096, t.size)):
-            decreases |= t[i] < t[i - 1]
-        if decreases:
-            return False
-    return True
-
-
-@numba.njit(cache=True)
 def first_at_or_after(t: np.ndarray, value: int) -> int:
     """np.searchsorted(t, value, "left") on a sorted, possibly strided, array (numpy
     copies a strided array first: a whole camera's times for one index)."""
@@ -622,57 +655,103 @@ def sorted_rate_histogram(t: np.ndarray, t0: int, bin_us: int, n_bins: int) -> n
     return hist
 
 
+COUNT_BITS = 10
+"""The low bits of :func:`pixel_census`'s per-pixel state count events (saturating;
+the rest in an overflow table), the high bits hold the pixel's sector + 1."""
+
+
 @numba.njit(cache=True)
-def pixel_census(x: np.ndarray, y: np.ndarray, t: np.ndarray, width: int, height: int,
-                 first: int, first_k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                    np.ndarray]:
-    """One pass over a camera's (time-ordered) events: events per pixel over all of
-    them, (height, width) int32, and each pixel's first ``first_k`` events from index
-    ``first`` on, in input order: their indices, pixels (y width + x) and times (read
-    with the event's pixel, from the same record)."""
-    counts = np.zeros(height * width, np.int32)
-    kept = np.empty(first_k * height * width, np.int64)
-    kept_pixel = np.empty(first_k * height * width, np.int32)
-    kept_t = np.empty(first_k * height * width, t.dtype)
+def pixel_census(x: np.ndarray, y: np.ndarray, t: np.ndarray, sector_of_pixel: np.ndarray,
+                 state: np.ndarray, first: int, first_k: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+    """One pass over a camera's events: events per pixel over all of them, (height,
+    width) int32; each in-sector pixel's (``sector_of_pixel`` >= 0) first ``first_k``
+    events from index ``first`` on, in input order: their indices, pixels (y width +
+    x) and times (read with the event's pixel, from the same record); and whether
+    ``t`` never decreases (the first events mean something only then).
+
+    ``state`` is scratch, one unsigned integer per pixel wide enough for the sector
+    count above :data:`COUNT_BITS` (uint16 up to 62 sectors): sector and count in one
+    word, so each event costs one random access to a table that fits in L2.
+    """
+    height, width = sector_of_pixel.shape
+    sectors = sector_of_pixel.ravel()
+    size = height * width
+    full = (1 << COUNT_BITS) - 1
+    for p in range(size):
+        state[p] = (sectors[p] + 1) << COUNT_BITS
+    overflow = np.zeros(size, np.int32)  # untouched pages are never faulted in
+    kept = np.empty(first_k * size, np.int64)
+    kept_pixel = np.empty(first_k * size, np.int32)
+    kept_t = np.empty(first_k * size, t.dtype)
     n = 0
+    ordered = True
     # Events from ``first`` on before the earlier ones: the running count is then the
-    # number of the pixel's events seen since ``first``, so one per-pixel array
-    # (one random access per event) serves both the counts and the first events.
-    for i in range(max(first, 0), x.size):
+    # number of the pixel's events seen since ``first``, so one per-pixel word serves
+    # the counts, the sector test and the first events.
+    start = min(max(first, 0), x.size)
+    previous = t[start] if start < x.size else 0
+    for i in range(start, x.size):
         xi = np.int64(x[i])
         yi = np.int64(y[i])
+        ti = t[i]
+        ordered &= ti >= previous
+        previous = ti
         if xi < width and yi < height:
             pixel = yi * width + xi
-            if counts[pixel] < first_k:
+            s = state[pixel]
+            count = s & full
+            if s > full and count < first_k and (count < full
+                                                 or count + overflow[pixel] < first_k):
                 kept[n] = i
                 kept_pixel[n] = pixel
-                kept_t[n] = t[i]
+                kept_t[n] = ti
                 n += 1
-            counts[pixel] += 1
-    for i in range(min(first, x.size)):
+            if count < full:
+                state[pixel] = s + 1
+            else:
+                overflow[pixel] += 1
+    previous = t[0] if start > 0 else 0
+    for i in range(start):
         xi = np.int64(x[i])
         yi = np.int64(y[i])
+        ti = t[i]
+        ordered &= ti >= previous
+        previous = ti
         if xi < width and yi < height:
-            counts[yi * width + xi] += 1
-    return counts.reshape(height, width), kept[:n], kept_pixel[:n], kept_t[:n]
+            pixel = yi * width + xi
+            s = state[pixel]
+            if s & full < full:
+                state[pixel] = s + 1
+            else:
+                overflow[pixel] += 1
+    if 0 < start < x.size:
+        ordered &= t[start] >= t[start - 1]
+    counts = np.empty(size, np.int32)
+    for p in range(size):
+        counts[p] = (state[p] & full) + overflow[p]
+    return counts.reshape(height, width), kept[:n], kept_pixel[:n], kept_t[:n], ordered
 
 
 @numba.njit(cache=True)
 def group_by_sector(index: np.ndarray, pixel: np.ndarray, t: np.ndarray,
-                    sector_of_pixel: np.ndarray, distance: np.ndarray, n_sectors: int
+                    sector_of_pixel: np.ndarray, hot: np.ndarray, xb: float, yb: float,
+                    n_sectors: int
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Events (``index``, ``pixel`` = y width + x and time ``t`` each) grouped by their
-    pixel's sector, a stable counting sort; events of pixels in no sector (-1) are
-    dropped. ``sector_of_pixel`` and ``distance`` are per-pixel tables. Returns
-    ``offsets`` (n_sectors + 1) and, sector s in ``[offsets[s]:offsets[s + 1]]``, the
-    grouped indices, pixels, each event's distance (from the table) and its time."""
+    """Events (``index``, ``pixel`` = y width + x and time ``t`` each, every pixel in a
+    sector) grouped by their pixel's sector, a stable counting sort; events of
+    ``hot`` pixels are dropped. Returns ``offsets`` (n_sectors + 1) and, sector s in
+    ``[offsets[s]:offsets[s + 1]]``, the grouped indices, pixels, each event's
+    distance d to B = (xb, yb) (as PolarMap.distance_px, without reading its table)
+    and its time."""
+    width = sector_of_pixel.shape[1]
     sectors = sector_of_pixel.ravel()
-    distances = distance.ravel()
+    hot_pixel = hot.ravel()
     counts = np.zeros(n_sectors + 1, np.int64)
     for j in range(index.size):
-        s = sectors[pixel[j]]
-        if s >= 0:
-            counts[s + 1] += 1
+        p = pixel[j]
+        if not hot_pixel[p]:
+            counts[sectors[p] + 1] += 1
     offsets = np.cumsum(counts)
     fill = offsets[:-1].copy()
     grouped = np.empty(offsets[-1], np.int64)
@@ -681,30 +760,31 @@ def group_by_sector(index: np.ndarray, pixel: np.ndarray, t: np.ndarray,
     grouped_t = np.empty(offsets[-1], t.dtype)
     for j in range(index.size):
         p = pixel[j]
-        s = sectors[p]
-        if s >= 0:
+        if not hot_pixel[p]:
+            s = sectors[p]
             k = fill[s]
             grouped[k] = index[j]
             grouped_pixel[k] = p
-            grouped_d[k] = distances[p]
+            grouped_d[k] = _distance(p % width, p // width, xb, yb)
             grouped_t[k] = t[j]
             fill[s] = k + 1
     return offsets, grouped, grouped_pixel, grouped_d, grouped_t
 
 
 @numba.njit(cache=True)
-def front_points(pixel: np.ndarray, front: np.ndarray, t: np.ndarray,
-                 radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Time (float64) and radius (from the per-pixel table ``radius``, (height,
-    width)) of the events ``front`` (positions into ``pixel`` = y width + x and ``t``)."""
-    table = radius.ravel()
+def front_points(pixel: np.ndarray, front: np.ndarray, t: np.ndarray, width: int,
+                 xb: float, yb: float, xo: float, yo: float, focal: float,
+                 zeta: float) -> tuple[np.ndarray, np.ndarray]:
+    """Time (float64) and radius (Eq. 12-14, as PolarMap.radius_m without its table)
+    of the events ``front`` (positions into ``pixel`` = y width + x and ``t``)."""
     n = front.size
     t_out = np.empty(n)
     r_out = np.empty(n)
     for k in range(n):
         j = front[k]
         t_out[k] = t[j]
-        r_out[k] = table[pixel[j]]
+        p = pixel[j]
+        r_out[k] = _limb_radius(p % width, p // width, xb, yb, xo, yo, focal, zeta)
     return t_out, r_out
 
 

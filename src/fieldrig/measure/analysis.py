@@ -96,15 +96,13 @@ def analyze(station: Station, events: Mapping[str, np.ndarray], *,
     hint = None if detonation_hint_us is None else int(detonation_hint_us)
     for name, camera_events in events.items():
         camera_events = as_events(np.asarray(camera_events))
-        if not _kernels.is_sorted(camera_events["t"]):  # extraction needs time order
-            camera_events = camera_events[np.argsort(camera_events["t"], kind="stable")]
-        measurement.events[name] = camera_events
         start = time.perf_counter()
         polar = PolarMap.cached(station, cameras[name], config)
         timings[f"polar[{name}]"] = time.perf_counter() - start
         start = time.perf_counter()
         fronts = extract_camera(camera_events, polar, config, hint)
         timings[f"extract[{name}]"] = time.perf_counter() - start
+        camera_events = measurement.events[name] = fronts.events  # in time order
         start = time.perf_counter()
         fits, angles = _fit_camera(fronts, distances_m, config)
         timings[f"fit[{name}]"] = time.perf_counter() - start
@@ -154,7 +152,8 @@ def _fit_camera(fronts: CameraFronts, distances_m: Sequence[float], config: Meas
         angles.append(angle)
         if not sector.ok:
             continue
-        t, r = _kernels.front_points(sector.pixel, sector.front, sector.t_us, polar.radius_m)
+        t, r = _kernels.front_points(sector.pixel, sector.front, sector.t_us,
+                                     polar.camera.width, *polar.limb_parameters)
         quantile = {"quantile": config.front_quantile,
                     "quantile_iterations": config.quantile_iterations}
         # The global Psi draws the curves; a thousand or two events pin a quintic.

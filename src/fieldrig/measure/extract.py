@@ -83,6 +83,9 @@ class CameraFronts:
     t_min_us: int
     t_max_us: int
     hot_pixels: int
+    events: np.ndarray
+    """The events that ``SectorFront.event_index`` points into: those given, or a copy
+    sorted by time if they were not in time order."""
     sectors: list[SectorFront] = field(default_factory=list)
 
 
@@ -117,8 +120,8 @@ def find_flash(t: np.ndarray, config: MeasureConfig, after_us: int | None = None
 
 def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
                    detonation_hint_us: int | None = None) -> CameraFronts:
-    """Front events of every sector of one camera (events on the master timeline, in
-    time order)."""
+    """Front events of every sector of one camera (events on the master timeline;
+    sorted by time first if they are not in time order)."""
     x, y, t = events["x"], events["y"], events["t"]
     cam = polar.camera
     t_first = int(t[0]) if t.size else 0
@@ -133,22 +136,26 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
     first = _kernels.first_at_or_after(t, t_min)  # skip the pre-trigger window and the flash
     # Hot pixels are counted over the whole recording: pre-trigger noise and the
     # flash add a few events per pixel, a hot pixel hundreds.
-    counts, first_events, first_pixels, first_t = _kernels.pixel_census(
-        x, y, t, cam.width, cam.height, first, config.first_events_per_pixel)
+    state = np.empty(polar.sector.size, census_state_dtype(config.sector_count))
+    counts, first_events, first_pixels, first_t, ordered = _kernels.pixel_census(
+        x, y, t, polar.sector, state, first, config.first_events_per_pixel)
+    if not ordered:  # the searches above assumed time order: sort, then all again
+        return extract_camera(events[np.argsort(t, kind="stable")], polar, config,
+                              detonation_hint_us)
     hot = counts > config.hot_pixel_events
-    sector_lut = np.where(hot, -1, polar.sector).astype(np.int16)
     if config.first_events_per_pixel > 0:
         offsets, index, pixel_all, d_all, t_all = _kernels.group_by_sector(
-            first_events, first_pixels, first_t, sector_lut, polar.distance_px,
+            first_events, first_pixels, first_t, polar.sector, hot, *polar.centre_px,
             config.sector_count)
     else:
+        sector_lut = np.where(hot, -1, polar.sector).astype(np.int16)
         offsets, index = _kernels.sector_split(x[first:], y[first:], t[first:], sector_lut,
                                                t_min, t_max, config.sector_count, 0)
         index += first
         d_all, t_all = polar.distance_px[y[index], x[index]], t[index]
         pixel_all = y[index].astype(np.int32) * cam.width + x[index]
     result = CameraFronts(camera=cam.name, polar=polar, flash_onset_us=flash, t_min_us=t_min,
-                          t_max_us=t_max, hot_pixels=int(hot.sum()))
+                          t_max_us=t_max, hot_pixels=int(hot.sum()), events=events)
     todo, d_start, d_end, reasons = sector_windows(polar, offsets, config)
     w = config.window_width_px
     status, rois, seeds, front = _kernels.extract_fronts(
@@ -175,6 +182,12 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
                 sector.seeds = ((ta, da), (tb, db))
         result.sectors.append(sector)
     return result
+
+
+def census_state_dtype(n_sectors: int) -> type[np.unsignedinteger]:
+    """The narrowest word that holds :func:`_kernels.pixel_census`'s per-pixel state
+    (sector + 1 above the count bits) for ``n_sectors`` sectors."""
+    return np.uint16 if (n_sectors + 1) << _kernels.COUNT_BITS <= 0xFFFF else np.uint32
 
 
 def sector_windows(polar: PolarMap, offsets: np.ndarray, config: MeasureConfig

@@ -48,21 +48,55 @@ class PolarMap:
     """B: the blast centre projected through the camera model."""
     zeta_m: float
     """|QC|: blast centre to optical centre."""
-    distance_px: np.ndarray
-    """d per pixel, (height, width) float64."""
-    alpha_deg: np.ndarray
-    """alpha per pixel, (height, width) float64, in [0, 360)."""
-    radius_m: np.ndarray
-    """Eq. 12-14 per pixel, (height, width) float64."""
-    visible: np.ndarray
-    """(height, width) bool: the pixel's tangent point lies above the ground."""
     sector: np.ndarray
     """(height, width) int16: sector index, -1 for none (between sectors or not visible)."""
     sector_centres_deg: tuple[float, ...]
     ground_z_m: float
     blast_centre_m: tuple[float, float, float]
+    _alpha_rad: np.ndarray = field(repr=False, compare=False)
+    """atan2(y - yb, x - xb) per pixel, radians: what the sector table was built from."""
+    _tables: dict = field(default_factory=dict, repr=False, compare=False)
+    """Computed on first use (the chain needs only ``sector``): d, alpha, r, visible."""
     _profiles: dict = field(default_factory=dict, repr=False, compare=False)
     """Computed on first use: every sector's (d, r) along its centre line, visible extent."""
+
+    @property
+    def distance_px(self) -> np.ndarray:
+        """d per pixel, (height, width) float64."""
+        return self._pixel_tables()["distance"]
+
+    @property
+    def alpha_deg(self) -> np.ndarray:
+        """alpha per pixel, (height, width) float64, in [0, 360)."""
+        return self._pixel_tables()["alpha"]
+
+    @property
+    def radius_m(self) -> np.ndarray:
+        """Eq. 12-14 per pixel, (height, width) float64."""
+        return self._pixel_tables()["radius"]
+
+    @property
+    def visible(self) -> np.ndarray:
+        """(height, width) bool: the pixel's tangent point lies above the ground."""
+        return self._pixel_tables()["visible"]
+
+    @property
+    def limb_parameters(self) -> tuple[float, float, float, float, float, float]:
+        """(xb, yb, xo, yo, focal px, zeta m): the arguments of Eq. 12-14 after pixel A."""
+        xo, yo = self.camera.principal_px
+        return (*self.centre_px, float(xo), float(yo), self.camera.focal_px, self.zeta_m)
+
+    def _pixel_tables(self) -> dict:
+        tables = self._tables
+        if not tables:
+            cam = self.camera
+            alpha = self._alpha_rad.copy()
+            xb, yb, xo, yo, focal, zeta = self.limb_parameters
+            distance, radius, visible = _kernels.polar_tables(
+                alpha, xb, yb, xo, yo, focal, zeta, np.ascontiguousarray(cam.R.T),
+                cam.position, np.asarray(self.blast_centre_m), self.ground_z_m)
+            tables.update(distance=distance, alpha=alpha, radius=radius, visible=visible)
+        return tables
 
     @classmethod
     def cached(cls, station: Station, camera: Camera, config: MeasureConfig) -> PolarMap:
@@ -86,14 +120,14 @@ class PolarMap:
         xo, yo = camera.principal_px
         alpha = np.arctan2(np.arange(camera.height, dtype=float)[:, None] - yb,
                            np.arange(camera.width, dtype=float) - xb)
-        distance, radius, visible, sector = _kernels.polar_tables(
-            alpha, xb, yb, float(xo), float(yo), camera.focal_px, zeta,
+        sector = _kernels.sector_table(
+            alpha, xb, yb, float(xo), float(yo), camera.focal_px,
             np.ascontiguousarray(camera.R.T), camera.position, centre, station.blast.ground_z_m,
             config.first_sector_deg, config.sector_count, config.sector_width_deg)
-        return cls(camera=camera, centre_px=(xb, yb), zeta_m=zeta, distance_px=distance,
-                   alpha_deg=alpha, radius_m=radius, visible=visible, sector=sector,
+        return cls(camera=camera, centre_px=(xb, yb), zeta_m=zeta, sector=sector,
                    sector_centres_deg=tuple(config.sector_centres_deg),
-                   ground_z_m=station.blast.ground_z_m, blast_centre_m=tuple(centre.tolist()))
+                   ground_z_m=station.blast.ground_z_m, blast_centre_m=tuple(centre.tolist()),
+                   _alpha_rad=alpha)
 
     def along(self, sector: int, distance_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixel coordinates of points at ``distance_px`` from B on a sector's centre line."""
