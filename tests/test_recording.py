@@ -19,6 +19,7 @@ from fieldrig.recording import (
     RecordingError,
     ShotReader,
     ShotWriter,
+    _bshuf,
     _kernels,
     read_tree,
     write_tree,
@@ -293,11 +294,14 @@ def test_damaged_shot_names_what_is_missing(tmp_path, station):
         ShotReader(path)
 
 
+@pytest.mark.parametrize("compression", ["bitshuffle-lz4", "lz4"])
 def test_write_failure_gives_recording_error_and_keeps_flushed_data(tmp_path, station,
-                                                                     monkeypatch):
+                                                                     monkeypatch, compression):
+    """HDF5 writes fail from the second append on: the writer's own chunks (bitshuffle)
+    and HDF5's filter path (lz4) both give the error and keep what was flushed."""
     path = tmp_path / "full.h5"
     events = synthetic_events(300_000, "random", seed=2, t_start=T_START)
-    writer = ShotWriter(path, station, "7", chunk_events=8192)
+    writer = ShotWriter(path, station, "7", chunk_events=8192, compression=compression)
     writer.append("middle", events[:100_000])
     writer.flush()
 
@@ -314,4 +318,84 @@ def test_write_failure_gives_recording_error_and_keeps_flushed_data(tmp_path, st
     monkeypatch.undo()
     with ShotReader(path) as reader:
         assert not reader.complete
-        np.testing.assert_array_equal(reader.events("middle"), events[:100_000])
+        assert reader.counters("middle")["written"] == 100_000
+        # At least what was flushed; chunks stored before the failing index write may follow.
+        stored = reader.events("middle")
+        assert len(stored) >= 100_000
+        np.testing.assert_array_equal(stored, events[:len(stored)])
+
+
+# -- the writer's own Bitshuffle chunks against HDF5's filter ------------------------------
+def _write_with(path, station, events, sizes, flush_every, direct, monkeypatch):
+    monkeypatch.setattr(_bshuf, "AVAILABLE", direct)
+    with ShotWriter(path, station, "direct", chunk_events=8192) as writer:
+        start = 0
+        for k, size in enumerate(sizes):
+            writer.append("middle", events[start:start + size])
+            start += size
+            if flush_every and k % flush_every == flush_every - 1:
+                writer.flush()
+    monkeypatch.undo()
+
+
+def _chunks(path) -> list[bytes]:
+    with h5py.File(path, "r") as f:
+        events = f["cameras/middle/events"]
+        chunk = events.chunks[0]
+        return [events.id.read_direct_chunk((k * chunk,))[1]
+                for k in range((len(events) + chunk - 1) // chunk)]
+
+
+@pytest.mark.parametrize("flush_every", [0, 1, 3])
+def test_direct_chunks_are_the_filter_s_chunks(tmp_path, station, monkeypatch, flush_every):
+    """Compressed by the writer or by HDF5's filter 32008, the stored chunks are the same
+    bytes: whole chunks, the partial last one, and partial chunks rewritten on a flush."""
+    assert _bshuf.AVAILABLE
+    events = synthetic_events(70_001, "front", seed=8, t_start=T_START)
+    sizes = [1, 5000, 8191, 20_000, 3, 16_384, 20_422]
+    assert sum(sizes) == len(events)
+    _write_with(tmp_path / "direct.h5", station, events, sizes, flush_every, True, monkeypatch)
+    _write_with(tmp_path / "filter.h5", station, events, sizes, flush_every, False, monkeypatch)
+    direct, by_filter = _chunks(tmp_path / "direct.h5"), _chunks(tmp_path / "filter.h5")
+    assert len(direct) == 9
+    assert direct == by_filter
+    with h5py.File(tmp_path / "direct.h5", "r") as f:  # plain h5py + hdf5plugin
+        np.testing.assert_array_equal(f["cameras/middle/events"][()], events)
+
+
+def test_direct_flush_makes_the_partial_chunk_visible_and_rewrites_it(tmp_path, station):
+    """After each flush the file holds exactly what was appended, the partial last chunk
+    included; appends after it fill that chunk and it is stored again."""
+    path = tmp_path / "flush.h5"
+    events = synthetic_events(30_000, "random", seed=9, t_start=T_START)
+    with ShotWriter(path, station, "flush", chunk_events=8192) as writer:
+        for end in (100, 8192, 8200, 20_000, 30_000):
+            writer.append("middle", events[writer._streams["middle"].appended:end])
+            writer.flush()
+            with h5py.File(path, "r", swmr=True) as f:
+                np.testing.assert_array_equal(f["cameras/middle/events"][()], events[:end])
+                assert f["cameras/middle/state"][0]["written"] == end
+    with ShotReader(path) as reader:
+        np.testing.assert_array_equal(reader.events("middle"), events)
+
+
+def test_direct_compression_failure_names_file_and_camera(tmp_path, station, monkeypatch):
+    path = tmp_path / "bad.h5"
+    events = synthetic_events(40_000, "random", seed=2, t_start=T_START)
+    writer = ShotWriter(path, station, "8", chunk_events=8192)
+    writer.append("middle", events[:10_000])
+    writer.flush()
+
+    def broken(chunk, out):
+        raise RuntimeError("bitshuffle compression failed (code -1)")
+
+    monkeypatch.setattr(_bshuf, "compress_chunk", broken)
+    with pytest.raises(RecordingError, match=r"bad.h5: camera 'middle': .*failed: bitshuffle "
+                                             r"compression failed"):
+        writer.append("middle", events[10_000:])
+        writer.flush()
+    writer.close()
+    monkeypatch.undo()
+    with ShotReader(path) as reader:
+        assert not reader.complete
+        np.testing.assert_array_equal(reader.events("middle")[:10_000], events[:10_000])

@@ -42,8 +42,13 @@ DEFAULT_INDEX_STEP_US = 1000
 DEFAULT_CHUNK_EVENTS = 65536
 """Events per HDF5 chunk: 896 KiB uncompressed, fits h5py's default 1 MiB chunk cache."""
 WRITE_BATCH_CHUNKS = 8
-"""Chunks the writer buffers per camera before one HDF5 write: each write call costs
-about as much as compressing a chunk, so batching them doubles the rate."""
+"""Chunks the writer buffers per camera before one HDF5 write when HDF5 runs the filter:
+each write call costs about as much as compressing a chunk, so batching them doubles the rate."""
+MAX_CHUNKS_IN_FLIGHT = 8
+"""Chunks per camera the writer lets wait for its compression threads before an append
+waits for the oldest (docs/adr/0005): about 8 MiB of events and their compressed copy."""
+BITSHUFFLE_BLOCK_EVENTS = 2048
+"""Bitshuffle block: 2048 events (28 KiB) stay in cache while they are transposed."""
 TRIGGER_CHUNK = 4096
 INDEX_CHUNK = 4096
 
@@ -59,12 +64,14 @@ COMPRESSIONS: dict[str, Callable[[], dict[str, Any]]] = {
     "zstd-3": lambda: dict(hdf5plugin.Zstd(clevel=3)),
     "blosc-lz4-shuffle": lambda: dict(hdf5plugin.Blosc("lz4", 5, hdf5plugin.Blosc.SHUFFLE)),
     "blosc-zstd-shuffle": lambda: dict(hdf5plugin.Blosc("zstd", 1, hdf5plugin.Blosc.SHUFFLE)),
-    # Blocks of 2048 events (28 KiB) stay in cache while they are transposed.
-    "bitshuffle-lz4": lambda: dict(hdf5plugin.Bitshuffle(nelems=2048, cname="lz4")),
+    "bitshuffle-lz4": lambda: dict(hdf5plugin.Bitshuffle(nelems=BITSHUFFLE_BLOCK_EVENTS,
+                                                         cname="lz4")),
 }
 """Filters a shot can be written with; docs/adr/0002-recording-compression.md picks one."""
 
 DEFAULT_COMPRESSION = "bitshuffle-lz4"
+DIRECT_COMPRESSION = "bitshuffle-lz4"
+"""The filter the writer applies itself, off HDF5's lock (docs/adr/0005); HDF5 runs the others."""
 
 
 def filter_options(compression: str) -> dict[str, Any]:

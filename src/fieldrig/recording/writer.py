@@ -17,6 +17,8 @@ import logging
 import os
 import threading
 import time
+from collections import deque
+from concurrent.futures import Future
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -27,7 +29,7 @@ import numpy as np
 from fieldrig import __version__
 from fieldrig.clock import ClockModel
 from fieldrig.events import EVENT_DTYPE, TRIGGER_DTYPE, as_events
-from fieldrig.recording import _kernels
+from fieldrig.recording import _bshuf, _kernels
 from fieldrig.recording.layout import (
     CAMERA_STATE_DTYPE,
     CAMERAS_GROUP,
@@ -35,10 +37,12 @@ from fieldrig.recording.layout import (
     DEFAULT_CHUNK_EVENTS,
     DEFAULT_COMPRESSION,
     DEFAULT_INDEX_STEP_US,
+    DIRECT_COMPRESSION,
     FORMAT_NAME,
     FORMAT_VERSION,
     INDEX_CHUNK,
     INDEX_DTYPE,
+    MAX_CHUNKS_IN_FLIGHT,
     NO_FIRE_TIME,
     SHOT_STATE_DTYPE,
     STATE_DATASET,
@@ -85,13 +89,27 @@ def _write_rows(dataset: h5py.Dataset, block: np.ndarray, start: int) -> None:
         raise
 
 
+def _write_chunk(dataset: h5py.Dataset, data: memoryview, start: int, end: int) -> None:
+    """Store one compressed chunk at row ``start`` holding rows up to ``end``, growing the
+    dataset; on failure shrink it back, as :func:`_write_rows` does."""
+    old = dataset.shape[0]
+    if end != old:
+        dataset.resize((end,))
+    try:
+        dataset.id.write_direct_chunk((start,), data)
+    except BaseException:
+        with contextlib.suppress(OSError, RuntimeError):
+            dataset.resize((old,))
+        raise
+
+
 def _raw(events: np.ndarray) -> np.ndarray:
     """The same memory as opaque records: numpy copies these 30x faster than structs."""
     return events.view(np.dtype((np.void, EVENT_DTYPE.itemsize)))
 
 
 class _CameraStream:
-    """One camera's datasets and the buffer that turns appends into whole chunks."""
+    """One camera's datasets, order check, index and counters; subclasses store the events."""
 
     def __init__(self, group: h5py.Group, chunk_events: int, index_step_us: int,
                  filters: dict[str, Any]) -> None:
@@ -106,13 +124,9 @@ class _CameraStream:
         self.index.attrs["step_us"] = index_step_us
         self.state = group.create_dataset("state", shape=(1,), dtype=CAMERA_STATE_DTYPE)
         self.chunk = chunk_events
-        self.batch = chunk_events * WRITE_BATCH_CHUNKS
         self.step = index_step_us
-        self.buffer = np.empty(self.batch, EVENT_DTYPE)
-        self.buffer_raw = _raw(self.buffer)
-        self.buffered = 0
-        self.stored = 0
-        """Events in whole batches already in the dataset; the buffer continues from here."""
+        self.appended = 0
+        """Events accepted so far: the offset the next event will have."""
         self.last_t = np.iinfo(np.int64).min
         self.last_trigger_t = np.iinfo(np.int64).min
         self.next_bin: int | None = None
@@ -154,7 +168,7 @@ class _CameraStream:
         block = np.empty(rows, INDEX_DTYPE)
         block["t"] = self.next_bin + self.step * np.arange(rows, dtype=np.int64)
         offsets = np.empty(rows, np.int64)
-        _kernels.index_offsets(t, self.stored + self.buffered, self.next_bin, self.step, offsets)
+        _kernels.index_offsets(t, self.appended, self.next_bin, self.step, offsets)
         block["offset"] = offsets
         self.pending_index.append(block)
         self.next_bin += rows * self.step
@@ -168,6 +182,60 @@ class _CameraStream:
             return
         self.add_index_rows(events["t"])
         self.last_t = int(events["t"][-1])
+        self.appended += len(events)
+        self.store(events)
+
+    def store(self, events: np.ndarray) -> None:
+        """Take the events (already ordered and indexed) towards the dataset."""
+        raise NotImplementedError
+
+    def flush_events(self) -> None:
+        """Write every event taken so far, the partial last chunk included."""
+        raise NotImplementedError
+
+    # -- writes ----------------------------------------------------------------------
+    def write_index(self) -> None:
+        if not self.pending_index:
+            return
+        block = np.concatenate(self.pending_index)
+        _write_rows(self.index, block, self.index_rows)
+        self.index_rows += len(block)
+        self.pending_index.clear()
+
+    def flush(self) -> None:
+        """The events, then pending index rows, trigger edges and the state."""
+        self.flush_events()
+        self.write_index()
+        if self.pending_triggers:
+            block = np.concatenate(self.pending_triggers)
+            _write_rows(self.triggers, block, self.trigger_rows)
+            self.trigger_rows += len(block)
+            self.pending_triggers.clear()
+        self.write_state()
+
+    def write_state(self) -> None:
+        state = np.zeros(1, CAMERA_STATE_DTYPE)
+        state["received"] = self.received
+        state["written"] = self.events.shape[0]
+        state["dropped"] = self.dropped
+        state["clock"] = _clock_json(self.name, self.clock)
+        self.state.write_direct(state)
+
+
+class _FilterStream(_CameraStream):
+    """HDF5 runs the dataset's filter: appends are buffered into batches of whole chunks."""
+
+    def __init__(self, group: h5py.Group, chunk_events: int, index_step_us: int,
+                 filters: dict[str, Any]) -> None:
+        super().__init__(group, chunk_events, index_step_us, filters)
+        self.batch = chunk_events * WRITE_BATCH_CHUNKS
+        self.buffer = np.empty(self.batch, EVENT_DTYPE)
+        self.buffer_raw = _raw(self.buffer)
+        self.buffered = 0
+        self.stored = 0
+        """Events in whole batches already in the dataset; the buffer continues from here."""
+
+    def store(self, events: np.ndarray) -> None:
         taken = 0
         if self.buffered:
             taken = min(self.batch - self.buffered, len(events))
@@ -186,24 +254,15 @@ class _CameraStream:
             self.buffer_raw[:rest] = _raw(events[taken:])
             self.buffered = rest
 
-    # -- writes ----------------------------------------------------------------------
     def write_events(self, block: np.ndarray) -> None:
         """Whole batches after ``stored``; the index rows they complete follow them."""
         _write_rows(self.events, block, self.stored)
         self.stored += len(block)
         self.write_index()
 
-    def write_index(self) -> None:
-        if not self.pending_index:
-            return
-        block = np.concatenate(self.pending_index)
-        _write_rows(self.index, block, self.index_rows)
-        self.index_rows += len(block)
-        self.pending_index.clear()
-
-    def flush(self) -> None:
-        """Write the buffer: its whole chunks for good, its partial last chunk kept in the
-        buffer and rewritten once it fills; then pending trigger edges and the state."""
+    def flush_events(self) -> None:
+        """The buffer's whole chunks for good, its partial last chunk kept in the buffer
+        and rewritten once it fills."""
         whole = self.buffered // self.chunk * self.chunk
         if whole:
             self.write_events(self.buffer[:whole])
@@ -212,21 +271,80 @@ class _CameraStream:
             self.buffered = rest
         if self.buffered:
             _write_rows(self.events, self.buffer[:self.buffered], self.stored)
-        self.write_index()
-        if self.pending_triggers:
-            block = np.concatenate(self.pending_triggers)
-            _write_rows(self.triggers, block, self.trigger_rows)
-            self.trigger_rows += len(block)
-            self.pending_triggers.clear()
-        self.write_state()
 
-    def write_state(self) -> None:
-        state = np.zeros(1, CAMERA_STATE_DTYPE)
-        state["received"] = self.received
-        state["written"] = self.events.shape[0]
-        state["dropped"] = self.dropped
-        state["clock"] = _clock_json(self.name, self.clock)
-        self.state.write_direct(state)
+
+class _Slot:
+    """One chunk's events and room for it compressed."""
+
+    def __init__(self, chunk_events: int) -> None:
+        self.events = np.empty(chunk_events, EVENT_DTYPE)
+        self.raw = _raw(self.events)
+        self.out = _bshuf.out_buffer(chunk_events, EVENT_DTYPE.itemsize)
+
+
+class _DirectStream(_CameraStream):
+    """Bitshuffle + LZ4 done by the writer (docs/adr/0005): each chunk, once full, is
+    compressed on the shared pool while appends go on, then stored in order with
+    ``write_direct_chunk``; the file is the same as with :class:`_FilterStream`.
+
+    A flush stores the partial last chunk through HDF5's filter, and that chunk is
+    stored through it again once full: a failed write that rewrites a stored chunk
+    in place must go through HDF5's own path, which shrinks back cleanly (a failed
+    direct rewrite was seen to leave the grown extent on disk, over fill values).
+    """
+
+    def __init__(self, group: h5py.Group, chunk_events: int, index_step_us: int,
+                 filters: dict[str, Any]) -> None:
+        super().__init__(group, chunk_events, index_step_us, filters)
+        self.slot = _Slot(chunk_events)
+        self.filled = 0
+        self.partial_stored = False
+        """The slot's first events are in the file already (written by a flush)."""
+        self.free: list[_Slot] = []
+        self.in_flight: deque[tuple[_Slot, Future[memoryview]]] = deque()
+        self.stored = 0
+        """Events in whole chunks already in the dataset; the slot continues from here."""
+
+    def store(self, events: np.ndarray) -> None:
+        raw, taken = _raw(events), 0
+        while taken < len(raw):
+            n = min(self.chunk - self.filled, len(raw) - taken)
+            self.slot.raw[self.filled:self.filled + n] = raw[taken:taken + n]
+            self.filled += n
+            taken += n
+            if self.filled < self.chunk:
+                break
+            if self.partial_stored:  # nothing is in flight: the flush wrote it all
+                _write_rows(self.events, self.slot.events, self.stored)
+                self.stored += self.chunk
+                self.write_index()
+                self.partial_stored = False
+            else:
+                job = _bshuf.pool().submit(_bshuf.compress_chunk, self.slot.events, self.slot.out)
+                self.in_flight.append((self.slot, job))
+                self.slot = self.free.pop() if self.free else _Slot(self.chunk)
+            self.filled = 0
+        self.write_done(MAX_CHUNKS_IN_FLIGHT)
+
+    def write_done(self, keep: int) -> None:
+        """Store compressed chunks in order: every one done, and waiting for the oldest
+        while more than ``keep`` are in flight (bounds memory when compression lags)."""
+        wrote = False
+        while self.in_flight and (len(self.in_flight) > keep or self.in_flight[0][1].done()):
+            slot, job = self.in_flight.popleft()
+            _write_chunk(self.events, job.result(), self.stored, self.stored + self.chunk)
+            self.stored += self.chunk
+            self.free.append(slot)
+            wrote = True
+        if wrote:
+            self.write_index()
+
+    def flush_events(self) -> None:
+        """Every chunk in flight, then the partial last chunk (see the class doc)."""
+        self.write_done(0)
+        if self.filled:
+            _write_rows(self.events, self.slot.events[:self.filled], self.stored)
+            self.partial_stored = True
 
 
 class ShotWriter:
@@ -287,12 +405,13 @@ class ShotWriter:
         self._state = root.create_dataset(STATE_DATASET, shape=(1,), dtype=SHOT_STATE_DTYPE)
         cameras = root.create_group(CAMERAS_GROUP)
         self._streams: dict[str, _CameraStream] = {}
+        direct = compression == DIRECT_COMPRESSION and _bshuf.AVAILABLE
+        stream_class = _DirectStream if direct else _FilterStream
         for camera in self.station.camera:
             group = cameras.create_group(camera.name)
             group.attrs["camera"] = json.dumps(camera.model_dump(mode="json", exclude_none=True))
             group.attrs["clock"] = ClockModel().model_dump_json()
-            self._streams[camera.name] = _CameraStream(group, chunk_events, index_step_us,
-                                                       filters)
+            self._streams[camera.name] = stream_class(group, chunk_events, index_step_us, filters)
         if truth is not None:
             write_tree(root.create_group(TRUTH_GROUP), truth)
 
