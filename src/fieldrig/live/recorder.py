@@ -83,6 +83,16 @@ def _clip(packet: Packet, t0: int, t1: int) -> tuple[np.ndarray, np.ndarray]:
     return events, triggers
 
 
+def _concatenate_events(parts: list[np.ndarray]) -> np.ndarray:
+    """One array of the parts, copied as opaque records: numpy concatenates structured
+    arrays field by field, 3x slower (10 vs 3 ns/event, the recorder's largest cost)."""
+    if len(parts) == 1:
+        return parts[0]
+    dtype = parts[0].dtype
+    record = np.dtype((np.void, dtype.itemsize))
+    return np.concatenate([part.view(record) for part in parts]).view(dtype)
+
+
 class Recorder:
     """Consumes the recorder subscription in its own thread."""
 
@@ -227,7 +237,7 @@ class Recorder:
                 self._camera_t[packet.camera] = packet.t_end
                 self._last_progress = time.monotonic()
         for camera, (event_parts, trigger_parts) in by_camera.items():
-            events = np.concatenate(event_parts) if len(event_parts) > 1 else event_parts[0]
+            events = _concatenate_events(event_parts)
             triggers = np.concatenate(trigger_parts) if len(trigger_parts) > 1 else trigger_parts[0]
             if len(events) or len(triggers):
                 writer.append(camera, events, triggers)
