@@ -46,12 +46,9 @@ def clipped_normal(key: np.uint64, counter: np.uint64) -> float:
 
 
 @numba.njit(cache=True, inline="always")
-def poisson(mean: float, key: np.uint64) -> int:
-    """Poisson draw by inversion (means here are below ~50; exact up to rounding)."""
-    if mean <= 0.0:
-        return 0
-    u = unit(key, np.uint64(0))
-    p = np.exp(-mean)
+def poisson_from(mean: float, p0: float, u: float) -> int:
+    """Poisson draw by inversion of the uniform ``u``, given ``p0 = exp(-mean)``."""
+    p = p0
     cdf = p
     k = 0
     while u > cdf and k < 1000:
@@ -59,6 +56,14 @@ def poisson(mean: float, key: np.uint64) -> int:
         p *= mean / k
         cdf += p
     return k
+
+
+@numba.njit(cache=True, inline="always")
+def poisson(mean: float, key: np.uint64) -> int:
+    """Poisson draw by inversion (means here are below ~50; exact up to rounding)."""
+    if mean <= 0.0:
+        return 0
+    return poisson_from(mean, np.exp(-mean), unit(key, np.uint64(0)))
 
 
 @numba.njit(cache=True, nogil=True)
@@ -139,23 +144,54 @@ def burst_events(x, y, on_start, on_width, n_on, off_start, off_width, n_off,
 
 
 @numba.njit(cache=True, nogil=True)
-def poisson_events(x, y, start, rate_per_us, keys, slot_us, t0, t1):
+def full_slot_p0(rate_per_us, slot_us):
+    """``exp(-rate * slot)`` per pixel: P(no event) in a whole slot, for poisson_events
+    (the same float operations as its own, so the draws do not change)."""
+    out = np.empty(len(rate_per_us), np.float64)
+    for i in range(len(rate_per_us)):
+        out[i] = np.exp(-(rate_per_us[i] * float(slot_us)))
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def _slot_count(rate, start, p0_full, key, s, slot_us):
+    """Events of one pixel in slot ``s``, and the part of the slot it is active in."""
+    a = max(float(s * slot_us), start)
+    b = float((s + 1) * slot_us)
+    if b <= a:
+        return 0, a, b
+    mean = rate * (b - a)
+    if a == float(s * slot_us):  # a whole slot: P(0) was computed once per pixel
+        return poisson_from(mean, p0_full, unit(key, np.uint64(0))), a, b
+    return poisson(mean, key), a, b
+
+
+@numba.njit(cache=True, nogil=True)
+def poisson_events(x, y, start, rate_per_us, p0_full, keys, slot_us, t0, t1):
     """Events of per-pixel Poisson processes, active from ``start[i]``, in [t0, t1).
 
     Time is cut into slots ``[s * slot_us, (s + 1) * slot_us)`` of the master clock;
     the count and times of pixel ``i`` in slot ``s`` come from the stream
     ``mix(keys[i] ^ mix(s))``, so any window sees the same events. Polarity is ON or
-    OFF with equal odds. Output order: pixel by pixel, slot by slot.
+    OFF with equal odds. Output order: pixel by pixel, slot by slot. ``p0_full`` is
+    ``full_slot_p0(rate_per_us, slot_us)`` (a window's cost is one hash per pixel and
+    slot; most draw no event).
     """
     s_first = np.int64(np.floor(t0 / slot_us))
     s_last = np.int64(np.floor((t1 - 1) / slot_us))
+    slot_keys = np.empty(max(0, s_last - s_first + 1), np.uint64)
+    for s in range(s_first, s_last + 1):
+        slot_keys[s - s_first] = mix(np.uint64(s))
+    n_slots = len(slot_keys)
+    # Counts saturate at 255 (then drawn again): the second pass skips the empty slots.
+    counts = np.empty(len(x) * n_slots, np.uint8)
     total = 0
     for i in range(len(x)):
         for s in range(s_first, s_last + 1):
-            a = max(float(s * slot_us), start[i])
-            b = float((s + 1) * slot_us)
-            if b > a:
-                total += poisson(rate_per_us[i] * (b - a), mix(keys[i] ^ mix(np.uint64(s))))
+            key = mix(keys[i] ^ slot_keys[s - s_first])
+            n = _slot_count(rate_per_us[i], start[i], p0_full[i], key, s, slot_us)[0]
+            counts[i * n_slots + s - s_first] = min(n, 255)
+            total += n
     ox = np.empty(total, np.uint16)
     oy = np.empty(total, np.uint16)
     op = np.empty(total, np.int16)
@@ -163,12 +199,14 @@ def poisson_events(x, y, start, rate_per_us, keys, slot_us, t0, t1):
     m = 0
     for i in range(len(x)):
         for s in range(s_first, s_last + 1):
+            n = np.int64(counts[i * n_slots + s - s_first])
+            if n == 0:
+                continue
+            key = mix(keys[i] ^ slot_keys[s - s_first])
             a = max(float(s * slot_us), start[i])
             b = float((s + 1) * slot_us)
-            if b <= a:
-                continue
-            key = mix(keys[i] ^ mix(np.uint64(s)))
-            n = poisson(rate_per_us[i] * (b - a), key)
+            if n == 255:
+                n = _slot_count(rate_per_us[i], start[i], p0_full[i], key, s, slot_us)[0]
             for j in range(n):
                 c = np.uint64(2 * j + 1)
                 ti = np.int64(np.floor(a + unit(key, c) * (b - a)))

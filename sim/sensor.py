@@ -105,9 +105,14 @@ class PoissonPixels:
     rate_per_us: np.ndarray
     keys: np.ndarray
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_p0_full", _kernels.full_slot_p0(self.rate_per_us,
+                                                                  np.int64(SLOT_US)))
+
     def events(self, t0: int, t1: int) -> tuple[np.ndarray, ...]:
-        return _kernels.poisson_events(self.x, self.y, self.start, self.rate_per_us, self.keys,
-                                       np.int64(SLOT_US), np.int64(t0), np.int64(t1))
+        return _kernels.poisson_events(self.x, self.y, self.start, self.rate_per_us,
+                                       self._p0_full, self.keys, np.int64(SLOT_US),
+                                       np.int64(t0), np.int64(t1))
 
 
 def _keys(base: int, n: int) -> np.ndarray:

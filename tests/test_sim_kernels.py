@@ -134,17 +134,35 @@ def test_poisson_events_match_reference():
     rate = rng.uniform(0, 0.004, n)
     keys = _kernels.stream_keys(np.uint64(7), np.zeros(1, np.int64), n)
     for t0, t1 in [(-1000, 4000), (1234, 2345)]:
-        got = as_rows(_kernels.poisson_events(x, y, start, rate, keys, np.int64(1000),
-                                              np.int64(t0), np.int64(t1)))
+        got = as_rows(_kernels.poisson_events(x, y, start, rate,
+                                              _kernels.full_slot_p0(rate, np.int64(1000)), keys,
+                                              np.int64(1000), np.int64(t0), np.int64(t1)))
         assert got == [tuple(int(v) for v in r)
                        for r in poisson_pixels_ref(x, y, start, rate, keys, 1000, t0, t1)]
+
+
+def test_poisson_events_above_255_per_slot_match_reference():
+    """Counts saturate in the kernel's first pass; such slots are drawn again."""
+    x = np.arange(4, dtype=np.uint16)
+    start = np.array([-np.inf, 200.0, 1500.0, -np.inf])
+    rate = np.array([0.3, 0.3, 0.001, 0.0])
+    keys = _kernels.stream_keys(np.uint64(9), np.zeros(1, np.int64), 4)
+    for t0, t1 in [(0, 2000), (500, 1700)]:
+        got = as_rows(_kernels.poisson_events(x, x, start, rate,
+                                              _kernels.full_slot_p0(rate, np.int64(1000)), keys,
+                                              np.int64(1000), np.int64(t0), np.int64(t1)))
+        assert len(got) > 300
+        assert got == [tuple(int(v) for v in r)
+                       for r in poisson_pixels_ref(x, x, start, rate, keys, 1000, t0, t1)]
 
 
 def test_poisson_counts_have_the_right_mean():
     n = 4000
     keys = _kernels.stream_keys(np.uint64(11), np.zeros(1, np.int64), n)
     x = np.zeros(n, np.uint16)
-    *_, t = _kernels.poisson_events(x, x, np.full(n, -np.inf), np.full(n, 0.002), keys,
+    rate = np.full(n, 0.002)
+    *_, t = _kernels.poisson_events(x, x, np.full(n, -np.inf), rate,
+                                    _kernels.full_slot_p0(rate, np.int64(1000)), keys,
                                     np.int64(1000), np.int64(0), np.int64(1000))
     assert abs(len(t) / n - 2.0) < 0.1  # mean 2 per pixel, standard error 0.022
 
@@ -204,3 +222,32 @@ def test_master_to_local_is_clock_model_to_local_rounded(offset_us, drift_ppm, r
     got = t.copy()
     _kernels.master_to_local(got, offset_us, k * reference_us, 1.0 + k)
     assert np.array_equal(got, np.rint(clock.to_local(t)).astype(np.int64))
+
+
+def test_local_stamps_are_master_to_local_of_each_microsecond():
+    t0, n, k = 98_765_432, 3000, -41.7e-6
+    offset, reference = -1_500_000.25, 5_000.0
+    got = _kernels.local_stamps(np.int64(t0), n, offset, k * reference, 1.0 + k)
+    want = np.arange(t0, t0 + n, dtype=np.int64)
+    _kernels.master_to_local(want, offset, k * reference, 1.0 + k)
+    assert np.array_equal(got, want)
+
+
+def test_merge_sorted_is_a_stable_sort_of_the_two_runs():
+    from fieldrig.events import EVENT_DTYPE
+
+    rng = np.random.default_rng(12)
+    t0, shift = 2_000, np.int64(1_900)
+    a = (rng.integers(0, 1280, 500).astype(np.uint16), rng.integers(0, 720, 500).astype(np.uint16),
+         rng.integers(0, 2, 500).astype(np.int8), np.sort(rng.integers(100, 150, 500)).astype(np.int32))
+    b = np.zeros(80, EVENT_DTYPE)
+    b["x"], b["t"] = 9, np.sort(rng.integers(t0, t0 + 50, 80))
+    stamps = np.arange(t0, t0 + 50, dtype=np.int64) * 10
+    out = np.empty(580, EVENT_DTYPE)
+    _kernels.merge_sorted(*a, shift, b["x"], b["y"], b["p"], b["t"], np.int64(t0), stamps,
+                          out["x"], out["y"], out["p"], out["t"])
+    t = np.concatenate([a[3] + shift, b["t"]])
+    order = np.argsort(t, kind="stable")
+    assert np.array_equal(out["t"], t[order] * 10)
+    assert np.array_equal(out["x"], np.concatenate([a[0], b["x"]])[order])
+    assert np.array_equal(out["p"], np.concatenate([a[2], b["p"]])[order])
