@@ -167,6 +167,42 @@ def _slot_count(rate, start, p0_full, key, s, slot_us):
 
 
 @numba.njit(cache=True, nogil=True)
+def led_events(px, py, means, base_key, epoch_us, half_period_us, latency_us, width_us,
+               jitter_us, e0, e1, t0, t1):
+    """Events of the LED blob at drive edges ``e0 .. e1 - 1`` in [t0, t1).
+
+    Edge ``e`` (rising for even ``e``) is at ``epoch + e * half_period``; each blob pixel
+    emits a Poisson number of events (mean ``means[pixel]``, stream ``stream_keys(
+    base_key, e, pixel)``) over ``width_us`` from ``latency_us`` after it, ON at rising
+    and OFF at falling edges: one burst per (edge, pixel), in that order.
+    """
+    n_pix = len(means)
+    n = (e1 - e0) * n_pix
+    edges = np.arange(e0, e1)
+    keys = stream_keys(base_key, edges, n_pix)
+    counts = poisson_counts(means, keys)
+    x = np.empty(n, np.uint16)
+    y = np.empty(n, np.uint16)
+    start = np.empty(n)
+    n_on = np.zeros(n, np.int32)
+    n_off = np.zeros(n, np.int32)
+    for r in range(e1 - e0):
+        base = epoch_us + float(edges[r]) * half_period_us + latency_us
+        for c in range(n_pix):
+            i = r * n_pix + c
+            x[i] = px[c]
+            y[i] = py[c]
+            start[i] = base
+            if edges[r] % 2 == 0:
+                n_on[i] = counts[i]
+            else:
+                n_off[i] = counts[i]
+    width = np.full(n, width_us)
+    return burst_events(x, y, start, width, n_on, start, width, n_off, jitter_us, keys, -np.inf,
+                        t0, t1)
+
+
+@numba.njit(cache=True, nogil=True)
 def poisson_events(x, y, start, rate_per_us, p0_full, keys, slot_us, t0, t1):
     """Events of per-pixel Poisson processes, active from ``start[i]``, in [t0, t1).
 

@@ -44,6 +44,9 @@ PRERENDER_MARGIN_US = 20_000
 """Pre-rendered blast beyond its last burst (the cloud only): for the default scene the
 horizon then covers a live shot's default window (60 ms after the fire pulse)."""
 
+MAX_STAMP_TABLE_US = 1 << 16
+"""Windows up to this long stamp local times through a per-microsecond table."""
+
 log = logging.getLogger(__name__)
 
 # Tags that keep the random streams of different sources apart.
@@ -138,7 +141,8 @@ class SensorModel:
         self.front = front
         self.key = camera_key(config.seed, camera.name)
         w, h = camera.width, camera.height
-        rng = np.random.default_rng([config.seed, zlib.crc32(camera.name.encode()), _TEXTURE])
+        self._name_crc = zlib.crc32(camera.name.encode())
+        rng = np.random.default_rng([config.seed, self._name_crc, _TEXTURE])
         ys, xs = np.divmod(np.arange(w * h), w)
         self._x_all = xs.astype(np.uint16)
         self._y_all = ys.astype(np.uint16)
@@ -317,9 +321,8 @@ class SensorModel:
         generated: the same events either way.
         """
         terms = _clock_terms(clock)
-        noise = [(*self._led_events(t0, t1, led_epoch_us), _ZERO), (*self._hot.events(t0, t1), _ZERO),
-                 (*self._background(t0, t1), _ZERO)]
-        blast: list[tuple[np.ndarray, ...]] = []
+        noise = self._noise(t0, t1, led_epoch_us)
+        blast, shift = _NO_BLAST, _ZERO
         if detonation_us is not None and t1 > detonation_us:
             shift = np.int64(detonation_us)
             # Relative to detonation (an integer), so floor(det + t) = det + floor(t)
@@ -327,18 +330,22 @@ class SensorModel:
             if self._blast is not None and rel1 <= self._blast_horizon_us:
                 # first[r]: the index of the first event at or after r us
                 i0, i1 = int(self._blast_first[max(rel0, 0)]), int(self._blast_first[rel1])
-                rest = _sorted_events(noise, t0, t1)
-                out = np.empty(i1 - i0 + len(rest), EVENT_DTYPE)
-                # The blast's parts come first in the direct order, so it wins ties.
-                _kernels.merge_sorted(*(a[i0:i1] for a in self._blast), shift, rest["x"],
-                                      rest["y"], rest["p"], rest["t"], np.int64(t0),
-                                      _kernels.local_stamps(np.int64(t0), t1 - t0, *terms),
-                                      out["x"], out["y"], out["p"], out["t"])
+                blast = tuple(a[i0:i1] for a in self._blast)
+            else:
+                parts = [(*part, shift) for part in self._blast_direct(rel0, rel1)]
+                out = _sorted_events([*parts, (*noise, _ZERO)], t0, t1)
+                _kernels.master_to_local(out["t"], *terms)
                 return out
-            blast = [(*part, shift) for part in self._blast_direct(rel0, rel1)]
-        out = _sorted_events(blast + noise, t0, t1)
-        if clock is not None:
+        if t1 - t0 > MAX_STAMP_TABLE_US:  # a long, quiet window: convert event by event
+            out = _sorted_events([(*blast, shift), (*noise, _ZERO)], t0, t1)
             _kernels.master_to_local(out["t"], *terms)
+            return out
+        # Both runs are sorted: one merge, the blast's parts first at equal times as in
+        # the direct order, stamped through a table of the window's local times.
+        out = np.empty(len(blast[3]) + len(noise[3]), EVENT_DTYPE)
+        _kernels.merge_sorted(*blast, shift, *noise, np.int64(t0),
+                              _kernels.local_stamps(np.int64(t0), t1 - t0, *terms),
+                              out["x"], out["y"], out["p"], out["t"])
         return out
 
     def _led_events(self, t0: int, t1: int, epoch_us: float) -> tuple[np.ndarray, ...]:
@@ -350,38 +357,42 @@ class SensorModel:
         # Edge e: rising for even e at epoch + (e/2) period, falling half a period later.
         e0 = int(np.floor((t0 - margin - epoch_us) / (period / 2)))
         e1 = int(np.ceil((t1 - epoch_us) / (period / 2))) + 1
-        edges = np.arange(e0, e1, dtype=np.int64)
-        base = epoch_us + edges * (period / 2) + self.config.led_latency_us
-        rising = (edges % 2 == 0)[:, None]
-        keys = _kernels.stream_keys(np.uint64(self.key ^ _LED), edges, n_pix)
-        counts = _kernels.poisson_counts(self._led_means, keys).reshape(len(edges), n_pix)
-        zero = np.zeros_like(counts)
-        start = np.repeat(base, n_pix)
-        width = np.full(start.shape, LED_ON_WIDTH_US)
-        bursts = Bursts(np.tile(self.led_pixels[:, 0], len(edges)),
-                        np.tile(self.led_pixels[:, 1], len(edges)),
-                        start, width, np.where(rising, counts, zero).ravel().astype(np.int32),
-                        start, width, np.where(rising, zero, counts).ravel().astype(np.int32), keys)
-        return bursts.events(self.config.latency_jitter_us, -np.inf, t0, t1)
+        return _kernels.led_events(self.led_pixels[:, 0], self.led_pixels[:, 1], self._led_means,
+                                   np.uint64(self.key ^ _LED), float(epoch_us), period / 2,
+                                   float(self.config.led_latency_us), LED_ON_WIDTH_US,
+                                   float(self.config.latency_jitter_us), np.int64(e0),
+                                   np.int64(e1), np.int64(t0), np.int64(t1))
 
     def _background(self, t0: int, t1: int) -> tuple[np.ndarray, ...]:
         """Uniform background activity, drawn slot by slot from the slot's own stream."""
         n_pixels = self.camera.width * self.camera.height
         mean = self.config.background_hz * 1e-6 * SLOT_US * n_pixels
-        xs, ys, ps, ts = [], [], [], []
+        slots = []
         for s in range(t0 // SLOT_US, (t1 - 1) // SLOT_US + 1):
-            rng = np.random.default_rng([self.config.seed, zlib.crc32(self.camera.name.encode()),
-                                         _BACKGROUND, s + (1 << 62)])
+            rng = np.random.default_rng([self.config.seed, self._name_crc, _BACKGROUND,
+                                         s + (1 << 62)])
             n = rng.poisson(mean)
             pixel = rng.integers(0, n_pixels, n)
             t = s * SLOT_US + rng.integers(0, SLOT_US, n)
             p = rng.integers(0, 2, n)
-            keep = (t >= t0) & (t < t1)
-            xs.append(self._x_all[pixel[keep]])
-            ys.append(self._y_all[pixel[keep]])
-            ps.append(p[keep].astype(np.int16))
-            ts.append(t[keep].astype(np.int64))
-        return (np.concatenate(xs), np.concatenate(ys), np.concatenate(ps), np.concatenate(ts))
+            if s * SLOT_US < t0 or (s + 1) * SLOT_US > t1:  # a slot the window cuts
+                keep = (t >= t0) & (t < t1)
+                pixel, t, p = pixel[keep], t[keep], p[keep]
+            slots.append((pixel, p, t))
+        if not slots:  # an empty window on a slot boundary
+            return _NO_EVENTS
+        pixel, p, t = slots[0] if len(slots) == 1 else (np.concatenate(c)
+                                                         for c in zip(*slots, strict=True))
+        return self._x_all[pixel], self._y_all[pixel], p.astype(np.int16), t.astype(np.int64)
+
+    def _noise(self, t0: int, t1: int, led_epoch_us: float) -> tuple[np.ndarray, ...]:
+        """LED, hot pixel and background events in ``[t0, t1)`` (master time), in that
+        source order, stably sorted by time: a few hundred per millisecond."""
+        parts = (self._led_events(t0, t1, led_epoch_us), self._hot.events(t0, t1),
+                 self._background(t0, t1))
+        x, y, p, t = (np.concatenate(column) for column in zip(*parts, strict=True))
+        order = np.argsort(t, kind="stable")
+        return x[order], y[order], p[order], t[order]
 
 
 def _clock_terms(clock: ClockModel | None) -> tuple[float, float, float]:
@@ -414,5 +425,7 @@ def _sorted_events(parts: list[tuple[np.ndarray, ...]], t0: int, t1: int) -> np.
 
 
 _ZERO = np.int64(0)
+_NO_BLAST = (np.zeros(0, np.uint16), np.zeros(0, np.uint16), np.zeros(0, np.int8),
+             np.zeros(0, np.int32))
 _NO_EVENTS = (np.zeros(0, np.uint16), np.zeros(0, np.uint16), np.zeros(0, np.int16),
               np.zeros(0, np.int64))
