@@ -155,6 +155,14 @@ class ShotReader:
                                  f"{', '.join(self.cameras)}")
         return group
 
+    def _events_dataset(self, camera: str) -> h5py.Dataset:
+        """The camera's events, opened without HDF5's chunk cache: reads here take whole
+        chunks once each, and through the cache every chunk would be decompressed into
+        it and copied out again (a quarter of a whole read's time)."""
+        access = h5py.h5p.create(h5py.h5p.DATASET_ACCESS)
+        access.set_chunk_cache(0, 0, 1.0)
+        return h5py.Dataset(h5py.h5d.open(self._group(camera).id, b"events", access))
+
     def clock(self, camera: str) -> ClockModel:
         """The camera's local -> master clock model as of the last flush."""
         return ClockModel.model_validate_json(self._group(camera)["state"][0]["clock"])
@@ -211,7 +219,7 @@ class ShotReader:
         """Events with ``t0_us <= t < t1_us`` (either bound optional), reading only the
         chunks the time index points to."""
         start, stop = self.window_offsets(camera, t0_us, t1_us)
-        block = self._group(camera)["events"][start:stop]
+        block = self._events_dataset(camera)[start:stop]
         lo = 0 if t0_us is None else int(np.searchsorted(block["t"], t0_us, "left"))
         hi = len(block) if t1_us is None else int(np.searchsorted(block["t"], t1_us, "left"))
         return block[lo:max(lo, hi)]
@@ -220,7 +228,7 @@ class ShotReader:
         """All events of ``camera`` in order, ``chunk_events`` at a time (for replay)."""
         if chunk_events <= 0:
             raise RecordingError(f"chunk_events must be positive, got {chunk_events}")
-        dataset = self._group(camera)["events"]
+        dataset = self._events_dataset(camera)
         for start in range(0, dataset.shape[0], chunk_events):
             yield dataset[start:start + chunk_events]
 
