@@ -310,11 +310,14 @@ def sector_table(alpha: np.ndarray, xb: float, yb: float, xo: float, yo: float, 
     qx = centre[0] - position[0]
     qy = centre[1] - position[1]
     qz = centre[2] - position[2]
+    nearest = np.empty(width, np.int64)
     for v in range(height):
+        for u in range(width):  # branch-free: vectorises
+            nearest[u] = _sector_of(_degrees(alpha[v, u]), first_sector_deg, spacing,
+                                    n_sectors, half_width)
         cy = (v - yo) / focal
         for u in range(width):
-            k = _sector_of(_degrees(alpha[v, u]), first_sector_deg, spacing, n_sectors,
-                           half_width)
+            k = nearest[u]
             if k >= 0 and (_distance(u, v, xb, yb) < 1.0 or not _tangent_above(
                     (u - xo) / focal, cy, world_from_camera, position, qx, qy, qz, ground_z)):
                 k = -1
@@ -779,12 +782,16 @@ def front_points(pixel: np.ndarray, front: np.ndarray, t: np.ndarray, width: int
     of the events ``front`` (positions into ``pixel`` = y width + x and ``t``)."""
     n = front.size
     t_out = np.empty(n)
-    r_out = np.empty(n)
+    u = np.empty(n)
+    v = np.empty(n)
     for k in range(n):
         j = front[k]
         t_out[k] = t[j]
-        p = pixel[j]
-        r_out[k] = _limb_radius(p % width, p // width, xb, yb, xo, yo, focal, zeta)
+        u[k] = pixel[j] % width
+        v[k] = pixel[j] // width
+    r_out = np.empty(n)
+    for k in range(n):  # a loop of its own, so that it vectorises
+        r_out[k] = _limb_radius(u[k], v[k], xb, yb, xo, yo, focal, zeta)
     return t_out, r_out
 
 
