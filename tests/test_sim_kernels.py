@@ -251,3 +251,27 @@ def test_merge_sorted_is_a_stable_sort_of_the_two_runs():
     assert np.array_equal(out["t"], t[order] * 10)
     assert np.array_equal(out["x"], np.concatenate([a[0], b["x"]])[order])
     assert np.array_equal(out["p"], np.concatenate([a[2], b["p"]])[order])
+
+
+def test_led_events_match_reference():
+    """Edge e at epoch + e half-period (+ latency): ON bursts at even edges, OFF at odd."""
+    px = np.array([10, 11, 12], np.uint16)
+    py = np.array([20, 20, 21], np.uint16)
+    means = np.array([0.7, 3.0, 1.5])
+    base, epoch, half, latency, width, jitter = 0xABCDEF, 250.0, 500.0, 5.0, 10.0, 8.0
+    for e0, e1, t0, t1 in [(-3, 2, -1500, 800), (4, 9, 2400, 4100)]:
+        edges = np.arange(e0, e1, dtype=np.int64)
+        keys = _kernels.stream_keys(np.uint64(base), edges, 3)
+        counts = np.array([poisson_ref(means[i % 3], mix_ref(int(k) ^ int(_kernels.COUNT_SALT)))
+                           for i, k in enumerate(keys)])
+        rising = np.repeat(edges % 2 == 0, 3)
+        start = np.repeat(epoch + edges * half + latency, 3)
+        want = burst_ref(np.tile(px, len(edges)), np.tile(py, len(edges)), start,
+                         np.full(len(start), width), np.where(rising, counts, 0), start,
+                         np.full(len(start), width), np.where(rising, 0, counts), jitter, keys,
+                         -np.inf, t0, t1)
+        got = as_rows(_kernels.led_events(px, py, means, np.uint64(base), epoch, half, latency,
+                                          width, jitter, np.int64(e0), np.int64(e1),
+                                          np.int64(t0), np.int64(t1)))
+        assert len(got) > 5
+        assert got == [tuple(int(v) for v in r) for r in want]
