@@ -182,7 +182,8 @@ def test_pixel_census_counts_every_event_and_keeps_first_events(events, first_k,
                                np.full(1500, v, a.dtype)]) for a, v in ((x, 3), (y, 2), (t, 0)))
     t = np.sort(t)
     first = 3200
-    counts, kept, pixel, kept_t, ordered = _census(x, y, t, sectors, first, first_k, dtype)
+    counts, kept, pixel, kept_t, kept_sector, ordered = _census(x, y, t, sectors, first,
+                                                                first_k, dtype)
     assert ordered
     np.testing.assert_array_equal(counts, naive.pixel_counts(x, y, t, -10**9, 10**9, 64, 36))
     every = naive.first_events(x, y, 64, 36, first, first_k)
@@ -190,16 +191,17 @@ def test_pixel_census_counts_every_event_and_keeps_first_events(events, first_k,
     np.testing.assert_array_equal(kept, every)
     np.testing.assert_array_equal(pixel, y[kept].astype(np.int64) * 64 + x[kept])
     np.testing.assert_array_equal(kept_t, t[kept])
+    np.testing.assert_array_equal(kept_sector, sectors[y[kept], x[kept]])
 
 
 @pytest.mark.parametrize("swap", [0, 1, 1699, 1700, 1701, 4998])
 def test_pixel_census_tells_whether_times_are_in_order(events, swap):
     sectors = np.zeros((36, 64), np.int16)
     x, y, t = events["x"], events["y"], events["t"].copy()
-    assert _census(x, y, t, sectors, 1700, 1)[4]
+    assert _census(x, y, t, sectors, 1700, 1)[-1]
     t[swap], t[swap + 1] = t[swap + 1] + 1, t[swap]  # one step back, anywhere
-    assert not _census(x, y, t, sectors, 1700, 1)[4]
-    assert _census(x[:0], y[:0], t[:0], sectors, 0, 1)[4]
+    assert not _census(x, y, t, sectors, 1700, 1)[-1]
+    assert _census(x[:0], y[:0], t[:0], sectors, 0, 1)[-1]
 
 
 @pytest.mark.parametrize("first_k", [1, 3])
@@ -209,10 +211,10 @@ def test_census_then_grouping_equals_the_two_pass_split(events, first_k):
     hot = rng.random(sectors.shape) < 0.1
     x, y, t = events["x"], events["y"], events["t"]
     first = int(np.searchsorted(t, 0))
-    _, kept, pixel, kept_t, _ = _census(x, y, t, sectors, first, first_k)
+    _, kept, pixel, kept_t, kept_sector, _ = _census(x, y, t, sectors, first, first_k)
     xb, yb = 30.25, 17.5
     offsets, index, pixel_grouped, d, t_grouped = _kernels.group_by_sector(
-        kept, pixel, kept_t, sectors, hot, xb, yb, 5)
+        kept, pixel, kept_t, kept_sector, hot, xb, yb, 5)
     two_pass = _kernels.sector_split(x, y, t, np.where(hot, -1, sectors).astype(np.int16), 0,
                                      int(t[-1]) + 1, 5, first_k)
     np.testing.assert_array_equal(offsets, two_pass[0])
@@ -273,6 +275,19 @@ def test_percentile_inplace_is_numpy_percentile():
         for values in (rng.normal(size=n), rng.integers(0, 4, n).astype(float)):
             for q in (0.0, 1.0, 2.0, 37.5, 50.0, 98.0, 99.0, 100.0):
                 assert _kernels.percentile_inplace(values.copy(), q) == naive.percentile(values, q)
+
+
+def test_median_inplace_is_numpy_median_and_partitions():
+    rng = np.random.default_rng(16)
+    assert np.isnan(_kernels.median_inplace(np.empty(0)))
+    for n in [1, 2, 3, 8, 100, 101, 1600, 5001]:
+        for values in (rng.normal(size=n), rng.integers(0, 4, n).astype(float),
+                       np.sort(rng.normal(size=n)), np.sort(rng.normal(size=n))[::-1].copy()):
+            work = values.copy()
+            assert _kernels.median_inplace(work) == naive.median(values)
+            np.testing.assert_array_equal(np.sort(work), np.sort(values))  # only reordered
+            k = n // 2
+            assert work[:k].max(initial=-np.inf) <= work[k] <= work[k + 1:].min(initial=np.inf)
 
 
 def test_near_window_keeps_the_points_within_the_half_width():

@@ -666,12 +666,12 @@ the rest in an overflow table), the high bits hold the pixel's sector + 1."""
 @numba.njit(cache=True)
 def pixel_census(x: np.ndarray, y: np.ndarray, t: np.ndarray, sector_of_pixel: np.ndarray,
                  state: np.ndarray, first: int, first_k: int
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
     """One pass over a camera's events: events per pixel over all of them, (height,
     width) int32; each in-sector pixel's (``sector_of_pixel`` >= 0) first ``first_k``
     events from index ``first`` on, in input order: their indices, pixels (y width +
-    x) and times (read with the event's pixel, from the same record); and whether
-    ``t`` never decreases (the first events mean something only then).
+    x), times (read with the event's pixel, from the same record) and sectors; and
+    whether ``t`` never decreases (the first events mean something only then).
 
     ``state`` is scratch, one unsigned integer per pixel wide enough for the sector
     count above :data:`COUNT_BITS` (uint16 up to 62 sectors): sector and count in one
@@ -687,6 +687,7 @@ def pixel_census(x: np.ndarray, y: np.ndarray, t: np.ndarray, sector_of_pixel: n
     kept = np.empty(first_k * size, np.int64)
     kept_pixel = np.empty(first_k * size, np.int32)
     kept_t = np.empty(first_k * size, t.dtype)
+    kept_sector = np.empty(first_k * size, np.int16)
     n = 0
     ordered = True
     # Events from ``first`` on before the earlier ones: the running count is then the
@@ -709,6 +710,7 @@ def pixel_census(x: np.ndarray, y: np.ndarray, t: np.ndarray, sector_of_pixel: n
                 kept[n] = i
                 kept_pixel[n] = pixel
                 kept_t[n] = ti
+                kept_sector[n] = (s >> COUNT_BITS) - 1
                 n += 1
             if count < full:
                 state[pixel] = s + 1
@@ -733,28 +735,29 @@ def pixel_census(x: np.ndarray, y: np.ndarray, t: np.ndarray, sector_of_pixel: n
     counts = np.empty(size, np.int32)
     for p in range(size):
         counts[p] = (state[p] & full) + overflow[p]
-    return counts.reshape(height, width), kept[:n], kept_pixel[:n], kept_t[:n], ordered
+    return (counts.reshape(height, width), kept[:n], kept_pixel[:n], kept_t[:n],
+            kept_sector[:n], ordered)
 
 
 @numba.njit(cache=True)
-def group_by_sector(index: np.ndarray, pixel: np.ndarray, t: np.ndarray,
-                    sector_of_pixel: np.ndarray, hot: np.ndarray, xb: float, yb: float,
-                    n_sectors: int
+def group_by_sector(index: np.ndarray, pixel: np.ndarray, t: np.ndarray, sector: np.ndarray,
+                    hot: np.ndarray, xb: float, yb: float, n_sectors: int
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Events (``index``, ``pixel`` = y width + x and time ``t`` each, every pixel in a
-    sector) grouped by their pixel's sector, a stable counting sort; events of
-    ``hot`` pixels are dropped. Returns ``offsets`` (n_sectors + 1) and, sector s in
-    ``[offsets[s]:offsets[s + 1]]``, the grouped indices, pixels, each event's
-    distance d to B = (xb, yb) (as PolarMap.distance_px, without reading its table)
-    and its time."""
-    width = sector_of_pixel.shape[1]
-    sectors = sector_of_pixel.ravel()
+    """Events (``index``, ``pixel`` = y width + x, time ``t`` and ``sector`` each, as
+    :func:`pixel_census` gives them) grouped by sector, a stable counting sort; events
+    of ``hot`` pixels ((height, width) bool) are dropped. Returns ``offsets``
+    (n_sectors + 1) and, sector s in ``[offsets[s]:offsets[s + 1]]``, the grouped
+    indices, pixels, each event's distance d to B = (xb, yb) (as PolarMap.distance_px,
+    without reading its table) and its time."""
+    width = hot.shape[1]
     hot_pixel = hot.ravel()
     counts = np.zeros(n_sectors + 1, np.int64)
+    mine = np.empty(index.size, np.int16)  # the sector, -1 for a hot pixel's event
     for j in range(index.size):
-        p = pixel[j]
-        if not hot_pixel[p]:
-            counts[sectors[p] + 1] += 1
+        s = -1 if hot_pixel[pixel[j]] else sector[j]
+        mine[j] = s
+        counts[s + 1] += 1
+    counts[0] = 0
     offsets = np.cumsum(counts)
     fill = offsets[:-1].copy()
     grouped = np.empty(offsets[-1], np.int64)
@@ -762,9 +765,9 @@ def group_by_sector(index: np.ndarray, pixel: np.ndarray, t: np.ndarray,
     grouped_d = np.empty(offsets[-1])
     grouped_t = np.empty(offsets[-1], t.dtype)
     for j in range(index.size):
-        p = pixel[j]
-        if not hot_pixel[p]:
-            s = sectors[p]
+        s = mine[j]
+        if s >= 0:
+            p = pixel[j]
             k = fill[s]
             grouped[k] = index[j]
             grouped_pixel[k] = p
