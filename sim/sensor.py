@@ -288,9 +288,9 @@ class SensorModel:
             next_slot = first.copy()
             for x, y, p, t in parts:
                 _kernels.scatter_sorted(x, y, p, t, np.int64(0), np.int64(0), next_slot, *blast)
-            self._blast = blast
             self._blast_first = first
             self._blast_horizon_us = horizon
+            self._blast = blast  # last: windows in other threads take it as the sign of ready
             log.info("camera %r: blast pre-rendered over %.1f ms after detonation: %.1f M events, "
                      "%.0f MB, %.2f s", self.camera.name, horizon / 1e3, n / 1e6,
                      self.prerendered_bytes / 1e6, time.perf_counter() - start)
