@@ -166,9 +166,9 @@ def test_sorted_rate_histogram(events):
                                       naive.rate_histogram(events["t"], *args))
 
 
-def _census(x, y, t, sectors, first, first_k, dtype=np.uint16):
+def _census(x, y, t, sectors, first, first_k, dtype=np.uint16, hot_events=40):
     state = np.empty(sectors.size, dtype)
-    return _kernels.pixel_census(x, y, t, sectors, state, first, first_k)
+    return _kernels.pixel_census(x, y, t, sectors, state, first, first_k, hot_events)
 
 
 @pytest.mark.parametrize("first_k", [0, 1, 3, 300, 2000])
@@ -182,10 +182,14 @@ def test_pixel_census_counts_every_event_and_keeps_first_events(events, first_k,
                                np.full(1500, v, a.dtype)]) for a, v in ((x, 3), (y, 2), (t, 0)))
     t = np.sort(t)
     first = 3200
-    counts, kept, pixel, kept_t, kept_sector, ordered = _census(x, y, t, sectors, first,
-                                                                first_k, dtype)
+    counts = naive.pixel_counts(x, y, t, -10**9, 10**9, 64, 36)
+    for hot_events in (0, 1, 2, 2999, 3050):  # about the saturated pixel's count too
+        hot = _census(x, y, t, sectors, first, first_k, dtype, hot_events)[0]
+        np.testing.assert_array_equal(hot, counts > hot_events)
+    hot, kept, pixel, kept_t, kept_sector, ordered = _census(x, y, t, sectors, first,
+                                                             first_k, dtype)
     assert ordered
-    np.testing.assert_array_equal(counts, naive.pixel_counts(x, y, t, -10**9, 10**9, 64, 36))
+    np.testing.assert_array_equal(hot, counts > 40)
     every = naive.first_events(x, y, 64, 36, first, first_k)
     every = every[sectors[y[every], x[every]] >= 0] if every.size else every
     np.testing.assert_array_equal(kept, every)

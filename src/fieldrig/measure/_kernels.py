@@ -665,13 +665,14 @@ the rest in an overflow table), the high bits hold the pixel's sector + 1."""
 
 @numba.njit(cache=True)
 def pixel_census(x: np.ndarray, y: np.ndarray, t: np.ndarray, sector_of_pixel: np.ndarray,
-                 state: np.ndarray, first: int, first_k: int
+                 state: np.ndarray, first: int, first_k: int, hot_events: int
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
-    """One pass over a camera's events: events per pixel over all of them, (height,
-    width) int32; each in-sector pixel's (``sector_of_pixel`` >= 0) first ``first_k``
-    events from index ``first`` on, in input order: their indices, pixels (y width +
-    x), times (read with the event's pixel, from the same record) and sectors; and
-    whether ``t`` never decreases (the first events mean something only then).
+    """One pass over a camera's events: the hot pixels, (height, width) bool, those with
+    more than ``hot_events`` events over all of them; each in-sector pixel's
+    (``sector_of_pixel`` >= 0) first ``first_k`` events from index ``first`` on, in
+    input order: their indices, pixels (y width + x), times (read with the event's
+    pixel, from the same record) and sectors; and whether ``t`` never decreases (the
+    first events mean something only then).
 
     ``state`` is scratch, one unsigned integer per pixel wide enough for the sector
     count above :data:`COUNT_BITS` (uint16 up to 62 sectors): sector and count in one
@@ -732,11 +733,13 @@ def pixel_census(x: np.ndarray, y: np.ndarray, t: np.ndarray, sector_of_pixel: n
                 overflow[pixel] += 1
     if 0 < start < x.size:
         ordered &= t[start] >= t[start - 1]
-    counts = np.empty(size, np.int32)
+    hot = np.empty(size, np.bool_)
     for p in range(size):
-        counts[p] = (state[p] & full) + overflow[p]
-    return (counts.reshape(height, width), kept[:n], kept_pixel[:n], kept_t[:n],
-            kept_sector[:n], ordered)
+        count = state[p] & full
+        if count == full:  # only then, so that the overflow table's pages stay untouched
+            count += overflow[p]
+        hot[p] = count > hot_events
+    return hot.reshape(height, width), kept[:n], kept_pixel[:n], kept_t[:n], kept_sector[:n], ordered
 
 
 @numba.njit(cache=True)

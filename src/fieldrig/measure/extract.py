@@ -137,12 +137,12 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
     # Hot pixels are counted over the whole recording: pre-trigger noise and the
     # flash add a few events per pixel, a hot pixel hundreds.
     state = np.empty(polar.sector.size, census_state_dtype(config.sector_count))
-    counts, first_events, first_pixels, first_t, first_sectors, ordered = _kernels.pixel_census(
-        x, y, t, polar.sector, state, first, config.first_events_per_pixel)
+    hot, first_events, first_pixels, first_t, first_sectors, ordered = _kernels.pixel_census(
+        x, y, t, polar.sector, state, first, config.first_events_per_pixel,
+        config.hot_pixel_events)
     if not ordered:  # the searches above assumed time order: sort, then all again
         return extract_camera(events[np.argsort(t, kind="stable")], polar, config,
                               detonation_hint_us)
-    hot = counts > config.hot_pixel_events
     if config.first_events_per_pixel > 0:
         offsets, index, pixel_all, d_all, t_all = _kernels.group_by_sector(
             first_events, first_pixels, first_t, first_sectors, hot, *polar.centre_px,
