@@ -3,7 +3,10 @@
 Every filter writes the same events through the real ShotWriter (buffering, order
 check, time index, SWMR), in packets as the bus delivers them. Two kinds of data:
 ``front`` (an expanding ring of events, as a shock front gives) and ``random``
-(uniform pixels, the worst case for compression). docs/adr/0002 records the choice.
+(uniform pixels, the worst case for compression). docs/adr/0002 records the choice;
+the chosen filter is also written through HDF5's filter path, the way the writer
+did before it compressed chunks itself (docs/adr/0005). Notes give the process's
+CPU time per event (all threads), what the 2-core budget is spent in.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import numpy as np
 
 from fieldrig.bench import BenchResult, best_of
 from fieldrig.events import EVENT_DTYPE
-from fieldrig.recording import COMPRESSIONS, DEFAULT_COMPRESSION, ShotReader, ShotWriter
+from fieldrig.recording import COMPRESSIONS, DEFAULT_COMPRESSION, ShotReader, ShotWriter, _bshuf
 from fieldrig.recording.convert import minimal_station
 from fieldrig.station import Station
 
@@ -58,6 +61,25 @@ def _write(path: Path, station: Station, events: np.ndarray, compression: str) -
             writer.append("cam", events[start:start + PACKET_EVENTS])
 
 
+def _timed_write(path: Path, station: Station, events: np.ndarray, compression: str,
+                 repeat: int, direct: bool = True) -> tuple[float, float]:
+    """Median wall seconds of the write, and the process's CPU ns per event over all runs."""
+    available = _bshuf.AVAILABLE
+    _bshuf.AVAILABLE = available and direct  # False: HDF5 runs the filter, as before ADR 0005
+    cpu = [0.0]
+
+    def write() -> None:
+        start = time.process_time()
+        _write(path, station, events, compression)
+        cpu[0] += time.process_time() - start
+
+    try:
+        seconds = best_of(write, repeat)
+    finally:
+        _bshuf.AVAILABLE = available
+    return seconds, cpu[0] / (repeat + 1) / len(events) * 1e9
+
+
 def run(quick: bool) -> list[BenchResult]:
     n = 4_000_000 if quick else 10_000_000
     repeat = 1 if quick else 3
@@ -68,19 +90,21 @@ def run(quick: bool) -> list[BenchResult]:
         for kind in ("front", "random"):
             events = synthetic_events(n, kind)
             chosen = f"write {kind} {DEFAULT_COMPRESSION} (chosen)"
-            for compression in COMPRESSIONS:
+            runs = [(c, True) for c in COMPRESSIONS] + [(DEFAULT_COMPRESSION, False)]
+            for compression, direct in runs:
                 # gzip writes about 4 M events/s: a quarter of the events is enough there.
                 events_used = events[: n // 4] if compression == "gzip-4" else events
-                seconds = best_of(lambda c=compression, e=events_used: _write(path, station, e, c),
-                                  repeat)
+                seconds, cpu_ns = _timed_write(path, station, events_used, compression, repeat,
+                                               direct)
                 size = os.path.getsize(path)
-                is_chosen = compression == DEFAULT_COMPRESSION
+                is_chosen = compression == DEFAULT_COMPRESSION and direct
+                name = f"write {kind} {compression}" + ("" if direct else " via HDF5's filter")
                 results.append(BenchResult(
-                    NAME, chosen if is_chosen else f"write {kind} {compression}",
+                    NAME, chosen if is_chosen else name,
                     len(events_used) / seconds / 1e6,
                     baseline=None if is_chosen else chosen,
                     target=TARGET_MEV_S if is_chosen else None,
-                    note=f"{size / len(events_used):.2f} bytes/event"))
+                    note=f"{size / len(events_used):.2f} bytes/event, {cpu_ns:.1f} ns CPU/event"))
             results.extend(_read_results(path, station, events, kind, repeat))
     return results
 
