@@ -410,8 +410,8 @@ def _sorted_events(parts: list[tuple[np.ndarray, ...]], t0: int, t1: int) -> np.
     n = sum(len(part[3]) for part in parts)
     out = np.empty(n, EVENT_DTYPE)
     if t1 - t0 > 8 * n + (1 << 20):  # a long, sparse window: the histogram would dwarf it
-        for name, column in zip(("x", "y", "p"), zip(*parts, strict=True), strict=True):
-            out[name] = np.concatenate(column)
+        for k, name in enumerate(("x", "y", "p")):
+            out[name] = np.concatenate([part[k] for part in parts])
         out["t"] = np.concatenate([part[3].astype(np.int64) + part[4] for part in parts])
         return out[np.argsort(out["t"], kind="stable")]
     counts = np.zeros(t1 - t0 + 1, np.int64)

@@ -72,6 +72,16 @@ def test_windows_equal_direct_generation(small, windows, monkeypatch):
         assert generated == beyond
 
 
+def test_a_long_sparse_window_equals_direct_generation(small):
+    """Seconds before detonation and a little after: sorted without the histogram."""
+    direct, fast = rigs(small, prerender_ms=HORIZON_MS, hot_pixels=0, led=False,
+                        background_hz=0.1)
+    t0, t1 = FIRE - 2_500_000, FIRE + 3000
+    want, got = direct.window("right", t0, t1)[0], fast.window("right", t0, t1)[0]
+    assert np.array_equal(got, want) and len(got) > 10_000
+    assert t1 - t0 > 8 * len(got) + (1 << 20)  # sensor._sorted_events' sparse case
+
+
 def test_dense_windows_have_ties_in_the_direct_order(small):
     """The test above compares windows whose events share microseconds (order matters)."""
     direct, _ = rigs(small, prerender_ms=HORIZON_MS)
