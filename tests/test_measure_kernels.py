@@ -287,11 +287,14 @@ def test_median_inplace_is_numpy_median_and_partitions():
     for n in [1, 2, 3, 8, 100, 101, 1600, 5001]:
         for values in (rng.normal(size=n), rng.integers(0, 4, n).astype(float),
                        np.sort(rng.normal(size=n)), np.sort(rng.normal(size=n))[::-1].copy()):
-            work = values.copy()
-            assert _kernels.median_inplace(work) == naive.median(values)
-            np.testing.assert_array_equal(np.sort(work), np.sort(values))  # only reordered
-            k = n // 2
-            assert work[:k].max(initial=-np.inf) <= work[k] <= work[k + 1:].min(initial=np.inf)
+            expected = naive.median(values)
+            for guess in (np.nan, expected, expected + 0.1, -5.0, 5.0, values[0]):
+                work = values.copy()
+                assert _kernels.median_inplace(work, guess) == expected
+                np.testing.assert_array_equal(np.sort(work), np.sort(values))  # reordered
+                k = n // 2
+                assert (work[:k].max(initial=-np.inf) <= work[k]
+                        <= work[k + 1:].min(initial=np.inf))
 
 
 def test_near_window_keeps_the_points_within_the_half_width():

@@ -404,14 +404,37 @@ def _select(values: np.ndarray, k: int) -> float:
 
 
 @numba.njit(cache=True)
-def median_inplace(values: np.ndarray) -> float:
+def _select_near(values: np.ndarray, k: int, guess: float) -> float:
+    """:func:`_select` (the same k-th value, the same partition around it), first
+    splitting ``values`` at ``guess``, a value expected near the answer: the selection
+    then works on the small side that holds it."""
+    i = 0
+    j = values.size - 1
+    while True:  # values < guess to the front (bounds checked: guess need not occur)
+        while i <= j and values[i] < guess:
+            i += 1
+        while i <= j and not values[j] < guess:
+            j -= 1
+        if i >= j:
+            break
+        values[i], values[j] = values[j], values[i]
+        i += 1
+        j -= 1
+    if k < i:
+        return _select(values[:i], k)
+    return _select(values[i:], k - i)
+
+
+@numba.njit(cache=True)
+def median_inplace(values: np.ndarray, guess: float = np.nan) -> float:
     """np.median of ``values`` (NaN if empty) by selection, no sort and no copy:
-    ``values`` is reordered."""
+    ``values`` is reordered. A ``guess`` near the median (the last round's, say) only
+    makes it faster."""
     n = values.size
     if n == 0:
         return np.nan
     k = n // 2
-    upper = _select(values, k)
+    upper = _select(values, k) if np.isnan(guess) else _select_near(values, k, guess)
     if n % 2:
         return upper
     lower = values[0]
@@ -489,6 +512,8 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
     coefficients = np.zeros(m)
     residual = np.empty(n)
     spread = 1.0
+    centre = np.nan  # the last round's median and MAD: where to look for this round's
+    mad = np.nan
     for _ in range(max(iterations, 1)):
         for i in range(n):
             weight[i] = 1.0 if inlier[i] else 0.0
@@ -499,10 +524,11 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
             if inlier[i]:
                 work[count] = residual[i]
                 count += 1
-        centre = median_inplace(work[:count])
+        centre = median_inplace(work[:count], centre)
         for j in range(count):  # |r - centre| of the same values, in any order
             work[j] = abs(work[j] - centre)
-        spread = max(1.4826 * median_inplace(work[:count]), 1e-9)
+        mad = median_inplace(work[:count], mad)
+        spread = max(1.4826 * mad, 1e-9)
         limit = outlier_sigma * spread
         changed = False
         kept = 0
