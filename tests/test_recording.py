@@ -98,17 +98,22 @@ def test_first_out_of_order_matches_numpy():
         assert _kernels.first_out_of_order(t, previous) == expected
 
 
-def test_index_offsets_match_searchsorted():
+def test_check_and_index_matches_numpy():
+    """The fused kernel: the order check of first_out_of_order, and for sorted times
+    the index offsets of searchsorted."""
     rng = np.random.default_rng(1)
-    for _ in range(200):
-        t = np.sort(rng.integers(0, 5000, int(rng.integers(1, 300))))
+    for _ in range(300):
+        t = np.cumsum(rng.integers(-1 if rng.random() < 0.3 else 0, 40, int(rng.integers(1, 300))))
+        previous = int(t[0]) - int(rng.integers(-2, 3))
         step = int(rng.integers(1, 400))
         first_bin = int(t[0]) // step * step
-        rows = (int(t[-1]) - first_bin) // step + 1
+        rows = max(0, (int(t[-1]) - first_bin) // step + 1)
         out = np.empty(rows, np.int64)
-        _kernels.index_offsets(t, 17, first_bin, step, out)
-        bins = first_bin + step * np.arange(rows)
-        np.testing.assert_array_equal(out, 17 + np.searchsorted(t, bins, "left"))
+        bad = _kernels.check_and_index(t, previous, 17, first_bin, step, out)
+        assert bad == _kernels.first_out_of_order(t, previous)
+        if bad < 0:
+            bins = first_bin + step * np.arange(rows)
+            np.testing.assert_array_equal(out, 17 + np.searchsorted(t, bins, "left"))
 
 
 # -- round trip ------------------------------------------------------------------------

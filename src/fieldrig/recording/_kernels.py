@@ -1,4 +1,4 @@
-"""Numba kernels of the recorder: order check and the time index, one pass each."""
+"""Numba kernels of the recorder: order check and the time index, in one pass."""
 
 from __future__ import annotations
 
@@ -19,15 +19,29 @@ def first_out_of_order(t: np.ndarray, previous: int) -> int:
 
 
 @njit(cache=True)
-def index_offsets(t: np.ndarray, base: int, first_bin: int, step: int, out: np.ndarray) -> None:
-    """For sorted ``t``: ``out[k] = base + (number of t < first_bin + k * step)``.
+def check_and_index(t: np.ndarray, previous: int, base: int, first_bin: int, step: int,
+                    out: np.ndarray) -> int:
+    """The order check and the time index in one pass over ``t`` (a pass reads every
+    event's cache line: two passes cost 4 ns/event, one 2).
 
-    A merge walk over times and bin starts, so one pass whatever the bin count.
+    Returns :func:`first_out_of_order` (``out`` is then unspecified), or -1 with, for
+    sorted ``t``, ``out[k] = base + (number of t < first_bin + k * step)``: a merge
+    walk over times and bin starts.
     """
-    i = 0
-    n = t.size
-    for k in range(out.size):
-        start = first_bin + k * step
-        while i < n and t[i] < start:
-            i += 1
-        out[k] = base + i
+    last = previous
+    k = 0
+    start = first_bin
+    n_out = out.size
+    for i in range(t.size):
+        ti = t[i]
+        if ti < last:
+            return i
+        last = ti
+        while k < n_out and ti >= start:
+            out[k] = base + i
+            k += 1
+            start += step
+    while k < n_out:
+        out[k] = base + t.size
+        k += 1
+    return -1

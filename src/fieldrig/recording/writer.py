@@ -140,14 +140,26 @@ class _CameraStream:
         self.clock = ClockModel()
 
     # -- appends ---------------------------------------------------------------------
-    def check_order(self, events: np.ndarray, triggers: np.ndarray | None) -> None:
+    def check_order(self, events: np.ndarray, triggers: np.ndarray | None) -> np.ndarray | None:
+        """Raise unless the append continues in time order; the index rows it adds."""
         t = events["t"]
-        bad = _kernels.first_out_of_order(t, self.last_t)
-        if bad >= 0:
-            before = int(t[bad - 1]) if bad else int(self.last_t)
-            raise RecordingError(
-                f"camera {self.name!r}: events out of time order: event {bad} of this append "
-                f"has t={int(t[bad])} us after t={before} us")
+        block = None
+        if len(t):
+            # Rows for every bin start up to the newest time: no later event can precede
+            # them, because appends are in time order.
+            first_bin = int(t[0]) // self.step * self.step if self.next_bin is None else self.next_bin
+            rows = max(0, (int(t[-1]) - first_bin) // self.step + 1)
+            offsets = np.empty(rows, np.int64)
+            bad = _kernels.check_and_index(t, self.last_t, self.appended, first_bin, self.step,
+                                           offsets)
+            if bad >= 0:
+                before = int(t[bad - 1]) if bad else int(self.last_t)
+                raise RecordingError(
+                    f"camera {self.name!r}: events out of time order: event {bad} of this "
+                    f"append has t={int(t[bad])} us after t={before} us")
+            block = np.empty(rows, INDEX_DTYPE)
+            block["t"] = first_bin + self.step * np.arange(rows, dtype=np.int64)
+            block["offset"] = offsets
         if triggers is not None and len(triggers):
             bad = _kernels.first_out_of_order(triggers["t"], self.last_trigger_t)
             if bad >= 0:
@@ -155,32 +167,20 @@ class _CameraStream:
                 raise RecordingError(
                     f"camera {self.name!r}: trigger edges out of time order: edge {bad} has "
                     f"t={int(triggers['t'][bad])} us after t={before} us")
+        return block
 
-    def add_index_rows(self, t: np.ndarray) -> None:
-        """Index rows for every bin start up to the newest time: no later event can
-        precede them, because appends are in time order."""
-        if self.next_bin is None:
-            self.next_bin = int(t[0]) // self.step * self.step
-        newest = int(t[-1])
-        if newest < self.next_bin:
-            return
-        rows = (newest - self.next_bin) // self.step + 1
-        block = np.empty(rows, INDEX_DTYPE)
-        block["t"] = self.next_bin + self.step * np.arange(rows, dtype=np.int64)
-        offsets = np.empty(rows, np.int64)
-        _kernels.index_offsets(t, self.appended, self.next_bin, self.step, offsets)
-        block["offset"] = offsets
-        self.pending_index.append(block)
-        self.next_bin += rows * self.step
-
-    def append(self, events: np.ndarray, triggers: np.ndarray | None) -> None:
+    def append(self, events: np.ndarray, triggers: np.ndarray | None,
+               index: np.ndarray | None) -> None:
+        """Take an append that :meth:`check_order` passed, with the index rows it gave."""
         self.received += len(events)
         if triggers is not None and len(triggers):
             self.pending_triggers.append(np.array(triggers, TRIGGER_DTYPE))
             self.last_trigger_t = int(triggers["t"][-1])
         if not len(events):
             return
-        self.add_index_rows(events["t"])
+        if index is not None and len(index):
+            self.pending_index.append(index)
+            self.next_bin = int(index["t"][-1]) + self.step
         self.last_t = int(events["t"][-1])
         self.appended += len(events)
         self.store(events)
@@ -458,9 +458,9 @@ class ShotWriter:
             if triggers is not None and triggers.dtype != TRIGGER_DTYPE:
                 raise RecordingError(f"camera {camera!r}: trigger edges have dtype "
                                      f"{triggers.dtype}, expected {TRIGGER_DTYPE}")
-            stream.check_order(events, triggers)
+            index = stream.check_order(events, triggers)
             try:
-                stream.append(events, triggers)
+                stream.append(events, triggers, index)
             except (OSError, RuntimeError) as error:
                 raise self._fail(error, camera, "writing events") from error
 
