@@ -182,7 +182,13 @@ class PolarMap:
         step = np.arange(0.0, span, 1.0)
         x, y = xb + step * cos_a, yb + step * sin_a
         ok = cam.in_frame(x, y)
-        ok &= tangent_points(cam, np.asarray(self.blast_centre_m), x, y)[..., 2] > self.ground_z_m
+        # Only the steps up to the last line's first exit from the frame decide an
+        # extent: the tangent points (the costly part) are needed there alone.
+        inside = ok[:, 1:]
+        exits = np.where(inside.all(axis=1), inside.shape[1], np.argmin(inside, axis=1))
+        k = int(exits.max()) + 2
+        ok[:, :k] &= tangent_points(cam, np.asarray(self.blast_centre_m), x[:, :k],
+                                    y[:, :k])[..., 2] > self.ground_z_m
         extent = []
         for row in ok:
             bad = np.flatnonzero(~row[1:])
