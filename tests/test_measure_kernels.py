@@ -208,6 +208,15 @@ def test_pixel_census_tells_whether_times_are_in_order(events, swap):
     assert _census(x[:0], y[:0], t[:0], sectors, 0, 1)[-1]
 
 
+@pytest.mark.parametrize("width", [1, 3, 64, 1279, 1280, 4096, 65535])
+def test_row_of_is_integer_division(width):
+    rng = np.random.default_rng(width)
+    pixels = np.concatenate([np.arange(3 * width + 2), rng.integers(0, 2**31 - 1, 20_000),
+                             np.arange(2**31 - 3 * width, 2**31 - 1)])
+    rows = np.array([_kernels._row_of(int(p), width, 1.0 / width) for p in pixels[::7]])
+    np.testing.assert_array_equal(rows, pixels[::7] // width)
+
+
 @pytest.mark.parametrize("first_k", [1, 3])
 def test_census_then_grouping_equals_the_two_pass_split(events, first_k):
     rng = np.random.default_rng(11)

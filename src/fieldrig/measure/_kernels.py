@@ -769,6 +769,18 @@ def pixel_census(x: np.ndarray, y: np.ndarray, t: np.ndarray, sector_of_pixel: n
 
 
 @numba.njit(cache=True)
+def _row_of(pixel: int, width: int, inverse_width: float) -> int:
+    """pixel // width by a multiplication (an integer division costs tens of cycles):
+    the float quotient is off by far less than one row, and a step either way fixes it."""
+    v = np.int64(pixel * inverse_width)
+    if v * width > pixel:
+        v -= 1
+    elif (v + 1) * width <= pixel:
+        v += 1
+    return v
+
+
+@numba.njit(cache=True)
 def group_by_sector(index: np.ndarray, pixel: np.ndarray, t: np.ndarray, sector: np.ndarray,
                     hot: np.ndarray, xb: float, yb: float, n_sectors: int
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -793,6 +805,7 @@ def group_by_sector(index: np.ndarray, pixel: np.ndarray, t: np.ndarray, sector:
     grouped_pixel = np.empty(offsets[-1], np.int32)
     grouped_d = np.empty(offsets[-1])
     grouped_t = np.empty(offsets[-1], t.dtype)
+    inverse_width = 1.0 / width
     for j in range(index.size):
         s = mine[j]
         if s >= 0:
@@ -800,7 +813,8 @@ def group_by_sector(index: np.ndarray, pixel: np.ndarray, t: np.ndarray, sector:
             k = fill[s]
             grouped[k] = index[j]
             grouped_pixel[k] = p
-            grouped_d[k] = _distance(p % width, p // width, xb, yb)
+            v = _row_of(p, width, inverse_width)
+            grouped_d[k] = _distance(p - v * width, v, xb, yb)
             grouped_t[k] = t[j]
             fill[s] = k + 1
     return offsets, grouped, grouped_pixel, grouped_d, grouped_t
@@ -816,11 +830,13 @@ def front_points(pixel: np.ndarray, front: np.ndarray, t: np.ndarray, width: int
     t_out = np.empty(n)
     u = np.empty(n)
     v = np.empty(n)
+    inverse_width = 1.0 / width
     for k in range(n):
         j = front[k]
         t_out[k] = t[j]
-        u[k] = pixel[j] % width
-        v[k] = pixel[j] // width
+        row = _row_of(pixel[j], width, inverse_width)
+        u[k] = pixel[j] - row * width
+        v[k] = row
     r_out = np.empty(n)
     for k in range(n):  # a loop of its own, so that it vectorises
         r_out[k] = _limb_radius(u[k], v[k], xb, yb, xo, yo, focal, zeta)
