@@ -76,7 +76,10 @@ class ShotOutcome:
 def _clip(packet: Packet, t0: int, t1: int) -> tuple[np.ndarray, np.ndarray]:
     t = packet.events["t"]
     events = packet.events
-    if len(t) and (t[0] < t0 or t[-1] >= t1):
+    if len(t) and (t[0] >= t1 or t[-1] < t0):
+        events = events[:0]
+    elif len(t) and (t[0] < t0 or t[-1] >= t1):
+        # Only a packet across a window edge: searchsorted copies the strided times first.
         events = events[np.searchsorted(t, t0):np.searchsorted(t, t1)]
     tt = packet.triggers["t"]
     triggers = packet.triggers[(tt >= t0) & (tt < t1)] if len(tt) else packet.triggers
