@@ -101,7 +101,7 @@ class SimConfig(_Strict):
     """Events at each LED edge from the blob's centre pixel (fewer towards its rim)."""
     led_latency_us: float = Field(default=5.0, ge=0)
     """Mean delay of the LED events after the drive edge."""
-    prerender_ms: float | None = Field(default=None, gt=0)
+    prerender_ms: float | None = Field(default=None, gt=0, le=60_000)
     """How long after detonation the live path pre-renders the blast (flash, front,
     cloud); unset: until the camera's last front event plus 10 ms. Beyond it the cloud
     is generated window by window (the same events, more CPU)."""

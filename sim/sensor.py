@@ -6,6 +6,8 @@ it responds (a smooth texture), its flash and cloud behaviour; hot pixels and th
 LED blob are placed. :meth:`SensorModel.events` then returns, for any master-time
 window, the events the sensor emits in it (master time, sorted), from kernels that
 draw every random number as a hash of the pixel, so windows concatenate exactly.
+:meth:`SensorModel.prerender` renders the blast once, relative to detonation, for the
+live path: windows inside its horizon are then slices of it, the same events.
 """
 
 from __future__ import annotations
