@@ -717,6 +717,7 @@ def pixel_census(x: np.ndarray, y: np.ndarray, t: np.ndarray, sector_of_pixel: n
     kept_sector = np.empty(first_k * size, np.int16)
     n = 0
     ordered = True
+    saturated = False
     # Events from ``first`` on before the earlier ones: the running count is then the
     # number of the pixel's events seen since ``first``, so one per-pixel word serves
     # the counts, the sector test and the first events.
@@ -743,6 +744,7 @@ def pixel_census(x: np.ndarray, y: np.ndarray, t: np.ndarray, sector_of_pixel: n
                 state[pixel] = s + 1
             else:
                 overflow[pixel] += 1
+                saturated = True
     previous = t[0] if start > 0 else 0
     for i in range(start):
         xi = np.int64(x[i])
@@ -757,14 +759,16 @@ def pixel_census(x: np.ndarray, y: np.ndarray, t: np.ndarray, sector_of_pixel: n
                 state[pixel] = s + 1
             else:
                 overflow[pixel] += 1
+                saturated = True
     if 0 < start < x.size:
         ordered &= t[start] >= t[start - 1]
     hot = np.empty(size, np.bool_)
-    for p in range(size):
-        count = state[p] & full
-        if count == full:  # only then, so that the overflow table's pages stay untouched
-            count += overflow[p]
-        hot[p] = count > hot_events
+    for p in range(size):  # branch-free: vectorises
+        hot[p] = (state[p] & full) > hot_events
+    if saturated:  # rare: the counts past the word's, so that overflow stays untouched else
+        for p in range(size):
+            if state[p] & full == full:
+                hot[p] = full + overflow[p] > hot_events
     return hot.reshape(height, width), kept[:n], kept_pixel[:n], kept_t[:n], kept_sector[:n], ordered
 
 
