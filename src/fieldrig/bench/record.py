@@ -63,21 +63,22 @@ def _write(path: Path, station: Station, events: np.ndarray, compression: str) -
 
 def _timed_write(path: Path, station: Station, events: np.ndarray, compression: str,
                  repeat: int, direct: bool = True) -> tuple[float, float]:
-    """Median wall seconds of the write, and the process's CPU ns per event over all runs."""
+    """Median wall seconds of the write, and the process's median CPU ns per event."""
     available = _bshuf.AVAILABLE
     _bshuf.AVAILABLE = available and direct  # False: HDF5 runs the filter, as before ADR 0005
-    cpu = [0.0]
+    cpu: list[float] = []
 
     def write() -> None:
         start = time.process_time()
         _write(path, station, events, compression)
-        cpu[0] += time.process_time() - start
+        cpu.append(time.process_time() - start)
 
     try:
         seconds = best_of(write, repeat)
     finally:
         _bshuf.AVAILABLE = available
-    return seconds, cpu[0] / (repeat + 1) / len(events) * 1e9
+    timed = sorted(cpu[1:])  # best_of's warm-up call first
+    return seconds, timed[len(timed) // 2] / len(events) * 1e9
 
 
 def run(quick: bool) -> list[BenchResult]:
