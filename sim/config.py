@@ -93,6 +93,10 @@ class SimConfig(_Strict):
     """Time constant of the cloud's growth: r = r_max (1 - exp(-t / tau))."""
     cloud_hz: float = Field(default=500.0, ge=0)
     """Event rate per pixel inside the cloud's disc, at mid texture."""
+    cloud_duration_ms: float = Field(default=100.0, gt=0)
+    """The cloud emits until this long after detonation (the products stop glowing and
+    moving): a live rig runs for hours, and a cloud that never ended would be the
+    whole simulator's cost after the first shot. Longer than any front (40 ms here)."""
     led: bool = True
     """The LED marker (needs a [led] table in the station)."""
     led_blob_px: float = Field(default=1.5, gt=0)
@@ -103,8 +107,8 @@ class SimConfig(_Strict):
     """Mean delay of the LED events after the drive edge."""
     prerender_ms: float | None = Field(default=None, gt=0, le=60_000)
     """How long after detonation the live path pre-renders the blast (flash, front,
-    cloud); unset: until the camera's last front event plus 10 ms. Beyond it the cloud
-    is generated window by window (the same events, more CPU)."""
+    cloud); unset: until the camera's last flash, front or cloud event. Beyond it only
+    the time-absolute sources (LED, hot pixels, background) remain."""
     pulse_epoch_us: int = 0
     """Master time of pulse 0 of the controller's train (the LED is driven in phase)."""
     max_offset_s: float = Field(default=2.0, ge=0)

@@ -42,9 +42,6 @@ FLASH_OFF_WIDTH_US = 100.0
 """...and spread over this long."""
 LED_ON_WIDTH_US = 10.0
 """Spread of one blob pixel's events after an LED edge (plus the latency jitter)."""
-PRERENDER_MARGIN_US = 20_000
-"""Pre-rendered blast beyond its last burst (the cloud only): for the default scene the
-horizon then covers a live shot's default window (60 ms after the fire pulse)."""
 
 MAX_STAMP_TABLE_US = 1 << 16
 """Windows up to this long stamp local times through a per-microsecond table."""
@@ -155,6 +152,7 @@ class SensorModel:
         self._front = self._front_bursts(rng)
         self._flash = self._flash_bursts(rng) if config.flash else None
         self._cloud = self._cloud_pixels() if config.cloud else None
+        self._cloud_end_us = round(config.cloud_duration_ms * 1e3)
         self._hot = self._hot_pixels(rng)
         self.led_pixels, self._led_means = self._led_blob(led_position_m)
         self.led_period_us = led_period_us
@@ -254,15 +252,17 @@ class SensorModel:
         """How long after detonation :meth:`prerender` covers, whole slots of master us.
 
         ``config.prerender_ms`` if set; else until the last flash or front burst ends
-        (the front leaving the largest radius this camera sees, jitter included) plus
-        PRERENDER_MARGIN_US: past that only the cloud still emits, generated directly.
+        (the front leaving the largest radius this camera sees, jitter included) or the
+        cloud ends, whichever is later: past that the blast emits nothing.
         """
         if self.config.prerender_ms is not None:
             horizon = self.config.prerender_ms * 1e3
         else:
             margin = _kernels.JITTER_CLIP * self.config.latency_jitter_us + 1.0
             ends = [b.latest_us + margin for b in (self._flash, self._front) if b is not None]
-            horizon = max(ends, default=0.0) + PRERENDER_MARGIN_US
+            if self._cloud is not None:
+                ends.append(self._cloud_end_us)
+            horizon = max(ends, default=0.0)
         return int(np.ceil(horizon / SLOT_US)) * SLOT_US
 
     def prerender(self) -> None:
@@ -307,9 +307,10 @@ class SensorModel:
     def _blast_direct(self, rel0: int, rel1: int) -> list[tuple[np.ndarray, ...]]:
         """Flash, front and cloud events in ``[rel0, rel1)`` us after detonation, generated."""
         jitter = self.config.latency_jitter_us
+        cloud_end = min(rel1, self._cloud_end_us)
         sources = [self._flash.events(jitter, 0.0, rel0, rel1) if self._flash else None,
                    self._front.events(jitter, 0.0, rel0, rel1),
-                   self._cloud.events(rel0, rel1) if self._cloud else None]
+                   self._cloud.events(rel0, cloud_end) if self._cloud and cloud_end > rel0 else None]
         return [part for part in sources if part is not None]
 
     # -- windows -----------------------------------------------------------------

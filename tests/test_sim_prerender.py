@@ -99,13 +99,28 @@ def test_a_new_detonation_reuses_the_rendering(small):
         assert np.array_equal(got[0], want[0]) and len(got[0]) > 10_000
 
 
-def test_default_horizon_covers_the_last_front_event(small):
-    """Past the default horizon only the cloud (and the absolute sources) emit."""
-    quiet = dict(cloud=False, background_hz=0.0, hot_pixels=0, led=False)
+def test_default_horizon_covers_the_whole_blast(small):
+    """Past the default horizon the blast emits nothing: the cloud ends too."""
+    quiet = dict(background_hz=0.0, hot_pixels=0, led=False, cloud_duration_ms=50.0)
     direct, fast = rigs(small, **quiet)
     for camera in small.cameras:
         horizon = fast.sensor(camera).blast_horizon_us()
-        assert len(direct.window(camera, FIRE + horizon - 10_000, FIRE + horizon)[0]) == 0
+        assert horizon >= 50_000
+        before = direct.window(camera, FIRE + 40_000, FIRE + 50_000)[0]
+        assert len(before) > 0  # the cloud, up to its end
+        assert len(direct.window(camera, FIRE + 50_000, FIRE + horizon + 10_000)[0]) == 0
         front = fast.sensor(camera).front_arrival_us()
         assert horizon > np.max(front[np.isfinite(front)])
         assert fast.sensor(camera).prerendered_bytes > 0
+
+
+def test_the_cloud_s_end_changes_no_event_before_it(small):
+    camera = small.camera[0].name
+    ends_early = SimRig(small, SimConfig(seed=3, detonation_time_us=FIRE, cloud_duration_ms=20.0))
+    ends_late = SimRig(small, SimConfig(seed=3, detonation_time_us=FIRE, cloud_duration_ms=500.0))
+    early, _ = ends_early.window(camera, FIRE, FIRE + 20_000)
+    late, _ = ends_late.window(camera, FIRE, FIRE + 20_000)
+    np.testing.assert_array_equal(early, late)
+    after_early, _ = ends_early.window(camera, FIRE + 20_000, FIRE + 25_000)
+    after_late, _ = ends_late.window(camera, FIRE + 20_000, FIRE + 25_000)
+    assert len(after_late) > len(after_early)  # the late cloud still emits there
