@@ -3,8 +3,10 @@
 Everything that depends only on a pixel is computed once per camera into lookup
 tables: the distance d to B, the angle alpha, the sector, the radius r = zeta sin(theta)
 the front has when its limb passes the pixel, and whether that limb point (the
-tangent point N of the pixel's ray) lies above the ground. Events then cost one
-table lookup each.
+tangent point N of the pixel's ray) lies above the ground. The chain reads only the
+sector table (built with the map); the others are built on first use (the live path,
+the report), and the chain computes d and r of the few events that need them with
+the tables' own arithmetic.
 
 Angle convention (the simulator's truth uses the same): alpha = atan2(y - yb, x - xb)
 in pixel axes (y down), in [0, 360): 0 along image +x, 90 towards the bottom of the
