@@ -711,10 +711,11 @@ def pixel_census(x: np.ndarray, y: np.ndarray, t: np.ndarray, sector_of_pixel: n
     for p in range(size):
         state[p] = (sectors[p] + 1) << COUNT_BITS
     overflow = np.zeros(size, np.int32)  # untouched pages are never faulted in
-    kept = np.empty(first_k * size, np.int64)
-    kept_pixel = np.empty(first_k * size, np.int32)
-    kept_t = np.empty(first_k * size, t.dtype)
-    kept_sector = np.empty(first_k * size, np.int16)
+    capacity = first_k * size + 1  # + 1: every event is written at n, kept or not
+    kept = np.empty(capacity, np.int64)
+    kept_pixel = np.empty(capacity, np.int32)
+    kept_t = np.empty(capacity, t.dtype)
+    kept_sector = np.empty(capacity, np.int16)
     n = 0
     ordered = True
     saturated = False
@@ -733,13 +734,15 @@ def pixel_census(x: np.ndarray, y: np.ndarray, t: np.ndarray, sector_of_pixel: n
             pixel = yi * width + xi
             s = state[pixel]
             count = s & full
-            if s > full and count < first_k and (count < full
-                                                 or count + overflow[pixel] < first_k):
-                kept[n] = i
-                kept_pixel[n] = pixel
-                kept_t[n] = ti
-                kept_sector[n] = (s >> COUNT_BITS) - 1
-                n += 1
+            # written every time, kept by advancing n: no branch to mispredict
+            kept[n] = i
+            kept_pixel[n] = pixel
+            kept_t[n] = ti
+            kept_sector[n] = (s >> COUNT_BITS) - 1
+            keep = (s > full) & (count < first_k)
+            if count == full:
+                keep &= count + overflow[pixel] < first_k
+            n += keep
             if count < full:
                 state[pixel] = s + 1
             else:
