@@ -166,6 +166,66 @@ def _slot_count(rate, start, p0_full, key, s, slot_us):
     return poisson(mean, key), a, b
 
 
+BACKGROUND_CELL_MEAN = 8.0
+"""Background events are drawn per cell of pixels with about this mean per slot (the
+inversion of :func:`poisson_from` is exact for small means)."""
+
+
+@numba.njit(cache=True, nogil=True)
+def background_events(key, n_pixels, width, rate_per_us, slot_us, t0, t1):
+    """Uniform background: every pixel a Poisson process of ``rate_per_us``, in [t0, t1).
+
+    Slot ``s`` of ``slot_us`` is cut into cells of consecutive pixels (index
+    ``y * width + x``) of mean about BACKGROUND_CELL_MEAN; a cell's count, and each of
+    its events' pixel, time and polarity, come from the stream ``mix(mix(key ^ mix(s))
+    ^ mix(cell + GOLDEN))``, so any window sees the same events. Output order: slot by
+    slot, cell by cell.
+    """
+    per_pixel = rate_per_us * slot_us
+    if per_pixel <= 0.0 or n_pixels <= 0 or t1 <= t0:
+        empty = np.zeros(0, np.uint16)
+        return empty, empty, np.zeros(0, np.int16), np.zeros(0, np.int64)
+    cell_px = max(1, min(n_pixels, int(BACKGROUND_CELL_MEAN / per_pixel)))
+    n_cells = (n_pixels + cell_px - 1) // cell_px
+    s_first = t0 // slot_us
+    s_last = (t1 - 1) // slot_us
+    n_slots = s_last - s_first + 1
+    counts = np.empty(n_slots * n_cells, np.int64)
+    keys = np.empty(n_slots * n_cells, np.uint64)
+    total = 0
+    for s in range(s_first, s_last + 1):
+        slot_key = mix(key ^ mix(np.uint64(s)))
+        for c in range(n_cells):
+            size = min(cell_px, n_pixels - c * cell_px)
+            mean = per_pixel * size
+            k = mix(slot_key ^ mix(np.uint64(c) + GOLDEN))
+            i = (s - s_first) * n_cells + c
+            keys[i] = k
+            counts[i] = poisson_from(mean, np.exp(-mean), unit(k, np.uint64(0)))
+            total += counts[i]
+    ox = np.empty(total, np.uint16)
+    oy = np.empty(total, np.uint16)
+    op = np.empty(total, np.int16)
+    ot = np.empty(total, np.int64)
+    m = 0
+    for s in range(s_first, s_last + 1):
+        for c in range(n_cells):
+            i = (s - s_first) * n_cells + c
+            size = min(cell_px, n_pixels - c * cell_px)
+            for j in range(counts[i]):
+                counter = np.uint64(3 * j + 1)
+                pixel = c * cell_px + min(size - 1, np.int64(unit(keys[i], counter) * size))
+                t = s * slot_us + min(slot_us - 1,
+                                      np.int64(unit(keys[i], counter + np.uint64(1)) * slot_us))
+                if t >= t0 and t < t1:
+                    ox[m] = pixel % width
+                    oy[m] = pixel // width
+                    op[m] = 1 if unit(keys[i], counter + np.uint64(2)) <= 0.5 else 0
+                    ot[m] = t
+                    m += 1
+    return ox[:m], oy[:m], op[:m], ot[:m]
+
+
 @numba.njit(cache=True, nogil=True)
 def led_events(px, py, means, base_key, epoch_us, half_period_us, latency_us, width_us,
                jitter_us, e0, e1, t0, t1):

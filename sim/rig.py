@@ -27,6 +27,7 @@ from .truth import ShotTruth
 DEFAULT_CHARGE_KG = 0.6
 """The paper's charge, used when neither the config nor the station gives one."""
 _CLOCK, _MISSED = 11, 12
+TRIGGER_BLOCK_US = 100_000
 
 
 class SimRig:
@@ -52,6 +53,8 @@ class SimRig:
         self._led_position = None if led is None else np.asarray(led.position_m, float)
         self._led_period_us = 1e6 / led.flicker_hz if led else 0.0
         self._sensors: dict[str, SensorModel] = {}
+        self._trigger_blocks: dict[str, tuple[int, np.ndarray, np.ndarray]] = {}
+        """Per camera, the last block of edges: (block number, master times, edges)."""
         self._sensors_lock = threading.Lock()
         self._sensor_locks: dict[str, threading.Lock] = {}
 
@@ -139,9 +142,27 @@ class SimRig:
         return np.rint(clock.to_local(t_master)).astype(np.int64)
 
     def _triggers(self, camera: str, t0: int, t1: int) -> np.ndarray:
+        """The camera's edges with master time in [t0, t1): short windows (the live path's
+        1 ms packets) slice a cached block of TRIGGER_BLOCK_US instead of redoing the train."""
+        if t1 - t0 >= TRIGGER_BLOCK_US:
+            return self._trigger_edges(camera, t0, t1)[1]
+        pieces = []
+        for block in range(t0 // TRIGGER_BLOCK_US, (t1 - 1) // TRIGGER_BLOCK_US + 1):
+            cached = self._trigger_blocks.get(camera)
+            if cached is None or cached[0] != block:
+                start = block * TRIGGER_BLOCK_US
+                cached = (block, *self._trigger_edges(camera, start, start + TRIGGER_BLOCK_US))
+                self._trigger_blocks[camera] = cached
+            _, master_t, edges = cached
+            lo, hi = np.searchsorted(master_t, [t0, t1])
+            pieces.append(edges[lo:hi])
+        return pieces[0] if len(pieces) == 1 else np.concatenate(pieces)
+
+    def _trigger_edges(self, camera: str, t0: int, t1: int) -> tuple[np.ndarray, np.ndarray]:
+        """(master times, edges) of the camera's trigger edges in [t0, t1), time-sorted."""
         faults = self.config.faults
         if camera in faults.disconnected_trigger:
-            return np.zeros(0, TRIGGER_DTYPE)
+            return np.zeros(0, np.int64), np.zeros(0, TRIGGER_DTYPE)
         epoch = self.config.pulse_epoch_us
         longest = 2 * self.train.width_us
         first, count = self.train.pulses_between(t0 - epoch - longest, t1 - epoch)
@@ -163,7 +184,7 @@ class SimRig:
         local = self.master_to_local(self.clocks[camera], t[inside])
         out["t"] = local + round(faults.trigger_residual_us.get(camera, 0.0))
         out["id"] = self._camera(camera).trigger_channel
-        return out
+        return t[inside], out
 
     # -- truth -------------------------------------------------------------------
     @property

@@ -367,26 +367,11 @@ class SensorModel:
                                    np.int64(e1), np.int64(t0), np.int64(t1))
 
     def _background(self, t0: int, t1: int) -> tuple[np.ndarray, ...]:
-        """Uniform background activity, drawn slot by slot from the slot's own stream."""
-        n_pixels = self.camera.width * self.camera.height
-        mean = self.config.background_hz * 1e-6 * SLOT_US * n_pixels
-        slots = []
-        for s in range(t0 // SLOT_US, (t1 - 1) // SLOT_US + 1):
-            rng = np.random.default_rng([self.config.seed, self._name_crc, _BACKGROUND,
-                                         s + (1 << 62)])
-            n = rng.poisson(mean)
-            pixel = rng.integers(0, n_pixels, n)
-            t = s * SLOT_US + rng.integers(0, SLOT_US, n)
-            p = rng.integers(0, 2, n)
-            if s * SLOT_US < t0 or (s + 1) * SLOT_US > t1:  # a slot the window cuts
-                keep = (t >= t0) & (t < t1)
-                pixel, t, p = pixel[keep], t[keep], p[keep]
-            slots.append((pixel, p, t))
-        if not slots:  # an empty window on a slot boundary
-            return _NO_EVENTS
-        pixel, p, t = slots[0] if len(slots) == 1 else (np.concatenate(c)
-                                                         for c in zip(*slots, strict=True))
-        return self._x_all[pixel], self._y_all[pixel], p.astype(np.int16), t.astype(np.int64)
+        """Uniform background activity (hash streams per slot and cell of pixels)."""
+        return _kernels.background_events(
+            np.uint64(self.key ^ _BACKGROUND), self.camera.width * self.camera.height,
+            self.camera.width, self.config.background_hz * 1e-6, np.int64(SLOT_US),
+            np.int64(t0), np.int64(t1))
 
     def _noise(self, t0: int, t1: int, led_epoch_us: float) -> tuple[np.ndarray, ...]:
         """LED, hot pixel and background events in ``[t0, t1)`` (master time), in that

@@ -275,3 +275,34 @@ def test_led_events_match_reference():
                                           np.int64(t0), np.int64(t1)))
         assert len(got) > 5
         assert got == [tuple(int(v) for v in r) for r in want]
+
+
+@pytest.mark.parametrize("rate_hz", [0.5, 2000.0])
+def test_background_events_are_uniform_poisson_and_cut_exactly(rate_hz):
+    width, height, slot = 64, 48, 1000
+    n_pixels = width * height
+    key = np.uint64(12345)
+
+    def window(t0, t1):
+        return _kernels.background_events(key, n_pixels, width, rate_hz * 1e-6, np.int64(slot),
+                                          np.int64(t0), np.int64(t1))
+
+    whole = window(-3_000, 200_000)
+    parts = [window(a, b) for a, b in [(-3_000, -2_500), (-2_500, 999), (999, 1_000),
+                                       (1_000, 77_777), (77_777, 200_000)]]
+    for column, *cut in zip(whole, *parts, strict=True):
+        # Same events, in the same order within each slot (windows sort by time after).
+        np.testing.assert_array_equal(np.sort(column), np.sort(np.concatenate(cut)))
+    x, y, p, t = whole
+    assert t.min() >= -3_000 and t.max() < 200_000
+    expected = rate_hz * 1e-6 * 203_000 * n_pixels
+    assert abs(len(t) - expected) < 5 * np.sqrt(expected) + 1
+    assert x.max() < width and y.max() < height
+    if rate_hz > 1:  # enough events for the shape of their distribution
+        per_pixel = np.bincount(y.astype(np.int64) * width + x, minlength=n_pixels)
+        chi2 = ((per_pixel - per_pixel.mean()) ** 2 / per_pixel.mean()).sum()
+        assert chi2 < n_pixels + 5 * np.sqrt(2 * n_pixels)  # uniform over pixels
+        per_us = np.bincount(t % slot, minlength=slot)
+        chi2 = ((per_us - per_us.mean()) ** 2 / per_us.mean()).sum()
+        assert chi2 < slot + 5 * np.sqrt(2 * slot)  # uniform within a slot
+        assert abs(p.mean() - 0.5) < 0.01

@@ -174,6 +174,23 @@ def test_fault_injection(small):
     assert rig.truth.trigger_residual_us == {"middle": 7.0}
 
 
+def test_short_windows_give_the_trigger_edges_of_one_long_window(small):
+    """Short windows slice cached blocks of edges: across block ends, with missed pulses,
+    a residual and a drifting slave clock, they must give what one window gives."""
+    faults = {"missed_pulses": {"right": 0.3}, "trigger_residual_us": {"middle": 7.0}}
+    rig = SimRig(small, SimConfig(seed=3, faults=faults, **QUIET))
+    t0, t1 = 150_000, 420_000  # crosses the 200 and 300 ms block ends (100 ms blocks)
+    steps = [*range(t0, t1, 1000)]
+    for camera in small.cameras:
+        whole = rig.window(camera, t0, t1)[1]
+        short = np.concatenate([rig.window(camera, a, a + 1000)[1] for a in steps])
+        np.testing.assert_array_equal(short, whole)
+        odd = [t0, 199_999, 200_000, 200_001, 299_500, 300_500, t1]
+        parts = np.concatenate([rig.window(camera, a, b)[1] for a, b in itertools.pairwise(odd)])
+        np.testing.assert_array_equal(parts, whole)
+        assert len(whole) > 100
+
+
 def test_unknown_cameras_in_config_are_named(small):
     with pytest.raises(SimError, match=r"sim.faults: unknown camera\(s\) \['nope'\]"):
         SimRig(small, SimConfig(faults={"disconnected_trigger": ["nope"]}))
