@@ -374,9 +374,11 @@ def test_direct_flush_makes_the_partial_chunk_visible_and_rewrites_it(tmp_path, 
     path = tmp_path / "flush.h5"
     events = synthetic_events(30_000, "random", seed=9, t_start=T_START)
     with ShotWriter(path, station, "flush", chunk_events=8192) as writer:
+        start = 0
         for end in (100, 8192, 8200, 20_000, 30_000):
-            writer.append("middle", events[writer._streams["middle"].appended:end])
+            writer.append("middle", events[start:end])
             writer.flush()
+            start = end
             with h5py.File(path, "r", swmr=True) as f:
                 np.testing.assert_array_equal(f["cameras/middle/events"][()], events[:end])
                 assert f["cameras/middle/state"][0]["written"] == end
