@@ -146,6 +146,27 @@ def test_cable_locked_camera_is_verified_on_the_train(station: Station, clean_ed
     assert "sync cable not locking" in fit.failures["left"] and "by 7.0 us" in fit.failures["left"]
 
 
+@pytest.mark.parametrize("window_us", [50_000, 2_000_000])  # compacts / grows its buffer
+def test_edge_window_keeps_what_concatenating_and_trimming_keeps(window_us):
+    from fieldrig.sync.tracker import _EdgeWindow
+
+    rng = np.random.default_rng(5)
+    window = _EdgeWindow(window_us)
+    reference = np.empty(0, TRIGGER_DTYPE)
+    t = 0
+    for _ in range(3000):  # packets of 0-7 edges; the buffer grows and compacts
+        n = int(rng.integers(0, 8))
+        edges = np.zeros(n, TRIGGER_DTYPE)
+        edges["t"] = t + np.cumsum(rng.integers(1, 300, n))
+        edges["p"] = rng.integers(0, 2, n)
+        t = int(edges["t"][-1]) if n else t + 100
+        if n:
+            window.append(edges)
+            reference = np.concatenate([reference, edges])
+            reference = reference[reference["t"] >= reference["t"].max() - window_us]
+        np.testing.assert_array_equal(window.edges(), reference)
+
+
 def test_tracker_follows_packets_and_converts_events(station: Station, clean_edges):
     tracker = ClockTracker(station, window_s=10.0, refit_pulses=2000)
     assert tracker.model("left") is None

@@ -18,6 +18,41 @@ from fieldrig.station import Station
 from fieldrig.sync.clock_fit import CameraClockFit, ClockFit, fit_clock_report
 
 
+class _EdgeWindow:
+    """One camera's trigger edges of the last ``window_us``, appended in place.
+
+    A packet brings a few edges and the window holds tens of thousands: copying the
+    window per packet cost a camera thread ~0.1 ms per 1 ms packet.
+    """
+
+    def __init__(self, window_us: int) -> None:
+        self.window_us = window_us
+        self._buffer = np.empty(4096, TRIGGER_DTYPE)
+        self._start = 0
+        self._end = 0
+        self._newest = np.iinfo(np.int64).min
+
+    def append(self, edges: np.ndarray) -> None:
+        n = len(edges)
+        if self._end + n > len(self._buffer):
+            held = self._end - self._start
+            size = len(self._buffer) * (2 if 2 * (held + n) > len(self._buffer) else 1)
+            buffer = np.empty(max(size, 2 * (held + n)), TRIGGER_DTYPE)
+            buffer[:held] = self._buffer[self._start:self._end]
+            self._buffer, self._start, self._end = buffer, 0, held
+        self._buffer[self._end:self._end + n] = edges
+        self._end += n
+        self._newest = max(self._newest, int(edges["t"].max()))
+        # Edges come in time order: the ones out of the window are at the front.
+        cutoff = self._newest - self.window_us
+        t = self._buffer["t"]
+        while self._start < self._end and t[self._start] < cutoff:
+            self._start += 1
+
+    def edges(self) -> np.ndarray:
+        return self._buffer[self._start:self._end]
+
+
 class ClockTracker:
     """Current local -> master clock model of every camera, from streamed trigger edges."""
 
@@ -26,7 +61,7 @@ class ClockTracker:
         self.window_us = int(window_s * 1e6)
         self.refit_edges = 2 * refit_pulses
         """A camera is refitted once this many new edges (two per pulse) arrived."""
-        self._edges = {cam.name: np.empty(0, TRIGGER_DTYPE) for cam in station.camera}
+        self._edges = {cam.name: _EdgeWindow(self.window_us) for cam in station.camera}
         self._new_edges = dict.fromkeys(self._edges, 0)
         self._fits: dict[str, CameraClockFit] = {}
         self._lock = threading.Lock()
@@ -38,9 +73,7 @@ class ClockTracker:
         if len(triggers_local) == 0:
             return
         with self._lock:
-            edges = np.concatenate([self._edges[camera], triggers_local.astype(TRIGGER_DTYPE)])
-            edges = edges[edges["t"] >= edges["t"].max() - self.window_us]
-            self._edges[camera] = edges
+            self._edges[camera].append(triggers_local)
             self._new_edges[camera] += len(triggers_local)
 
     def feed_packet(self, packet: Packet) -> None:
@@ -53,7 +86,8 @@ class ClockTracker:
                self._new_edges[master] >= self.refit_edges]
         if not due:
             return
-        report = fit_clock_report(self.station, self._edges)
+        report = fit_clock_report(self.station, {name: window.edges()
+                                                 for name, window in self._edges.items()})
         for name in due:
             candidate = report.cameras[name]
             previous = self._fits.get(name)
