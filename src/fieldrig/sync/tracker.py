@@ -107,7 +107,10 @@ class ClockTracker:
 
     def model(self, camera: str) -> ClockModel | None:
         """The camera's current clock model, or None until one could be fitted."""
-        return self.report().cameras[camera].model
+        with self._lock:  # asked once per packet: no ClockFit built for it
+            self._refit_if_due()
+            fit = self._fits.get(camera)
+        return None if fit is None else fit.model
 
     def to_master(self, camera: str, events: np.ndarray) -> np.ndarray | None:
         """A copy of ``events`` with times on the master timeline (None without a model)."""
