@@ -21,6 +21,7 @@ import numpy as np
 
 from fieldrig.bench import BenchResult
 from fieldrig.events import EVENT_DTYPE, Packet, empty_triggers
+from fieldrig.live._kernels import local_to_master_inplace
 
 NAME = "live"
 PACKET_US = 1000
@@ -106,6 +107,8 @@ class _Synthetic:
         self.template["y"] = rng.integers(0, camera.height, n)
         self.template["p"] = rng.integers(0, 2, n)
         self.template["t"] = np.sort(rng.integers(0, PACKET_US, n))
+        # Opaque records: numpy copies them as one block (a struct copy goes field by field).
+        self.template_raw = self.template.view(np.dtype((np.void, EVENT_DTYPE.itemsize)))
         self.k = 0
         self.started_at = 0.0
         self.behind_max = 0
@@ -126,8 +129,8 @@ class _Synthetic:
                 return None
         behind = int((time.monotonic() - self.started_at) * 1e6 / PACKET_US) - self.k
         self.behind_max = max(self.behind_max, behind)
-        events = self.template.copy()
-        events["t"] += self.k * PACKET_US
+        events = self.template_raw.copy().view(EVENT_DTYPE)
+        local_to_master_inplace(events["t"], float(self.k * PACKET_US), 0.0, 0.0)  # nogil
         t0 = self.k * PACKET_US
         self.k += 1
         return Packet(self.camera.name, events, empty_triggers(), t0, t0 + PACKET_US)

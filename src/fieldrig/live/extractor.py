@@ -263,8 +263,8 @@ class LiveExtractor:
         if shot_id is None or fire is None or window is None:
             return
         t = packet.events["t"]
-        lo, hi = np.searchsorted(t, [fire + self.config.flash_skip_us,
-                                     fire + int(window.post_trigger_ms * 1000)]).tolist()
+        lo, hi = time_cuts(t, np.array([fire + self.config.flash_skip_us,
+                                        fire + int(window.post_trigger_ms * 1000)])).tolist()
         if hi > lo:
             with self._lock:
                 self._skipped_in_shot[shot_id] = self._skipped_in_shot.get(shot_id, 0) + hi - lo
