@@ -129,3 +129,34 @@ def test_packets_that_waited_too_long_are_skipped_and_counted_in_the_shot(statio
     live.stop()
     assert live.stats()["skipped_events"] == 10
     assert live.shot_summary("s1", timeout_s=0)["skipped_events"] == 10
+
+
+def test_a_packet_gone_stale_while_newer_ones_wait_is_left_for_them(station, tmp_path):
+    import numpy as np
+
+    from fieldrig.events import EVENT_DTYPE, empty_triggers
+    from fieldrig.live.bus import Delivery
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
+                          settings=RigSettings(shots_dir=tmp_path, live_max_age_s=0.005))
+    live = LiveExtractor(rig)  # not started: this test drives it
+    machine.begin("s1", ShotWindow(post_trigger_ms=10), "test", "armed")
+    machine.fire_time_us = FIRE_US
+    machine.transition(ShotState.TRIGGERED, "controller", "fire")
+    live._sync_shot()
+
+    def packet(t0: int) -> Packet:
+        events = np.zeros(3000, EVENT_DTYPE)  # three 1 ms slices
+        events["t"] = t0 + np.arange(3000)
+        events["x"] = np.arange(3000) % 1280
+        return Packet("middle", events, empty_triggers(), t0, t0 + 3000)
+
+    rig.bus.publish(packet(FIRE_US + 4000))  # a newer packet waits in the queue
+    live._consume(Delivery(packet(FIRE_US + 1000), time.monotonic_ns() - 50_000_000))
+    assert live.stats()["skipped_events"] == 3000
+    assert live.stats()["skipped_by_camera"] == {"middle": 3000}
+    assert live._track.newest_us["middle"] == FIRE_US + 4000  # its columns count as done
+    assert live._track.events["middle"] == 0
+    live._consume(live.subscription.get(0))
+    assert live._track.events["middle"] > 0  # the fresh one is taken

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from fieldrig.events import EVENT_DTYPE
+from fieldrig.events import EVENT_DTYPE, Packet
 from fieldrig.live._kernels import accumulate_dt, leading_edges, time_cuts
 from fieldrig.live.bus import BusClosed, Delivery
 from fieldrig.live.shot import ShotState
@@ -220,6 +220,9 @@ class LiveExtractor:
         self._skipped_in_shot: dict[str, int] = {}
         """Per shot, the events of its window (after the flash) that the queue skipped."""
         self.subscription.on_drop = self._count_skipped
+        self._skipped_partial = 0
+        """Events of packets this thread stopped on part-way (too old by then)."""
+        self._skipped_partial_by_camera: dict[str, int] = {}
         self._last_fit = 0.0
         self.fits = 0
         self._stop = threading.Event()
@@ -255,8 +258,9 @@ class LiveExtractor:
         self._thread.join(5.0)
 
     def _count_skipped(self, packet: Any) -> None:
-        """(Producer's thread, on a drop) count the packet's events inside the current shot's
-        window, from the machine's fire time: the extractor may not have seen the fire yet."""
+        """(On a drop, in the producer's or this thread) count the packet's events inside the
+        current shot's window, from the machine's fire time: the extractor may not have
+        seen the fire yet."""
         machine = self.rig.machine
         with machine.lock:
             shot_id, fire, window = machine.shot_id, machine.fire_time_us, machine.window
@@ -320,7 +324,14 @@ class LiveExtractor:
         # (np.searchsorted would first copy the strided time field of the whole packet.)
         cuts = [*time_cuts(t, np.array(ends[:-1], np.int64)).tolist(), len(t)]
         start = 0
+        max_age_ns = self.subscription.max_age_ns
         for end, cut in zip(ends, cuts, strict=True):
+            if max_age_ns is not None and start < len(t) and self.subscription.queued() and \
+                    time.monotonic_ns() - delivery.arrived_ns > max_age_ns:
+                # Starved mid-packet (a burst, a busy CPU): newer packets wait; skip to them.
+                self._skip_rest(packet, start)
+                track.newest_us[name] = max(track.newest_us[name], packet.t_end)
+                break
             if cut > start:
                 part = events[start:cut]
                 track.events[name] += accumulate_dt(
@@ -337,6 +348,16 @@ class LiveExtractor:
             if since_fit >= self.refit_period_s or \
                     (since_fit >= REFIT_MIN_S and not self.subscription.queued()):
                 self._refit()
+
+    def _skip_rest(self, packet: Packet, start: int) -> None:
+        rest = Packet(packet.camera, packet.events[start:], packet.triggers[:0], packet.t_start,
+                      packet.t_end, packet.status)
+        n = len(rest.events)
+        with self._lock:
+            self._skipped_partial += n
+            self._skipped_partial_by_camera[packet.camera] = \
+                self._skipped_partial_by_camera.get(packet.camera, 0) + n
+        self._count_skipped(rest)
 
     # --- fits -------------------------------------------------------------------------
     def _advance(self, track: _ShotTrack, name: str) -> list[int]:
@@ -470,9 +491,13 @@ class LiveExtractor:
     def stats(self) -> dict[str, Any]:
         with self._lock:
             samples = np.array(self._latency, float).reshape(-1, 2)
+            partial, partial_by_camera = self._skipped_partial, dict(self._skipped_partial_by_camera)
         sub = self.subscription.stats()
-        return {"fits": self.fits, "skipped_events": sub.dropped_events,
-                "skipped_by_camera": sub.dropped_by_camera, "queued_events": sub.queued_events,
+        by_camera = dict(sub.dropped_by_camera)
+        for camera, n in partial_by_camera.items():
+            by_camera[camera] = by_camera.get(camera, 0) + n
+        return {"fits": self.fits, "skipped_events": sub.dropped_events + partial,
+                "skipped_by_camera": by_camera, "queued_events": sub.queued_events,
                 "latency_p50_s": _event_percentile(samples, 50),
                 "latency_p99_s": _event_percentile(samples, 99),
                 "latency_samples": len(samples)}
