@@ -61,8 +61,20 @@ def _sim_realtime(quick: bool) -> list[BenchResult]:
                             for n, w in rig.workers.items())
             shot_id = rig.arm(ShotWindow(label="bench", post_trigger_ms=60), "bench")
             time.sleep(0.1)
+            worst_lag_us, sampling = [0], threading.Event()
+
+            def sample_lag() -> None:  # how far the slowest camera trails the pace clock
+                while not sampling.wait(0.005):
+                    now = session.clock.now_us()
+                    worst_lag_us[0] = max(worst_lag_us[0], *(now - (w.stats.last_t_master_us or now)
+                                                             for w in rig.workers.values()))
+
+            sampler = threading.Thread(target=sample_lag, daemon=True)
+            sampler.start()
             rig.fire("bench")
             done = _wait(lambda: rig.shot_summary(shot_id) is not None, 300)
+            sampling.set()
+            sampler.join()
             time.sleep(max(0.0, measure_s - (time.monotonic() - start_wall)))
             wall = time.monotonic() - start_wall
             kept = min(((w.stats.last_t_master_us or 0) - start_t[n]) / 1e6 / wall
@@ -79,10 +91,15 @@ def _sim_realtime(quick: bool) -> list[BenchResult]:
             + ("" if done else "; shot did not finish"))
     p99 = live.get("latency_p99_s")
     return [
+        # A paced source trails the clock by up to a packet, so real time reads 0.99-1.00.
         BenchResult(NAME, "sim 3-camera rig, idle: share of real time kept", idle_kept, "x real time",
-                    target=1.0, note="before arming (background, hot pixels, LED)"),
+                    target=0.99, note="before arming (background, hot pixels, LED)"),
         BenchResult(NAME, "sim 3-camera rig, with a shot: share of real time kept", kept,
-                    "x real time", target=1.0, note=note),
+                    "x real time", target=0.99, note=note),
+        BenchResult(NAME, "sim rig shot: largest lag behind real time", worst_lag_us[0] / 1000, "ms",
+                    lower_is_better=True,
+                    note="slowest camera vs the pace clock, sampled every 5 ms from the fire "
+                         "to the shot's summary (packets are 1 ms)"),
         BenchResult(NAME, "sim rig shot: recorder drops", float(recorder_drops), "events",
                     target=0.0, lower_is_better=True),
         BenchResult(NAME, "sim rig shot: live events skipped", float(live.get("skipped_events", 0)),
@@ -282,4 +299,9 @@ def _arm_latency(quick: bool) -> list[BenchResult]:
 
 
 def run(quick: bool) -> list[BenchResult]:
-    return _throughput(quick) + _arm_latency(quick) + _sim_realtime(quick)
+    from fieldrig.live.process import live_process
+    from fieldrig.service.settings import ServiceSettings
+
+    # As the daemon runs (its lifespan applies the same settings to the HTTP rows too).
+    with live_process(ServiceSettings().gil_switch_interval_s):
+        return _throughput(quick) + _arm_latency(quick) + _sim_realtime(quick)

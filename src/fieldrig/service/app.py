@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import sys
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
 from fieldrig import __version__
+from fieldrig.live.process import live_process
 from fieldrig.live.rig import LiveRig
 from fieldrig.service.auth import TokenStore
 from fieldrig.service.routers import control, health, live, shots
@@ -31,17 +31,15 @@ def create_app(build_rig: RigBuilder, settings: ServiceSettings | None = None) -
         app.state.tokens = TokenStore.load(resolved.tokens_file) if resolved.tokens_file else None
         if app.state.tokens is None:
             log.warning("no tokens file: every /api/v1 request will be refused (401)")
-        rig = await asyncio.to_thread(build_rig, resolved)
-        await asyncio.to_thread(rig.start)
-        app.state.rig = rig
-        log.info("rig %s up: cameras %s", rig.station.name, sorted(rig.workers))
-        switch_interval = sys.getswitchinterval()
-        sys.setswitchinterval(resolved.gil_switch_interval_s)
-        try:
-            yield
-        finally:
-            sys.setswitchinterval(switch_interval)
-            await asyncio.to_thread(rig.stop)
+        with live_process(resolved.gil_switch_interval_s):
+            rig = await asyncio.to_thread(build_rig, resolved)
+            await asyncio.to_thread(rig.start)
+            app.state.rig = rig
+            log.info("rig %s up: cameras %s", rig.station.name, sorted(rig.workers))
+            try:
+                yield
+            finally:
+                await asyncio.to_thread(rig.stop)
 
     app = FastAPI(title="fieldrig", version=__version__, lifespan=lifespan,
                   description="Acquisition daemon of the event-camera blast rig.")
