@@ -26,7 +26,7 @@ def compose_rig(station: Any, settings: Any) -> Any:
     from fieldrig.drivers.sim import sim_controller, sim_session
     from fieldrig.live.adapters import AdapterEnvironment, build_adapters
     from fieldrig.live.extractor import LiveExtractor
-    from fieldrig.live.offline import analyze_shot_file
+    from fieldrig.live.offline import ProcessAnalyzer
     from fieldrig.live.rig import LiveRig, RigSettings
 
     environment = AdapterEnvironment(station, speed=settings.speed)
@@ -44,7 +44,7 @@ def compose_rig(station: Any, settings: Any) -> Any:
     rig_settings = RigSettings(shots_dir=settings.shots_dir, flush_interval_s=settings.flush_interval_s,
                                live_max_age_s=settings.live_max_age_s)
     rig = LiveRig(station, adapters, controller, settings=rig_settings,
-                  analyzer=analyze_shot_file, extractor_factory=LiveExtractor,
+                  analyzer=ProcessAnalyzer(), extractor_factory=LiveExtractor,
                   environment=environment)
     if controller.fire_time is None:  # hardware: the fire is named by the master's own edges
         controller.fire_time = lambda note: rig.master_pulses.fire_time(

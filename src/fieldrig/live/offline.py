@@ -1,14 +1,23 @@
 """The offline pass at the end of a shot: measure's analysis of the closed file.
 
 The full result goes beside the file (``<shot_id>.analysis.json``, the format of
-``fieldrig analyze --json``); the summary keeps the headline numbers.
+``fieldrig analyze --json``); the summary keeps the headline numbers. The daemon
+runs it in a child process at lower priority (:class:`ProcessAnalyzer`): the
+analysis takes a core and the GIL for about a second, which the camera threads
+need to keep real time while the next shot may already be armed.
 """
 
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
+
+ANALYSIS_NICE = 10
+"""Niceness of the analysing process: acquisition goes first when the CPU is short."""
 
 
 def analyze_shot_file(path: Path) -> dict[str, Any]:
@@ -34,3 +43,28 @@ def analyze_shot_file(path: Path) -> dict[str, Any]:
                            "sectors_ok": sum(1 for a in cam.angles if a.status == "ok")}
                     for name, cam in result.cameras.items()},
     }
+
+
+def _lower_priority() -> None:
+    os.nice(ANALYSIS_NICE)
+
+
+def _warm_up() -> None:
+    """Import measure (and load its compiled kernels) before the first shot needs them."""
+    import fieldrig.measure.analysis  # noqa: F401
+
+
+class ProcessAnalyzer:
+    """:func:`analyze_shot_file` in one long-lived child process (spawned: the daemon's
+    threads make fork unsafe), niced by ANALYSIS_NICE; shots are analysed in turn."""
+
+    def __init__(self) -> None:
+        self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=_lower_priority)
+        self._pool.submit(_warm_up)
+
+    def __call__(self, path: Path) -> dict[str, Any]:
+        return self._pool.submit(analyze_shot_file, path).result()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)

@@ -258,6 +258,9 @@ class LiveRig:
         self.bus.close()
         for thread in self._finalizers:
             thread.join(30.0)
+        close_analyzer = getattr(self.analyzer, "close", None)  # a process to stop, if any
+        if close_analyzer is not None:
+            close_analyzer()
         self.controller.close()
 
     def streaming_cameras(self) -> set[str]:
