@@ -126,6 +126,7 @@ class _Synthetic:
         self.template["t"] = np.sort(rng.integers(0, PACKET_US, n))
         # Opaque records: numpy copies them as one block (a struct copy goes field by field).
         self.template_raw = self.template.view(np.dtype((np.void, EVENT_DTYPE.itemsize)))
+        local_to_master_inplace(self.template[:1].copy()["t"], 0.0, 0.0, 0.0)  # load it before the clock runs
         self.k = 0
         self.started_at = 0.0
         self.behind_max = 0
