@@ -131,3 +131,47 @@ def test_leading_edges_match_reference(seed):
         block = hist[:, s * n_d:(s + 1) * n_d]
         np.testing.assert_array_equal(got[s], naive_leading_edge(block, 35, 4, 0.2))
         np.testing.assert_array_equal(got[s], 23 + s + 2 * np.arange(35))
+
+
+def naive_accept(edges, radius_of_bin, exit_bin, behind, min_radius, window):
+    """The sector front's rule, point by point as the extractor first had it."""
+    import statistics
+
+    bins, floor, left, taken = [], -1, False, []
+    for i, kd in enumerate(edges):
+        if kd < 0 or kd < floor - behind or radius_of_bin[kd] < min_radius:
+            continue
+        if kd >= exit_bin:
+            left = True
+            break
+        taken.append(i)
+        bins.append(kd)
+        floor = max(floor, int(statistics.median(bins[-window:])))
+    return taken, floor, left
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_accept_front_points_matches_the_point_by_point_rule_across_calls(seed):
+    from fieldrig.live._kernels import accept_front_points
+
+    rng = np.random.default_rng(seed)
+    n_d, n = 200, 400
+    radius_of_bin = np.linspace(0.5, 15.0, n_d)
+    # A front moving out with noise, gaps (-1), points behind it (the cloud) and an exit.
+    front = (20 + np.arange(n) * 0.4 + rng.normal(0, 2, n)).astype(np.int64)
+    edges = np.where(rng.random(n) < 0.2, -1, front)
+    edges = np.where(rng.random(n) < 0.1, rng.integers(0, 40, n), edges)
+    edges = np.clip(edges, -1, n_d - 1)
+    exit_bin = 150
+    expected = naive_accept(edges.tolist(), radius_of_bin, exit_bin, 4, 2.0, 5)
+    taken, floor, left, tail = [], -1, False, np.zeros(0, np.int64)
+    start = 0
+    for stop in [*np.sort(rng.choice(np.arange(1, n), 12, replace=False)).tolist(), n]:
+        if left:
+            break
+        got, floor, left, tail = accept_front_points(edges[start:stop], radius_of_bin, exit_bin,
+                                                     floor, tail, 5, 4, 2.0)
+        taken.extend((got + start).tolist())
+        start = stop
+    assert (taken, floor, left) == expected
+    assert left and len(taken) > 100

@@ -87,3 +87,52 @@ def leading_edges(hist: np.ndarray, n_d: int, active: np.ndarray, min_count: int
                     out[s, kt] = kd
                     break
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def accept_front_points(edge: np.ndarray, radius_of_bin: np.ndarray, exit_bin: int,
+                        floor_bin: int, tail: np.ndarray, window: int, behind_bins: int,
+                        min_radius: float) -> tuple[np.ndarray, int, bool, np.ndarray]:
+    """The leading edges (d bin per new column, -1 for none) a sector's front accepts.
+
+    A point is taken unless it has no edge, lies more than ``behind_bins`` behind
+    ``floor_bin`` or below ``min_radius``; an edge at or past ``exit_bin`` ends the
+    front (``left``). After each point the floor rises to the median of the newest
+    ``window`` accepted bins at most (``tail``: up to ``window - 1`` bins before, oldest
+    first; an even count takes the mean of the middle two, truncated). Returns the
+    accepted columns' positions in ``edge``, the new floor, ``left`` and the new tail.
+    """
+    recent = np.empty(window, np.int64)
+    count = 0
+    for value in tail:
+        recent[count] = value
+        count += 1
+    taken = np.empty(edge.size, np.int64)
+    n = 0
+    left = False
+    ordered = np.empty(window, np.int64)
+    for i in range(edge.size):
+        kd = edge[i]
+        if kd < 0 or kd < floor_bin - behind_bins:
+            continue
+        if radius_of_bin[kd] < min_radius:
+            continue
+        if kd >= exit_bin:
+            left = True
+            break
+        taken[n] = i
+        n += 1
+        if count == window:  # drop the oldest
+            for j in range(window - 1):
+                recent[j] = recent[j + 1]
+            count -= 1
+        recent[count] = kd
+        count += 1
+        ordered[:count] = np.sort(recent[:count])
+        if count % 2:
+            median = ordered[count // 2]
+        else:
+            median = np.int64((ordered[count // 2 - 1] + ordered[count // 2]) / 2.0)
+        floor_bin = max(floor_bin, median)
+    keep = min(count, window - 1)
+    return taken[:n], floor_bin, left, recent[count - keep:count].copy()

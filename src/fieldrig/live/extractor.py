@@ -21,7 +21,6 @@ the newest data, not a backlog), and every event skipped is counted.
 from __future__ import annotations
 
 import logging
-import statistics
 import threading
 import time
 from collections import deque
@@ -30,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from fieldrig.events import EVENT_DTYPE, Packet
-from fieldrig.live._kernels import accumulate_dt, leading_edges, time_cuts
+from fieldrig.live._kernels import accept_front_points, accumulate_dt, leading_edges, time_cuts
 from fieldrig.live.bus import BusClosed, Delivery
 from fieldrig.live.shot import ShotState
 
@@ -112,12 +111,13 @@ class _SectorFront:
     reaches the end of the sector's view the sector stops: its last estimate stands.
     """
 
-    __slots__ = ("bins", "estimate", "floor_bin", "last_column", "left", "r", "t")
+    __slots__ = ("estimate", "floor_bin", "last_column", "left", "r", "t", "tail")
 
     def __init__(self) -> None:
         self.t: list[float] = []
         self.r: list[float] = []
-        self.bins: list[int] = []
+        self.tail = np.zeros(0, np.int64)
+        """The newest accepted d bins (at most FLOOR_POINTS - 1), oldest first."""
         self.floor_bin = -1
         self.left = False
         self.last_column = -1
@@ -125,25 +125,22 @@ class _SectorFront:
 
     def add(self, columns: np.ndarray, edge: np.ndarray, radius_of_bin: np.ndarray,
             exit_bin: int, start_us: int) -> bool:
-        """Take the new columns' leading edges (d bin per column, -1 for none); True if any was kept."""
-        kept = False
-        for col, kd in zip(columns.tolist(), edge.tolist(), strict=True):
-            if kd < 0 or kd < self.floor_bin - BEHIND_BINS:
-                continue
-            r = float(radius_of_bin[kd])
-            if r < FIT_MIN_RADIUS_M:
-                continue
-            if kd >= exit_bin:
-                self.left = True
-                break
-            self.t.append(start_us + (col + 0.5) * T_BIN_US)
-            self.r.append(r)
-            self.bins.append(kd)
-            self.last_column = col
-            # statistics.median: the value np.median gives, without its overhead per point.
-            self.floor_bin = max(self.floor_bin, int(statistics.median(self.bins[-FLOOR_POINTS:])))
-            kept = True
-        return kept
+        """Take the new columns' leading edges (d bin per column, -1 for none); True if any was kept.
+
+        The floor (the radius reached, that points may fall behind by at most
+        BEHIND_BINS) is the running maximum of the median of the newest FLOOR_POINTS bins.
+        """
+        if self.left:
+            return False
+        taken, self.floor_bin, self.left, self.tail = accept_front_points(
+            np.ascontiguousarray(edge, np.int64), radius_of_bin, exit_bin, self.floor_bin,
+            self.tail, FLOOR_POINTS, BEHIND_BINS, FIT_MIN_RADIUS_M)
+        if not taken.size:
+            return False
+        self.t.extend((start_us + (columns[taken] + 0.5) * T_BIN_US).tolist())
+        self.r.extend(radius_of_bin[edge[taken]].astype(float).tolist())
+        self.last_column = int(columns[taken[-1]])
+        return True
 
     def state(self, columns_done: int) -> str:
         if self.left:
@@ -237,6 +234,7 @@ class LiveExtractor:
         accumulate_dt(np.zeros((1, 1), np.uint16), np.zeros(tab.cell_lut.shape, np.bool_),
                       events["x"], events["y"], events["t"], tab.cell_lut, np.int64(1), np.int64(T_BIN_US))
         time_cuts(events["t"], np.zeros(1, np.int64))
+        _SectorFront().add(np.arange(2), np.array([3, -1]), np.linspace(2.5, 9.0, 8), 6, 0)
         leading_edges(np.zeros((2, 4), np.uint16)[0:1], 2, np.ones(2, np.bool_), MIN_CELL_EVENTS,
                       EDGE_FRACTION)
         # measure's fit kernels too: compiled mid-shot on a cold cache they stalled a first shot.
