@@ -34,7 +34,10 @@ from fieldrig.station import Camera, Station
 DEFAULT_PACKET_US = 1000
 DETONATION_LEAD_US = 3000
 """The detonator's delay after the fire pulse: longer than a packet, so no window is revised."""
-_MAX_CATCH_UP_PACKETS = 20  # after a stall, catch up in packets of at most 20 x packet_us
+_MAX_CATCH_UP_PACKETS = 4
+"""After a stall the backlog comes in packets of at most 4 x packet_us: consumers work
+packet by packet, and a 20 ms packet (as before) held the live estimate of its first
+millisecond behind the whole packet (sim shot live latency p99 116-165 -> 48-88 ms)."""
 _SESSION_KEY = "sim"
 log = logging.getLogger(__name__)
 
