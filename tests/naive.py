@@ -371,6 +371,20 @@ def median(values):
     return float(np.median(values)) if len(values) else float("nan")
 
 
+def kth_smallest(values, k):
+    """What ``select_sampled`` returns: the k-th and (k-1)-th smallest values."""
+    ordered = np.sort(values)
+    return float(ordered[k]), (float(ordered[k - 1]) if k > 0 else -np.inf)
+
+
+def weighted_polyfit(x, y, weight, degree):
+    """Weighted least squares polynomial (low to high) by lstsq on sqrt(w)-scaled rows."""
+    use = weight > 0
+    columns = np.vander(x[use], degree + 1, increasing=True)
+    root = np.sqrt(weight[use])
+    return np.linalg.lstsq(columns * root[:, None], y[use] * root, rcond=None)[0]
+
+
 def percentile(values, q):
     """What ``percentile_inplace`` returns."""
     return float(np.percentile(values, q))

@@ -306,6 +306,35 @@ def test_median_inplace_is_numpy_median_and_partitions():
                         <= work[k + 1:].min(initial=np.inf))
 
 
+def test_median_of_and_select_sampled_are_exact_order_statistics():
+    rng = np.random.default_rng(21)
+    assert np.isnan(_kernels.median_of(np.empty(0), np.empty(0)))
+    for n in [1, 2, 3, 8, 100, 511, 512, 513, 1260, 1501, 5000]:
+        for values in (rng.normal(size=n), rng.integers(0, 4, n).astype(float),
+                       np.abs(rng.standard_cauchy(n)), np.sort(rng.normal(size=n)),
+                       np.sort(rng.normal(size=n))[::-1].copy(), np.full(n, 2.5)):
+            before = values.copy()
+            scratch = np.empty(n)
+            assert _kernels.median_of(values, scratch) == naive.median(values)
+            np.testing.assert_array_equal(values, before)  # left as it is
+            for k in {0, min(1, n - 1), n // 3, n // 2, n - 1}:
+                assert _kernels.select_sampled(values, k, scratch) == naive.kth_smallest(values, k)
+
+
+@pytest.mark.parametrize("degree", [1, 2, 3, 4, 5, 6])
+def test_normal_fit_is_weighted_least_squares(degree):
+    rng = np.random.default_rng(22)
+    n = 1300
+    x = np.linspace(-1.0, 1.0, n)
+    y = np.polynomial.polynomial.polyval(x, rng.normal(size=degree + 1)) + rng.normal(0, 0.01, n)
+    weight = rng.uniform(0.0, 1.0, n) / np.maximum(np.abs(rng.normal(0, 0.01, n)), 1e-5)
+    weight[rng.random(n) < 0.1] = 0.0  # rejected points take no part
+    m = degree + 1
+    got = _kernels._normal_fit(x, y, weight, m, np.empty(n), np.empty((m, m)), np.empty(m))
+    expected = naive.weighted_polyfit(x, y, weight, degree)
+    np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-9)
+
+
 def test_near_window_keeps_the_points_within_the_half_width():
     rng = np.random.default_rng(16)
     r = rng.uniform(0, 10, 3000)

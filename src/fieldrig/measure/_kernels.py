@@ -325,39 +325,6 @@ def sector_table(alpha: np.ndarray, xb: float, yb: float, xo: float, yo: float, 
     return sector
 
 
-@numba.njit(cache=True, fastmath={"reassoc"})
-def _weighted_polyfit(powers: np.ndarray, y: np.ndarray, weight: np.ndarray,
-                      m: int) -> np.ndarray:
-    """Weighted least squares of degree m - 1 through the normal equations.
-
-    ``powers[k]`` is x^k (k < 2m - 1, x scaled to about [-1, 1]): the normal matrix
-    of a polynomial is Hankel, entry (a, b) the weighted moment of x^(a + b), so a
-    fit costs 3m - 1 dot products (which vectorise: hence reassociation allowed
-    here only). Points of weight 0 take no part.
-    """
-    n = y.size
-    moments = np.empty(2 * m - 1)
-    for k in range(2 * m - 1):
-        row = powers[k]
-        total = 0.0
-        for i in range(n):
-            total += weight[i] * row[i]
-        moments[k] = total
-    weighted_y = weight * y
-    aty = np.empty(m)
-    for a in range(m):
-        row = powers[a]
-        total = 0.0
-        for i in range(n):
-            total += weighted_y[i] * row[i]
-        aty[a] = total
-    ata = np.empty((m, m))
-    for a in range(m):
-        for b in range(m):
-            ata[a, b] = moments[a + b]
-    return np.linalg.solve(ata, aty)
-
-
 @numba.njit(cache=True)
 def _residuals(x: np.ndarray, y: np.ndarray, coefficients: np.ndarray, out: np.ndarray) -> None:
     # Horner's scheme one coefficient at a time over all points: the same operations
@@ -484,6 +451,227 @@ def near_window(t: np.ndarray, r: np.ndarray, centre: float,
 
 
 @numba.njit(cache=True)
+def select_sampled(values: np.ndarray, k: int, scratch: np.ndarray) -> tuple[float, float]:
+    """(k-th smallest, (k-1)-th smallest) of ``values`` (k >= 1; the second is
+    -inf for k = 0), which are left as they are; ``scratch`` (at least values.size)
+    is overwritten. The exact order statistics of a full selection, in about one
+    pass: two pivots bracketing rank k are picked from an even sample of 128 values,
+    one branch-free pass counts the values below the bracket and copies those inside
+    it, and only those (a few hundred of ~1500) are selected from. When the bracket
+    misses rank k (rare), it selects from a copy of all."""
+    n = values.size
+    samples = 128
+    if n < 4 * samples:
+        scratch[:n] = values
+        upper = _select(scratch[:n], k)
+        lower = -np.inf
+        for j in range(k):
+            lower = max(lower, scratch[j])
+        return upper, lower
+    sample = np.empty(samples)
+    for j in range(samples):
+        sample[j] = values[(j * n) // samples]
+    rank = (k * samples) // n
+    lo_rank = max(rank - 16, 0)
+    hi_rank = min(rank + 16, samples - 1)
+    lo = _select(sample, lo_rank) if lo_rank > 0 else -np.inf
+    hi = _select(sample, hi_rank) if hi_rank < samples - 1 else np.inf
+    below = 0
+    above = 0
+    inside = 0
+    lower = -np.inf
+    for i in range(n):
+        v = values[i]
+        scratch[inside] = v
+        is_below = v < lo
+        is_above = v > hi
+        below += is_below
+        above += is_above
+        inside += not (is_below or is_above)
+        lower = max(lower, v if is_below else -np.inf)
+    if below <= k < below + inside and below + inside + above == n:
+        upper = _select(scratch[:inside], k - below)
+        for j in range(k - below):
+            lower = max(lower, scratch[j])
+        return upper, lower
+    scratch[:n] = values
+    upper = _select(scratch[:n], k)
+    lower = -np.inf
+    for j in range(k):
+        lower = max(lower, scratch[j])
+    return upper, lower
+
+
+@numba.njit(cache=True)
+def median_of(values: np.ndarray, scratch: np.ndarray) -> float:
+    """np.median of ``values`` (NaN if empty) by :func:`select_sampled`: ``values``
+    is not changed, ``scratch`` (at least as long) is."""
+    n = values.size
+    if n == 0:
+        return np.nan
+    upper, lower = select_sampled(values, n // 2, scratch)
+    return upper if n % 2 else 0.5 * (lower + upper)
+
+
+@numba.njit(cache=True, fastmath={"reassoc", "contract"})
+def _sums4(x: np.ndarray, y: np.ndarray, weight: np.ndarray, moments: np.ndarray,
+           aty: np.ndarray) -> None:
+    """:func:`_normal_fit`'s sums for m = 4 (a cubic) in one pass, each in a register."""
+    a0 = a1 = a2 = a3 = a4 = a5 = a6 = 0.0
+    b0 = b1 = b2 = b3 = 0.0
+    for i in range(x.size):
+        xi = x[i]
+        wi = weight[i]
+        x2 = xi * xi
+        x3 = x2 * xi
+        a0 += wi
+        a1 += wi * xi
+        a2 += wi * x2
+        a3 += wi * x3
+        a4 += wi * (x2 * x2)
+        a5 += wi * (x2 * x3)
+        a6 += wi * (x3 * x3)
+        wy = wi * y[i]
+        b0 += wy
+        b1 += wy * xi
+        b2 += wy * x2
+        b3 += wy * x3
+    moments[0], moments[1], moments[2], moments[3] = a0, a1, a2, a3
+    moments[4], moments[5], moments[6] = a4, a5, a6
+    aty[0], aty[1], aty[2], aty[3] = b0, b1, b2, b3
+
+
+@numba.njit(cache=True, fastmath={"reassoc", "contract"})
+def _sums6(x: np.ndarray, y: np.ndarray, weight: np.ndarray, moments: np.ndarray,
+           aty: np.ndarray) -> None:
+    """:func:`_normal_fit`'s sums for m = 6 (a quintic) in one pass, each in a register."""
+    a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = a9 = a10 = 0.0
+    b0 = b1 = b2 = b3 = b4 = b5 = 0.0
+    for i in range(x.size):
+        xi = x[i]
+        wi = weight[i]
+        x2 = xi * xi
+        x3 = x2 * xi
+        x4 = x2 * x2
+        x5 = x4 * xi
+        a0 += wi
+        a1 += wi * xi
+        a2 += wi * x2
+        a3 += wi * x3
+        a4 += wi * x4
+        a5 += wi * x5
+        a6 += wi * (x3 * x3)
+        a7 += wi * (x4 * x3)
+        a8 += wi * (x4 * x4)
+        a9 += wi * (x5 * x4)
+        a10 += wi * (x5 * x5)
+        wy = wi * y[i]
+        b0 += wy
+        b1 += wy * xi
+        b2 += wy * x2
+        b3 += wy * x3
+        b4 += wy * x4
+        b5 += wy * x5
+    moments[0], moments[1], moments[2], moments[3], moments[4], moments[5] = a0, a1, a2, a3, a4, a5
+    moments[6], moments[7], moments[8], moments[9], moments[10] = a6, a7, a8, a9, a10
+    aty[0], aty[1], aty[2], aty[3], aty[4], aty[5] = b0, b1, b2, b3, b4, b5
+
+
+@numba.njit(cache=True, fastmath={"reassoc"})
+def _sums(x: np.ndarray, y: np.ndarray, weight: np.ndarray, m: int, scratch: np.ndarray,
+          moments: np.ndarray, aty: np.ndarray) -> None:
+    """The weighted moments sum w x^k (k < 2m - 1) and sums w y x^k (k < m) of the
+    normal equations. For a cubic and a quintic (the defaults) one pass with every
+    sum in a register (:func:`_sums4`, :func:`_sums6`); else one pass per sum, each
+    summing ``scratch`` (w x^k or w y x^k, overwritten) and multiplying it by x for
+    the next. Reassociation allowed here only, so that the sums vectorise."""
+    if m == 4:
+        _sums4(x, y, weight, moments, aty)
+        return
+    if m == 6:
+        _sums6(x, y, weight, moments, aty)
+        return
+    n = x.size
+    for i in range(n):
+        scratch[i] = weight[i]
+    for k in range(2 * m - 1):
+        total = 0.0
+        for i in range(n):
+            s = scratch[i]
+            total += s
+            scratch[i] = s * x[i]
+        moments[k] = total
+    for i in range(n):
+        scratch[i] = weight[i] * y[i]
+    for a in range(m):
+        total = 0.0
+        for i in range(n):
+            s = scratch[i]
+            total += s
+            scratch[i] = s * x[i]
+        aty[a] = total
+
+
+@numba.njit(cache=True)
+def _normal_fit(x: np.ndarray, y: np.ndarray, weight: np.ndarray, m: int,
+                scratch: np.ndarray, ata: np.ndarray, aty: np.ndarray) -> np.ndarray:
+    """Weighted least squares of degree m - 1 through the normal equations.
+
+    The normal matrix of a polynomial is Hankel, entry (a, b) the weighted moment
+    of x^(a + b): 2m - 1 moments and m right-hand sides (:func:`_sums`; x scaled to
+    about [-1, 1]; ``scratch`` as long as x, overwritten). Points of weight 0 take
+    no part. Solved by Gaussian elimination with partial pivoting, as LAPACK's gesv.
+    """
+    moments = np.empty(2 * m - 1)
+    _sums(x, y, weight, m, scratch, moments, aty)
+    for a in range(m):
+        for b in range(m):
+            ata[a, b] = moments[a + b]
+    return _solve(ata, aty)
+
+
+@numba.njit(cache=True)
+def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a^-1 b by Gaussian elimination with partial pivoting (``a`` and ``b`` are
+    overwritten; a small dense system, no LAPACK call)."""
+    m = b.size
+    for col in range(m):
+        pivot = col
+        for row in range(col + 1, m):
+            if abs(a[row, col]) > abs(a[pivot, col]):
+                pivot = row
+        if pivot != col:
+            for j in range(m):
+                a[col, j], a[pivot, j] = a[pivot, j], a[col, j]
+            b[col], b[pivot] = b[pivot], b[col]
+        inverse = 1.0 / a[col, col]
+        for row in range(col + 1, m):
+            factor = a[row, col] * inverse
+            for j in range(col + 1, m):
+                a[row, j] -= factor * a[col, j]
+            b[row] -= factor * b[col]
+    out = np.empty(m)
+    for row in range(m - 1, -1, -1):
+        total = b[row]
+        for j in range(row + 1, m):
+            total -= a[row, j] * out[j]
+        out[row] = total / a[row, row]
+    return out
+
+
+@numba.njit(cache=True)
+def _quantile_weights(residual: np.ndarray, inlier: np.ndarray, quantile: float,
+                      floor: float, weight: np.ndarray) -> None:
+    """IRLS weights of the ``quantile`` fit: (quantile or 1 - quantile, by the
+    residual's sign) / max(|residual|, floor) on the inliers, 0 elsewhere; branch-free."""
+    for i in range(residual.size):
+        r = residual[i]
+        side = quantile if r >= 0 else 1.0 - quantile
+        w = side / max(abs(r), floor)
+        weight[i] = w if inlier[i] else 0.0
+
+
+@numba.njit(cache=True)
 def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
                    outlier_sigma: float, iterations: int, quantile: float,
                    quantile_iterations: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -497,37 +685,33 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
     steps (0: stay with least squares). ``x`` should be scaled to about [-1, 1].
     Returns the coefficients, the inliers and every point's residual y - fit (the
     same numbers as y - numpy.polynomial.polynomial.polyval(x, coefficients)).
+    Each fit is :func:`_normal_fit`, the medians :func:`median_of`.
     """
     n = x.size
     m = degree + 1
-    powers = np.empty((2 * m - 1, n))
-    powers[0] = 1.0
-    for k in range(1, 2 * m - 1):
-        for i in range(n):
-            powers[k, i] = powers[k - 1, i] * x[i]
     inlier = mask.copy()
     updated = np.empty(n, np.bool_)
     work = np.empty(n)
+    scratch = np.empty(n)
     weight = np.empty(n)
+    ata = np.empty((m, m))
+    aty = np.empty(m)
     coefficients = np.zeros(m)
     residual = np.empty(n)
     spread = 1.0
-    centre = np.nan  # the last round's median and MAD: where to look for this round's
-    mad = np.nan
     for _ in range(max(iterations, 1)):
         for i in range(n):
             weight[i] = 1.0 if inlier[i] else 0.0
-        coefficients = _weighted_polyfit(powers, y, weight, m)
+        coefficients = _normal_fit(x, y, weight, m, scratch, ata, aty)
         _residuals(x, y, coefficients, residual)
         count = 0
-        for i in range(n):
-            if inlier[i]:
-                work[count] = residual[i]
-                count += 1
-        centre = median_inplace(work[:count], centre)
-        for j in range(count):  # |r - centre| of the same values, in any order
+        for i in range(n):  # branch-free gather of the inliers' residuals
+            work[count] = residual[i]
+            count += inlier[i]
+        centre = median_of(work[:count], scratch)
+        for j in range(count):
             work[j] = abs(work[j] - centre)
-        mad = median_inplace(work[:count], mad)
+        mad = median_of(work[:count], scratch)
         spread = max(1.4826 * mad, 1e-9)
         limit = outlier_sigma * spread
         changed = False
@@ -542,13 +726,8 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
         inlier, updated = updated, inlier
     floor = 1e-3 * spread
     for _ in range(quantile_iterations):
-        for i in range(n):
-            if inlier[i]:
-                side = quantile if residual[i] >= 0 else 1.0 - quantile
-                weight[i] = side / max(abs(residual[i]), floor)
-            else:
-                weight[i] = 0.0
-        coefficients = _weighted_polyfit(powers, y, weight, m)
+        _quantile_weights(residual, inlier, quantile, floor, weight)
+        coefficients = _normal_fit(x, y, weight, m, scratch, ata, aty)
         _residuals(x, y, coefficients, residual)
     return coefficients, inlier, residual
 
