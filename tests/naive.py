@@ -385,6 +385,14 @@ def weighted_polyfit(x, y, weight, degree):
     return np.linalg.lstsq(columns * root[:, None], y[use] * root, rcond=None)[0]
 
 
+def quantile_step(x, y, coefficients, inlier, quantile, floor):
+    """One quantile-reweighting step of ``robust_polyfit``: weights from the
+    residuals of ``coefficients``, then the weighted least squares."""
+    residual = y - np.polynomial.polynomial.polyval(x, coefficients)
+    weight = np.where(residual >= 0, quantile, 1.0 - quantile) / np.maximum(np.abs(residual), floor)
+    return weighted_polyfit(x, y, np.where(inlier, weight, 0.0), len(coefficients) - 1)
+
+
 def percentile(values, q):
     """What ``percentile_inplace`` returns."""
     return float(np.percentile(values, q))

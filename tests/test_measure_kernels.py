@@ -335,6 +335,44 @@ def test_normal_fit_is_weighted_least_squares(degree):
     np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-9)
 
 
+def test_median_of_with_a_guess_is_the_same_median():
+    rng = np.random.default_rng(23)
+    for n in [1, 2, 7, 600, 1260, 1261]:
+        values = rng.normal(size=n)
+        expected = naive.median(values)
+        for guess, width in ((expected, 0.1), (expected + 0.05, 0.1), (expected + 0.3, 0.1),
+                             (-5.0, 1.0), (np.nan, 0.1), (expected, 0.0), (values[0], 1e-12)):
+            assert _kernels.median_of(values, np.empty(n), guess, width) == expected
+
+
+def test_percentile_of_is_numpy_percentile():
+    rng = np.random.default_rng(24)
+    for n in [1, 2, 3, 7, 100, 511, 1260, 2000]:
+        for values in (rng.normal(size=n), rng.integers(0, 4, n).astype(float),
+                       np.sort(rng.uniform(3.0, 5.0, n))):
+            before = values.copy()
+            for q in (0.0, 1.0, 2.0, 37.5, 50.0, 98.0, 99.0, 100.0):
+                assert _kernels.percentile_of(values, q, np.empty(n)) == naive.percentile(values, q)
+            np.testing.assert_array_equal(values, before)
+
+
+@pytest.mark.parametrize("degree", [1, 2, 3, 4, 5, 6])
+def test_quantile_step_is_one_reweighted_least_squares(degree):
+    rng = np.random.default_rng(25)
+    n = 1400
+    x = np.linspace(-1.0, 1.0, n)
+    truth = rng.normal(size=degree + 1)
+    y = np.polynomial.polynomial.polyval(x, truth) - rng.exponential(0.02, n)
+    inlier = rng.random(n) > 0.05
+    start = truth + rng.normal(0, 0.01, degree + 1)
+    residual = y - np.polynomial.polynomial.polyval(x, start)
+    m = degree + 1
+    got = _kernels._quantile_step(x, y, start.copy(), residual, inlier, 0.85, 1e-4,
+                                  np.empty(n), np.empty(n), np.empty((m, m)), np.empty(m))
+    expected = naive.quantile_step(x, y, start, inlier, 0.85, 1e-4)
+    np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-9)
+
+
 def test_near_window_keeps_the_points_within_the_half_width():
     rng = np.random.default_rng(16)
     r = rng.uniform(0, 10, 3000)

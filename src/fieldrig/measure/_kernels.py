@@ -162,11 +162,13 @@ def slope_walk(d: np.ndarray, t: np.ndarray, start: int, stop: int, step: int,
                 benchmark_t = t[i]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _limb_radius(xa: float, ya: float, xb: float, yb: float, xo: float, yo: float,
                  f: float, zeta: float) -> float:
     """Eq. 12-14, r = zeta sin(theta), with sin(theta) = |CA x CB| / (|CA| |CB|):
-    the same angle as Eq. 13's arccos, without its loss of precision near 0."""
+    the same angle as Eq. 13's arccos, without its loss of precision near 0.
+    numpy's error model (the divisor is never 0: f > 0): without Python's
+    zero-division check the loops that call it vectorise."""
     ax = xa - xo
     ay = ya - yo
     bx = xb - xo
@@ -432,6 +434,25 @@ def percentile_inplace(values: np.ndarray, q: float) -> float:
 
 
 @numba.njit(cache=True)
+def percentile_of(values: np.ndarray, q: float, scratch: np.ndarray) -> float:
+    """:func:`percentile_inplace` (np.percentile's default method) of a non-empty
+    ``values`` by :func:`select_sampled`, which gives the two order statistics it
+    interpolates between: ``values`` is not changed, ``scratch`` is."""
+    n = values.size
+    virtual = (n - 1) * (q / 100)
+    below = np.floor(virtual)
+    if virtual >= n - 1:
+        return values.max()
+    k = int(below)
+    following, previous = select_sampled(values, k + 1, scratch)
+    gamma = virtual - below
+    diff = following - previous
+    if gamma >= 0.5:
+        return following - diff * (1 - gamma)
+    return previous + diff * gamma
+
+
+@numba.njit(cache=True)
 def near_window(t: np.ndarray, r: np.ndarray, centre: float,
                 half_width: float) -> tuple[np.ndarray, np.ndarray]:
     """t and r (float64, in order) of the points with |r - centre| <= half_width."""
@@ -503,13 +524,51 @@ def select_sampled(values: np.ndarray, k: int, scratch: np.ndarray) -> tuple[flo
 
 
 @numba.njit(cache=True)
-def median_of(values: np.ndarray, scratch: np.ndarray) -> float:
+def _select_between(values: np.ndarray, k: int, lo: float, hi: float,
+                    scratch: np.ndarray) -> tuple[float, float, bool]:
+    """:func:`select_sampled`'s answer when rank k lies in [lo, hi] (the third value
+    True), from one count and a copy of the values inside; else (NaN, NaN, False)."""
+    n = values.size
+    below = 0
+    inside = 0
+    for i in range(n):  # branch-free: vectorises
+        v = values[i]
+        below += v < lo
+        inside += (v >= lo) & (v <= hi)
+    if not (below <= k < below + inside):
+        return np.nan, np.nan, False
+    lower = -np.inf
+    j = 0
+    for i in range(n):
+        v = values[i]
+        if v < lo:
+            lower = max(lower, v)
+        elif v <= hi:
+            scratch[j] = v
+            j += 1
+    upper = _select(scratch[:inside], k - below)
+    for q in range(k - below):
+        lower = max(lower, scratch[q])
+    return upper, lower, True
+
+
+@numba.njit(cache=True)
+def median_of(values: np.ndarray, scratch: np.ndarray, guess: float = np.nan,
+              width: float = 0.0) -> float:
     """np.median of ``values`` (NaN if empty) by :func:`select_sampled`: ``values``
-    is not changed, ``scratch`` (at least as long) is."""
+    is not changed, ``scratch`` (at least as long) is. With a ``guess`` within
+    ``width`` of the median (the last round's, say) it first tries the bracket
+    guess +- width (:func:`_select_between`): the same answer, faster."""
     n = values.size
     if n == 0:
         return np.nan
-    upper, lower = select_sampled(values, n // 2, scratch)
+    k = n // 2
+    found = False
+    upper = lower = np.nan
+    if not np.isnan(guess) and width > 0:
+        upper, lower, found = _select_between(values, k, guess - width, guess + width, scratch)
+    if not found:
+        upper, lower = select_sampled(values, k, scratch)
     return upper if n % 2 else 0.5 * (lower + upper)
 
 
@@ -659,16 +718,124 @@ def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _quantile_weights(residual: np.ndarray, inlier: np.ndarray, quantile: float,
                       floor: float, weight: np.ndarray) -> None:
     """IRLS weights of the ``quantile`` fit: (quantile or 1 - quantile, by the
-    residual's sign) / max(|residual|, floor) on the inliers, 0 elsewhere; branch-free."""
+    residual's sign) / max(|residual|, floor) on the inliers, 0 elsewhere; branch-free
+    (numpy's error model: no zero-division check, which would keep the loop scalar;
+    ``floor`` > 0)."""
+    low = 1.0 - quantile
     for i in range(residual.size):
         r = residual[i]
-        side = quantile if r >= 0 else 1.0 - quantile
-        w = side / max(abs(r), floor)
+        d = abs(r)
+        w = (quantile if r >= 0 else low) / (d if d > floor else floor)
         weight[i] = w if inlier[i] else 0.0
+
+
+@numba.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy")
+def _quantile_sums4(x: np.ndarray, y: np.ndarray, c: np.ndarray, inlier: np.ndarray,
+                    quantile: float, floor: float, moments: np.ndarray, aty: np.ndarray) -> None:
+    """One quantile-reweighting step's sums for a cubic in one pass: each point's
+    residual from ``c``, its :func:`_quantile_weights` weight and :func:`_sums4`'s sums
+    (numpy's error model, so that the division vectorises)."""
+    c0, c1, c2, c3 = c[0], c[1], c[2], c[3]
+    low = 1.0 - quantile
+    a0 = a1 = a2 = a3 = a4 = a5 = a6 = 0.0
+    b0 = b1 = b2 = b3 = 0.0
+    for i in range(x.size):
+        xi = x[i]
+        yi = y[i]
+        r = yi - (((c3 * xi + c2) * xi + c1) * xi + c0)
+        d = abs(r)
+        wi = (quantile if r >= 0 else low) / (d if d > floor else floor)
+        wi = wi if inlier[i] else 0.0
+        x2 = xi * xi
+        x3 = x2 * xi
+        a0 += wi
+        a1 += wi * xi
+        a2 += wi * x2
+        a3 += wi * x3
+        a4 += wi * (x2 * x2)
+        a5 += wi * (x2 * x3)
+        a6 += wi * (x3 * x3)
+        wy = wi * yi
+        b0 += wy
+        b1 += wy * xi
+        b2 += wy * x2
+        b3 += wy * x3
+    moments[0], moments[1], moments[2], moments[3] = a0, a1, a2, a3
+    moments[4], moments[5], moments[6] = a4, a5, a6
+    aty[0], aty[1], aty[2], aty[3] = b0, b1, b2, b3
+
+
+@numba.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy")
+def _quantile_sums6(x: np.ndarray, y: np.ndarray, c: np.ndarray, inlier: np.ndarray,
+                    quantile: float, floor: float, moments: np.ndarray, aty: np.ndarray) -> None:
+    """:func:`_quantile_sums4` for a quintic (:func:`_sums6`'s sums)."""
+    c0, c1, c2, c3, c4, c5 = c[0], c[1], c[2], c[3], c[4], c[5]
+    low = 1.0 - quantile
+    a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = a9 = a10 = 0.0
+    b0 = b1 = b2 = b3 = b4 = b5 = 0.0
+    for i in range(x.size):
+        xi = x[i]
+        yi = y[i]
+        r = yi - (((((c5 * xi + c4) * xi + c3) * xi + c2) * xi + c1) * xi + c0)
+        d = abs(r)
+        wi = (quantile if r >= 0 else low) / (d if d > floor else floor)
+        wi = wi if inlier[i] else 0.0
+        x2 = xi * xi
+        x3 = x2 * xi
+        x4 = x2 * x2
+        x5 = x4 * xi
+        a0 += wi
+        a1 += wi * xi
+        a2 += wi * x2
+        a3 += wi * x3
+        a4 += wi * x4
+        a5 += wi * x5
+        a6 += wi * (x3 * x3)
+        a7 += wi * (x4 * x3)
+        a8 += wi * (x4 * x4)
+        a9 += wi * (x5 * x4)
+        a10 += wi * (x5 * x5)
+        wy = wi * yi
+        b0 += wy
+        b1 += wy * xi
+        b2 += wy * x2
+        b3 += wy * x3
+        b4 += wy * x4
+        b5 += wy * x5
+    moments[0], moments[1], moments[2], moments[3], moments[4], moments[5] = a0, a1, a2, a3, a4, a5
+    moments[6], moments[7], moments[8], moments[9], moments[10] = a6, a7, a8, a9, a10
+    aty[0], aty[1], aty[2], aty[3], aty[4], aty[5] = b0, b1, b2, b3, b4, b5
+
+
+@numba.njit(cache=True)
+def _quantile_step(x: np.ndarray, y: np.ndarray, coefficients: np.ndarray,
+                   residual: np.ndarray, inlier: np.ndarray, quantile: float, floor: float,
+                   weight: np.ndarray, scratch: np.ndarray, ata: np.ndarray,
+                   aty: np.ndarray) -> np.ndarray:
+    """One quantile-reweighting step: the fit with :func:`_quantile_weights` from the
+    residuals of ``coefficients``. For a cubic and a quintic residual, weight and
+    sums in one pass (:func:`_quantile_sums4`, :func:`_quantile_sums6`; ``residual``
+    is then not updated), else from ``residual`` (which must be those of
+    ``coefficients``) through :func:`_normal_fit`."""
+    m = coefficients.size
+    if m == 4 or m == 6:
+        moments = np.empty(2 * m - 1)
+        if m == 4:
+            _quantile_sums4(x, y, coefficients, inlier, quantile, floor, moments, aty)
+        else:
+            _quantile_sums6(x, y, coefficients, inlier, quantile, floor, moments, aty)
+        for a in range(m):
+            for b in range(m):
+                ata[a, b] = moments[a + b]
+        return _solve(ata, aty)
+    _quantile_weights(residual, inlier, quantile, floor, weight)
+    out = _normal_fit(x, y, weight, m, scratch, ata, aty)
+    _residuals(x, y, out, residual)
+    return out
 
 
 @numba.njit(cache=True)
@@ -699,6 +866,8 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
     coefficients = np.zeros(m)
     residual = np.empty(n)
     spread = 1.0
+    centre = np.nan
+    mad = np.nan
     for _ in range(max(iterations, 1)):
         for i in range(n):
             weight[i] = 1.0 if inlier[i] else 0.0
@@ -708,26 +877,29 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
         for i in range(n):  # branch-free gather of the inliers' residuals
             work[count] = residual[i]
             count += inlier[i]
-        centre = median_of(work[:count], scratch)
+        # the last round's median and MAD bracket this round's (width: a tenth of
+        # the spread, some 10 % of the points); the answer is the same either way
+        centre = median_of(work[:count], scratch, centre, 0.1 * spread)
         for j in range(count):
             work[j] = abs(work[j] - centre)
-        mad = median_of(work[:count], scratch)
+        mad = median_of(work[:count], scratch, mad, 0.1 * spread)
         spread = max(1.4826 * mad, 1e-9)
         limit = outlier_sigma * spread
-        changed = False
+        changed = 0
         kept = 0
-        for i in range(n):
-            keep = mask[i] and abs(residual[i] - centre) <= limit
+        for i in range(n):  # branch-free: vectorises
+            keep = mask[i] & (abs(residual[i] - centre) <= limit)
             updated[i] = keep
-            changed |= keep != inlier[i]
+            changed += keep != inlier[i]
             kept += keep
-        if not changed or kept <= m:
+        if changed == 0 or kept <= m:
             break
         inlier, updated = updated, inlier
     floor = 1e-3 * spread
     for _ in range(quantile_iterations):
-        _quantile_weights(residual, inlier, quantile, floor, weight)
-        coefficients = _normal_fit(x, y, weight, m, scratch, ata, aty)
+        coefficients = _quantile_step(x, y, coefficients, residual, inlier, quantile, floor,
+                                      weight, scratch, ata, aty)
+    if quantile_iterations > 0:
         _residuals(x, y, coefficients, residual)
     return coefficients, inlier, residual
 
@@ -808,9 +980,9 @@ def local_velocity(coefficients: np.ndarray, derivative: np.ndarray, t_mid: floa
     if n < 4 * (degree + 1):
         return np.nan, np.nan
     if check_coverage:
-        work = r_near.copy()
-        lo = percentile_inplace(work, 1.0)
-        hi = percentile_inplace(work, 99.0)
+        work = np.empty(n)
+        lo = percentile_of(r_near, 1.0, work)
+        hi = percentile_of(r_near, 99.0, work)
         if lo > radius - 0.75 * half_width or hi < radius + 0.75 * half_width:
             return np.nan, np.nan
     first = t_near.min()
