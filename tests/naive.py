@@ -372,7 +372,7 @@ def median(values):
 
 
 def kth_smallest(values, k):
-    """What ``select_sampled`` returns: the k-th and (k-1)-th smallest values."""
+    """What ``select_counting`` returns: the k-th and (k-1)-th smallest values."""
     ordered = np.sort(values)
     return float(ordered[k]), (float(ordered[k - 1]) if k > 0 else -np.inf)
 

@@ -306,7 +306,7 @@ def test_median_inplace_is_numpy_median_and_partitions():
                         <= work[k + 1:].min(initial=np.inf))
 
 
-def test_median_of_and_select_sampled_are_exact_order_statistics():
+def test_median_of_and_select_counting_are_exact_order_statistics():
     rng = np.random.default_rng(21)
     assert np.isnan(_kernels.median_of(np.empty(0), np.empty(0)))
     for n in [1, 2, 3, 8, 100, 511, 512, 513, 1260, 1501, 5000]:
@@ -318,7 +318,7 @@ def test_median_of_and_select_sampled_are_exact_order_statistics():
             assert _kernels.median_of(values, scratch) == naive.median(values)
             np.testing.assert_array_equal(values, before)  # left as it is
             for k in {0, min(1, n - 1), n // 3, n // 2, n - 1}:
-                assert _kernels.select_sampled(values, k, scratch) == naive.kth_smallest(values, k)
+                assert _kernels.select_counting(values, k, scratch) == naive.kth_smallest(values, k)
 
 
 @pytest.mark.parametrize("degree", [1, 2, 3, 4, 5, 6])

@@ -331,8 +331,22 @@ def sector_table(alpha: np.ndarray, xb: float, yb: float, xo: float, yo: float, 
 def _residuals(x: np.ndarray, y: np.ndarray, coefficients: np.ndarray, out: np.ndarray) -> None:
     # Horner's scheme one coefficient at a time over all points: the same operations
     # in the same order per point as a per-point loop, but the inner loop vectorises.
+    # A cubic and a quintic (the defaults) in one pass, the same operations again.
     m = coefficients.size
     n = x.size
+    if m == 4:
+        c0, c1, c2, c3 = coefficients[0], coefficients[1], coefficients[2], coefficients[3]
+        for i in range(n):
+            xi = x[i]
+            out[i] = y[i] - (((c3 * xi + c2) * xi + c1) * xi + c0)
+        return
+    if m == 6:
+        c0, c1, c2 = coefficients[0], coefficients[1], coefficients[2]
+        c3, c4, c5 = coefficients[3], coefficients[4], coefficients[5]
+        for i in range(n):
+            xi = x[i]
+            out[i] = y[i] - (((((c5 * xi + c4) * xi + c3) * xi + c2) * xi + c1) * xi + c0)
+        return
     c = coefficients[m - 1]
     for i in range(n):
         out[i] = c
@@ -436,7 +450,7 @@ def percentile_inplace(values: np.ndarray, q: float) -> float:
 @numba.njit(cache=True)
 def percentile_of(values: np.ndarray, q: float, scratch: np.ndarray) -> float:
     """:func:`percentile_inplace` (np.percentile's default method) of a non-empty
-    ``values`` by :func:`select_sampled`, which gives the two order statistics it
+    ``values`` by :func:`select_counting`, which gives the two order statistics it
     interpolates between: ``values`` is not changed, ``scratch`` is."""
     n = values.size
     virtual = (n - 1) * (q / 100)
@@ -444,7 +458,7 @@ def percentile_of(values: np.ndarray, q: float, scratch: np.ndarray) -> float:
     if virtual >= n - 1:
         return values.max()
     k = int(below)
-    following, previous = select_sampled(values, k + 1, scratch)
+    following, previous = select_counting(values, k + 1, scratch)
     gamma = virtual - below
     diff = following - previous
     if gamma >= 0.5:
@@ -457,9 +471,8 @@ def near_window(t: np.ndarray, r: np.ndarray, centre: float,
                 half_width: float) -> tuple[np.ndarray, np.ndarray]:
     """t and r (float64, in order) of the points with |r - centre| <= half_width."""
     n = 0
-    for i in range(r.size):
-        if abs(r[i] - centre) <= half_width:
-            n += 1
+    for i in range(r.size):  # branch-free: vectorises
+        n += abs(r[i] - centre) <= half_width
     t_near = np.empty(n)
     r_near = np.empty(n)
     k = 0
@@ -472,103 +485,97 @@ def near_window(t: np.ndarray, r: np.ndarray, centre: float,
 
 
 @numba.njit(cache=True)
-def select_sampled(values: np.ndarray, k: int, scratch: np.ndarray) -> tuple[float, float]:
-    """(k-th smallest, (k-1)-th smallest) of ``values`` (k >= 1; the second is
-    -inf for k = 0), which are left as they are; ``scratch`` (at least values.size)
-    is overwritten. The exact order statistics of a full selection, in about one
-    pass: two pivots bracketing rank k are picked from an even sample of 128 values,
-    one branch-free pass counts the values below the bracket and copies those inside
-    it, and only those (a few hundred of ~1500) are selected from. When the bracket
-    misses rank k (rare), it selects from a copy of all."""
+def _narrow(values: np.ndarray, k: int, lo: float, hi: float, below: int, upto: int,
+            scratch: np.ndarray) -> tuple[float, float]:
+    """(k-th smallest, (k-1)-th smallest or -inf) of ``values`` given a bracket [lo, hi)
+    that holds rank k: ``below`` values lie under lo, ``upto`` under hi (below <= k <
+    upto). Each pass places two pivots where the values in the bracket, taken as
+    evenly spread, would put ranks k -+ 24 and counts the values under each
+    (branch-free: vectorises), keeping the part that holds rank k; once it holds few
+    values (or after 24 passes) those are copied out and selected from. The branches
+    a partition mispredicts on every other value are what this avoids."""
     n = values.size
-    samples = 128
-    if n < 4 * samples:
-        scratch[:n] = values
-        upper = _select(scratch[:n], k)
-        lower = -np.inf
-        for j in range(k):
-            lower = max(lower, scratch[j])
-        return upper, lower
-    sample = np.empty(samples)
-    for j in range(samples):
-        sample[j] = values[(j * n) // samples]
-    rank = (k * samples) // n
-    lo_rank = max(rank - 16, 0)
-    hi_rank = min(rank + 16, samples - 1)
-    lo = _select(sample, lo_rank) if lo_rank > 0 else -np.inf
-    hi = _select(sample, hi_rank) if hi_rank < samples - 1 else np.inf
-    below = 0
-    above = 0
-    inside = 0
+    for _ in range(24):
+        inside = upto - below
+        if inside <= 64:
+            break
+        span = hi - lo
+        p1 = lo + span * (max(k - below - 24, 0) / inside)
+        p2 = lo + span * (min(k - below + 25, inside) / inside)
+        if not (lo < p1 or p2 < hi) or not p1 <= p2:
+            break
+        c1 = 0
+        c2 = 0
+        for i in range(n):
+            v = values[i]
+            c1 += v < p1
+            c2 += v < p2
+        if k < c1:
+            hi = p1
+            upto = c1
+        elif k < c2:
+            lo = p1
+            hi = p2
+            below = c1
+            upto = c2
+        else:
+            lo = p2
+            below = c2
     lower = -np.inf
-    for i in range(n):
+    j = 0
+    for i in range(n):  # branch-free: half the values are below lo, at random
         v = values[i]
-        scratch[inside] = v
-        is_below = v < lo
-        is_above = v > hi
-        below += is_below
-        above += is_above
-        inside += not (is_below or is_above)
-        lower = max(lower, v if is_below else -np.inf)
-    if below <= k < below + inside and below + inside + above == n:
-        upper = _select(scratch[:inside], k - below)
-        for j in range(k - below):
-            lower = max(lower, scratch[j])
-        return upper, lower
-    scratch[:n] = values
-    upper = _select(scratch[:n], k)
-    lower = -np.inf
-    for j in range(k):
-        lower = max(lower, scratch[j])
+        scratch[j] = v
+        j += (v >= lo) & (v < hi)
+        lower = max(lower, v if v < lo else -np.inf)
+    upper = _select(scratch[:j], k - below)
+    for q in range(k - below):
+        lower = max(lower, scratch[q])
     return upper, lower
 
 
 @numba.njit(cache=True)
-def _select_between(values: np.ndarray, k: int, lo: float, hi: float,
-                    scratch: np.ndarray) -> tuple[float, float, bool]:
-    """:func:`select_sampled`'s answer when rank k lies in [lo, hi] (the third value
-    True), from one count and a copy of the values inside; else (NaN, NaN, False)."""
-    n = values.size
-    below = 0
-    inside = 0
-    for i in range(n):  # branch-free: vectorises
-        v = values[i]
-        below += v < lo
-        inside += (v >= lo) & (v <= hi)
-    if not (below <= k < below + inside):
-        return np.nan, np.nan, False
-    lower = -np.inf
-    j = 0
-    for i in range(n):
-        v = values[i]
-        if v < lo:
-            lower = max(lower, v)
-        elif v <= hi:
-            scratch[j] = v
-            j += 1
-    upper = _select(scratch[:inside], k - below)
-    for q in range(k - below):
-        lower = max(lower, scratch[q])
-    return upper, lower, True
+def select_counting(values: np.ndarray, k: int, scratch: np.ndarray) -> tuple[float, float]:
+    """(k-th smallest, (k-1)-th smallest; -inf for k = 0) of ``values``, which are
+    left as they are; ``scratch`` (at least values.size) is overwritten. The exact
+    order statistics of a full selection, by counting passes (:func:`_narrow`) from
+    the bracket [min, max]."""
+    lo = values.min()
+    hi = values.max()
+    if not lo < hi:  # all equal (or NaN): a selection of everything
+        scratch[:values.size] = values
+        upper = _select(scratch[:values.size], k)
+        lower = -np.inf
+        for j in range(k):
+            lower = max(lower, scratch[j])
+        return upper, lower
+    return _narrow(values, k, lo, np.nextafter(hi, np.inf), 0, values.size, scratch)
 
 
 @numba.njit(cache=True)
 def median_of(values: np.ndarray, scratch: np.ndarray, guess: float = np.nan,
               width: float = 0.0) -> float:
-    """np.median of ``values`` (NaN if empty) by :func:`select_sampled`: ``values``
+    """np.median of ``values`` (NaN if empty) by :func:`select_counting`: ``values``
     is not changed, ``scratch`` (at least as long) is. With a ``guess`` within
-    ``width`` of the median (the last round's, say) it first tries the bracket
-    guess +- width (:func:`_select_between`): the same answer, faster."""
+    ``width`` of the median (the last round's, say) the counting starts from the
+    bracket guess +- width when it holds the median: the same answer, sooner."""
     n = values.size
     if n == 0:
         return np.nan
     k = n // 2
-    found = False
-    upper = lower = np.nan
     if not np.isnan(guess) and width > 0:
-        upper, lower, found = _select_between(values, k, guess - width, guess + width, scratch)
-    if not found:
-        upper, lower = select_sampled(values, k, scratch)
+        lo = guess - width
+        hi = guess + width
+        below = 0
+        upto = 0
+        for i in range(n):  # branch-free: vectorises
+            v = values[i]
+            below += v < lo
+            upto += v < hi
+        if below <= k < upto:
+            upper, lower = _narrow(values, k, lo, hi, below, upto, scratch)
+            return upper if n % 2 else 0.5 * (lower + upper)
+    upper, lower = select_counting(values, k, scratch)
     return upper if n % 2 else 0.5 * (lower + upper)
 
 
@@ -902,6 +909,40 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
     if quantile_iterations > 0:
         _residuals(x, y, coefficients, residual)
     return coefficients, inlier, residual
+
+
+@numba.njit(cache=True)
+def scaled_robust_polyfit(t: np.ndarray, r: np.ndarray, degree: int, outlier_sigma: float,
+                          iterations: int, quantile: float, quantile_iterations: int
+                          ) -> tuple[np.ndarray, np.ndarray, float, float, float, float, float, int]:
+    """:func:`fieldrig.measure.fit.robust_polyfit`'s arithmetic on its chosen points:
+    time scaled to x = (t - t_mid) / t_scale over [-1, 1] (t_scale at least 1 us),
+    :func:`robust_polyfit` of r(x) on all points, and what Psi keeps of it:
+    (coefficients, inliers, t_mid, t_scale, the inliers' first and last time, their
+    residual rms, their count)."""
+    n = t.size
+    t_lo = t.min()
+    t_hi = t.max()
+    t_mid = 0.5 * (t_lo + t_hi)
+    t_scale = max(0.5 * (t_hi - t_lo), 1.0)
+    x = np.empty(n)
+    for i in range(n):
+        x[i] = (t[i] - t_mid) / t_scale
+    coefficients, kept, residual = robust_polyfit(x, r, np.ones(n, np.bool_), degree,
+                                                  outlier_sigma, iterations, quantile,
+                                                  quantile_iterations)
+    first = np.inf
+    last = -np.inf
+    squares = 0.0
+    count = 0
+    for i in range(n):
+        if kept[i]:
+            first = min(first, t[i])
+            last = max(last, t[i])
+            squares += residual[i] * residual[i]
+            count += 1
+    rms = np.sqrt(squares / count) if count else np.nan
+    return coefficients, kept, t_mid, t_scale, first, last, rms, count
 
 
 @numba.njit(cache=True)

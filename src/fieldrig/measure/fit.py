@@ -11,6 +11,7 @@ R(t) by 0.1-0.2 % in velocity, a local cubic over +-1 m by under 0.01 %
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -31,6 +32,16 @@ class Psi:
     residual_rms_m: float
     inliers: int
 
+    @cached_property
+    def coefficient_array(self) -> np.ndarray:
+        """The coefficients as float64 (built once: every kernel call wants them)."""
+        return np.asarray(self.coefficients, float)
+
+    @cached_property
+    def derivative_array(self) -> np.ndarray:
+        """dPsi/dx's coefficients (x the scaled time), as float64."""
+        return _derivative(self.coefficients)
+
     def radius(self, t_us: np.ndarray) -> np.ndarray:
         return P.polyval((np.asarray(t_us, float) - self.t_mid_us) / self.t_scale_us,
                          self.coefficients)
@@ -38,12 +49,12 @@ class Psi:
     def velocity(self, t_us: np.ndarray) -> np.ndarray:
         """dPsi/dt in m/s."""
         return P.polyval((np.asarray(t_us, float) - self.t_mid_us) / self.t_scale_us,
-                         _derivative(self.coefficients)) / self.t_scale_us * 1e6
+                         self.derivative_array) / self.t_scale_us * 1e6
 
     def time_at(self, radius_m: float) -> float | None:
         """The time in [t_lo, t_hi] at which Psi first reaches ``radius_m`` (None if it does not)."""
-        c = self.coefficients
-        t = _kernels.polynomial_time_at(np.asarray(c, float), _derivative(c), self.t_mid_us,
+        t = _kernels.polynomial_time_at(self.coefficient_array, self.derivative_array,
+                                        self.t_mid_us,
                                         self.t_scale_us, self.t_lo_us, self.t_hi_us,
                                         float(radius_m))
         return None if np.isnan(t) else float(t)
@@ -68,27 +79,23 @@ def robust_polyfit(t_us: np.ndarray, r_m: np.ndarray, degree: int, outlier_sigma
     t = np.asarray(t_us, dtype=float)
     r = np.asarray(r_m, dtype=float)
     chosen = None if mask is None else np.flatnonzero(mask)
-    if max_points is not None and (t.size if chosen is None else chosen.size) > max_points:
-        chosen = np.arange(t.size) if chosen is None else chosen
-        chosen = chosen[np.linspace(0, chosen.size - 1, max_points).astype(np.int64)]
+    size = t.size if chosen is None else chosen.size
+    if max_points is not None and size > max_points:
+        # np.linspace(0, size - 1, max_points)'s arithmetic, without its Python
+        stride = (np.arange(max_points) * ((size - 1) / (max_points - 1))).astype(np.int64)
+        stride[-1] = size - 1
+        chosen = stride if chosen is None else chosen[stride]
     # The kernel sees only the chosen points: masks would still cost a pass each.
     t_fit = np.ascontiguousarray(t if chosen is None else t[chosen])
     r_fit = np.ascontiguousarray(r if chosen is None else r[chosen])
-    t_lo, t_hi = float(t_fit.min()), float(t_fit.max())
-    t_mid = 0.5 * (t_lo + t_hi)
-    t_scale = max(0.5 * (t_hi - t_lo), 1.0)
-    x = (t_fit - t_mid) / t_scale
-    coefficients, kept, residual = _kernels.robust_polyfit(
-        x, r_fit, np.ones(x.size, np.bool_), degree, outlier_sigma, iterations, quantile,
-        quantile_iterations)
+    coefficients, kept, t_mid, t_scale, t_lo, t_hi, rms, count = _kernels.scaled_robust_polyfit(
+        t_fit, r_fit, degree, outlier_sigma, iterations, quantile, quantile_iterations)
     if chosen is None:
         inlier = kept
     else:
         inlier = np.zeros(t.size, bool)
         inlier[chosen[kept]] = True
-    psi = Psi(tuple(float(c) for c in coefficients), t_mid, t_scale,
-              float(t_fit[kept].min()), float(t_fit[kept].max()),
-              float(np.sqrt(np.mean(residual[kept]**2))), int(kept.sum()))
+    psi = Psi(tuple(coefficients.tolist()), t_mid, t_scale, t_lo, t_hi, rms, count)
     return psi, inlier
 
 
@@ -106,9 +113,8 @@ def velocity_at(psi: Psi, t_us: np.ndarray, r_m: np.ndarray, radius_m: float, de
     ``check_coverage=False`` skips that (for the Eq. 21 bounds, whose radii are
     shifted by design).
     """
-    c = psi.coefficients
     v, t_at = _kernels.local_velocity(
-        np.asarray(c, float), _derivative(c), psi.t_mid_us, psi.t_scale_us, psi.t_lo_us,
+        psi.coefficient_array, psi.derivative_array, psi.t_mid_us, psi.t_scale_us, psi.t_lo_us,
         psi.t_hi_us, np.asarray(t_us, float), np.asarray(r_m, float), float(radius_m),
         float(half_width_m), int(degree), float(outlier_sigma), int(iterations),
         float(quantile), int(quantile_iterations), bool(check_coverage))

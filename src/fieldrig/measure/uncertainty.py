@@ -14,7 +14,7 @@ import numpy as np
 
 from fieldrig.measure import _kernels
 from fieldrig.measure.config import MeasureConfig
-from fieldrig.measure.fit import Psi, _derivative
+from fieldrig.measure.fit import Psi
 from fieldrig.measure.polar import PolarMap
 
 
@@ -49,10 +49,10 @@ def velocity_bound(bound: np.ndarray, bound_slope: np.ndarray, table_r: np.ndarr
     g'(r*) v(r*). v(r*) is the measured ``velocity_mps`` (at ``t_us``) scaled by
     the sector's Psi from there to r* (the two radii are a few percent apart).
     """
-    c = psi.coefficients
     return float(_kernels.bound_velocity(
         np.asarray(bound, float), np.asarray(bound_slope, float), np.asarray(table_r, float),
-        float(distance_m), np.asarray(c, float), _derivative(c), psi.t_mid_us, psi.t_scale_us,
+        float(distance_m), psi.coefficient_array, psi.derivative_array, psi.t_mid_us,
+        psi.t_scale_us,
         psi.t_lo_us, psi.t_hi_us, float(velocity_mps), float(t_us)))
 
 
