@@ -373,6 +373,34 @@ def test_quantile_step_is_one_reweighted_least_squares(degree):
     np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-9)
 
 
+@pytest.mark.parametrize("degree", [1, 2, 3, 4, 5, 6])
+def test_residuals_are_polyval_bit_for_bit(degree):
+    rng = np.random.default_rng(26)
+    x = rng.uniform(-1.0, 1.0, 777)
+    y = rng.normal(size=x.size)
+    c = rng.normal(size=degree + 1)
+    out = np.empty(x.size)
+    _kernels._residuals(x, y, c, out)
+    np.testing.assert_array_equal(out, y - np.polynomial.polynomial.polyval(x, c))
+
+
+def test_scaled_robust_polyfit_is_the_numpy_fit_on_scaled_time():
+    rng = np.random.default_rng(27)
+    t = np.sort(rng.uniform(2_000.0, 20_000.0, 1500))
+    r = 1.0 + 6e-4 * t - 1e-8 * t**2 - rng.exponential(0.02, t.size)
+    r[rng.random(t.size) < 0.03] -= 0.5
+    c, kept, mid, scale, lo, hi, rms, count = _kernels.scaled_robust_polyfit(
+        t, r, 5, 3.0, 5, 0.85, 12)
+    assert mid == 0.5 * (t.min() + t.max()) and scale == 0.5 * (t.max() - t.min())
+    x = (t - mid) / scale
+    expected, inlier = naive.robust_polyfit(x, r, np.ones(t.size, bool), 5, 3.0, 5, 0.85, 12)
+    np.testing.assert_array_equal(kept, inlier)
+    fitted = np.polynomial.polynomial.polyval(x, c)
+    np.testing.assert_allclose(fitted, np.polynomial.polynomial.polyval(x, expected), atol=2e-5)
+    assert (lo, hi, count) == (t[kept].min(), t[kept].max(), kept.sum())
+    assert rms == pytest.approx(np.sqrt(np.mean((r - fitted)[kept] ** 2)), rel=1e-9)
+
+
 def test_near_window_keeps_the_points_within_the_half_width():
     rng = np.random.default_rng(16)
     r = rng.uniform(0, 10, 3000)
