@@ -859,7 +859,8 @@ def robust_polyfit(x: np.ndarray, y: np.ndarray, mask: np.ndarray, degree: int,
     steps (0: stay with least squares). ``x`` should be scaled to about [-1, 1].
     Returns the coefficients, the inliers and every point's residual y - fit (the
     same numbers as y - numpy.polynomial.polynomial.polyval(x, coefficients)).
-    Each fit is :func:`_normal_fit`, the medians :func:`median_of`.
+    The rounds' fits are :func:`_normal_fit`, the reweighting steps :func:`_quantile_step`,
+    the medians :func:`median_of`.
     """
     n = x.size
     m = degree + 1
