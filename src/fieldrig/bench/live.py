@@ -39,6 +39,7 @@ def _wait(predicate, timeout_s: float) -> bool:
 # --- the simulated rig in real time ------------------------------------------------------
 def _sim_realtime(quick: bool) -> list[BenchResult]:
     from fieldrig.commands.serve import compose_rig
+    from fieldrig.live.process import settle
     from fieldrig.live.shot import ShotWindow
     from fieldrig.service.settings import ServiceSettings
     from fieldrig.sim import default_station_path
@@ -49,6 +50,7 @@ def _sim_realtime(quick: bool) -> list[BenchResult]:
         settings = ServiceSettings(station=default_station_path(), shots_dir=Path(tmp), speed=1.0)
         rig = compose_rig(station, settings)
         rig.start()
+        settle()  # as the daemon does
         try:
             _wait(lambda: all(w.stats.clock_locked and w.stats.packets for w in rig.workers.values()), 60)
             session = rig.environment.shared["sim"]
@@ -159,6 +161,7 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
     from fieldrig.live.adapters import CameraAdapter, StaticSync
     from fieldrig.live.controller import ControllerStatus
     from fieldrig.live.extractor import LiveExtractor
+    from fieldrig.live.process import settle
     from fieldrig.live.rig import LiveRig, RigSettings, clock_check
     from fieldrig.live.shot import ShotWindow
     from fieldrig.sim import default_station_path
@@ -183,6 +186,7 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
                   clock_factory=lambda camera, station: SharedTimebase(), sync_check=clock_check,
                   extractor_factory=LiveExtractor)
     rig.start()
+    settle()
     try:
         _wait(lambda: all(w.stats.packets for w in rig.workers.values()), 30)
         shot_id = rig.arm(ShotWindow(label=f"rate{rate_ev_s / 1e6:g}", pre_trigger_ms=20,

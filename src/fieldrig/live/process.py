@@ -2,6 +2,9 @@
 
 - Python's thread switch interval, shortened so that the HTTP loop's replies are not
   held behind busy worker threads (ADR 0004).
+- (:func:`settle`, once the rig runs) the objects made so far moved out of reach of
+  Python's cyclic garbage collector: a full collection over the imported libraries,
+  the station, tables and threads paused every thread for 15-20 ms mid-shot.
 - numpy's transparent-huge-page advice, turned off. numpy asks the kernel for huge
   pages on every array of 4 MB or more; once memory is fragmented (a rig that has
   run for a while, a 1 GiB recorder queue) each first touch of such an array waits
@@ -14,6 +17,7 @@
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import sys
 from collections.abc import Iterator
@@ -49,3 +53,10 @@ def live_process(switch_interval_s: float) -> Iterator[None]:
         sys.setswitchinterval(switch_interval)
         if hugepages is not None:
             hugepages[1](advised)
+
+
+def settle() -> None:
+    """Call once the rig is built and started: its long-lived objects are left out of
+    every later garbage collection (``gc.freeze``), so collections stay short."""
+    gc.collect()
+    gc.freeze()

@@ -10,7 +10,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from fieldrig import __version__
-from fieldrig.live.process import live_process
+from fieldrig.live.process import live_process, settle
 from fieldrig.live.rig import LiveRig
 from fieldrig.service.auth import TokenStore
 from fieldrig.service.routers import control, health, live, shots
@@ -34,6 +34,7 @@ def create_app(build_rig: RigBuilder, settings: ServiceSettings | None = None) -
         with live_process(resolved.gil_switch_interval_s):
             rig = await asyncio.to_thread(build_rig, resolved)
             await asyncio.to_thread(rig.start)
+            settle()
             app.state.rig = rig
             log.info("rig %s up: cameras %s", rig.station.name, sorted(rig.workers))
             try:
