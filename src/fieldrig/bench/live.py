@@ -178,7 +178,10 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
         def disarm(self): ...
         def recover(self): ...
         def close(self): ...
-        def fire(self): self.listener(sources[station.master.name].k * PACKET_US)
+        def fire(self):
+            for source in sources.values():  # on schedule from the fire on (start-up pauses aside)
+                source.behind_max = 0
+            self.listener(sources[station.master.name].k * PACKET_US)
         def set_fire_listener(self, listener): self.listener = listener
         def status(self): return ControllerStatus(connected=True, can_fire=True, detail="bench")
 
