@@ -86,6 +86,7 @@ def _sim_realtime(quick: bool) -> list[BenchResult]:
             summary = rig.shot_summary(shot_id) or {}
             live = summary.get("live") or {}
             recorder_drops = sum(c["recorder_dropped"] for c in summary.get("cameras", {}).values())
+            compared = summary.get("live_vs_offline") or []
             shot_events = sum(c["events"] for c in summary.get("cameras", {}).values())
         finally:
             rig.stop()
@@ -106,11 +107,25 @@ def _sim_realtime(quick: bool) -> list[BenchResult]:
                     target=0.0, lower_is_better=True),
         BenchResult(NAME, "sim rig shot: live events skipped", float(live.get("skipped_events", 0)),
                     "events", note="the live extractor may skip; it says how much"),
+        BenchResult(NAME, "sim rig shot: live vs offline velocity, largest difference",
+                    _largest_difference(compared), "%", lower_is_better=True,
+                    note="at " + ", ".join(
+                        f"{row['distance_m']:g} m: " + ("none live" if row["difference_pct"] is None
+                                                        else f"{row['difference_pct']:+.2f} %")
+                        for row in compared) + " (skipping must not lose the live estimate)"),
         BenchResult(NAME, "sim rig shot: live latency p99", (p99 or float("nan")) * 1000, "ms",
                     target=50.0, lower_is_better=True,
                     note="per event: its camera read returned -> an estimate including it "
                          "is published; events skipped (queue full) are counted above"),
     ]
+
+
+def _largest_difference(compared: list[dict]) -> float:
+    """Largest |live - offline| in % over the distances; NaN if a distance has no live value."""
+    values = [row["difference_pct"] for row in compared]
+    if not values or any(v is None for v in values):
+        return float("nan")
+    return max(abs(v) for v in values)
 
 
 # --- sustained throughput ---------------------------------------------------------------

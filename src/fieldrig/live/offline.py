@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -45,8 +47,22 @@ def analyze_shot_file(path: Path) -> dict[str, Any]:
     }
 
 
-def _lower_priority() -> None:
+PARENT_CHECK_S = 1.0
+"""How often the analysing process checks that the daemon still runs."""
+
+
+def _start_child(parent: int) -> None:
+    """In the analysing process: lower its priority, and end it once the daemon (pid
+    ``parent``) is gone: a daemon killed with -9 cannot stop it, and an idle worker
+    would wait forever."""
     os.nice(ANALYSIS_NICE)
+
+    def watch_parent() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_CHECK_S)
+        os._exit(0)
+
+    threading.Thread(target=watch_parent, name="parent-watch", daemon=True).start()
 
 
 def _warm_up() -> None:
@@ -60,7 +76,7 @@ class ProcessAnalyzer:
 
     def __init__(self) -> None:
         self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=_lower_priority)
+                                         initializer=_start_child, initargs=(os.getpid(),))
         self._pool.submit(_warm_up)
 
     def __call__(self, path: Path) -> dict[str, Any]:
