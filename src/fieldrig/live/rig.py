@@ -65,12 +65,14 @@ class RigSettings(BaseModel):
     default simulated shot brings 21 M events (340 MB) in 45 ms, which the recorder
     writes over about half a second; the queue holds the difference."""
     live_queue_events: int = Field(default=4_000_000, gt=0)
-    live_max_age_s: float = Field(default=0.05, gt=0)
+    live_max_age_s: float = Field(default=0.015, gt=0)
     """The live extractor skips (and counts) packets that waited longer than this: it
     shows the newest data; the offline pass at the end of the shot sees everything.
-    Shorter skips more than it saves: on the default simulated shot 15-30 ms skipped
-    7-14 M of 21 M events and lost the live velocity at 4-8 m in most runs, with no
-    better p99; 50 ms skipped 1-4 M and kept it within 0.4 % of offline."""
+    Measured on 2 cores: at the design rate (3 x 10 M events/s) 15 ms keeps the latency
+    p99 at 40-56 ms, 250 ms lets it grow to 275-293 ms. The default simulated shot's
+    burst (600 M events/s) is more than the extractor can take at any setting: 15-250
+    ms all skipped 5-14 M of its 21 M events, and lost the live velocity at some of
+    4, 6, 8 m in about half the runs (docs/daemon.md)."""
     flush_interval_s: float = Field(default=1.0, gt=0)
     ring_margin_ms: float = Field(default=200.0, ge=0)
     min_free_bytes: int = Field(default=256 * 1024 * 1024, ge=0)

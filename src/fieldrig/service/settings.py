@@ -28,7 +28,7 @@ class ServiceSettings(BaseSettings):
     """At most this much recorded data is at risk in a crash."""
     live_hz: float = Field(default=10.0, gt=0, le=100)
     """Rate of the live stream's updates."""
-    live_max_age_s: float = Field(default=0.05, gt=0)
+    live_max_age_s: float = Field(default=0.015, gt=0)
     """The live extractor skips (and counts) packets older than this: the live view
     stays current during a burst; the offline pass at the end sees every event."""
     gil_switch_interval_s: float = Field(default=0.001, gt=0, le=0.1)
