@@ -293,6 +293,8 @@ class Recorder:
     def _fault(self, reason: str) -> None:
         log.error("shot %s: %s", self.machine.shot_id, reason)
         self.machine.last_fault = reason
-        self._close("fault", reason)
+        # Idle first: the shot's summary (written once the file is closed) then shows the
+        # state the rig is really in, and so does anyone who waits for that summary.
         with contextlib.suppress(TransitionRefused):
             self.machine.transition(ShotState.IDLE, "recorder", f"fault: {reason}")
+        self._close("fault", reason)
