@@ -20,39 +20,38 @@ import contextlib
 import gc
 import logging
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 log = logging.getLogger(__name__)
 
 
-def _hugepage_switch() -> tuple[object, object] | None:
-    """numpy's (getter, setter) of the huge-page advice; None if this numpy has none."""
+def _hugepage_setter() -> Callable[[bool], bool] | None:
+    """numpy's switch of the huge-page advice (it returns the previous setting); None if
+    this numpy has none."""
     try:
         from numpy._core import multiarray
     except ImportError:
         return None
-    getter = getattr(multiarray, "_get_madvise_hugepage", None)
-    setter = getattr(multiarray, "_set_madvise_hugepage", None)
-    return (getter, setter) if getter and setter else None
+    return getattr(multiarray, "_set_madvise_hugepage", None)
 
 
 @contextlib.contextmanager
 def live_process(switch_interval_s: float) -> Iterator[None]:
     """Run the block with the live path's process settings."""
     switch_interval = sys.getswitchinterval()
-    hugepages = _hugepage_switch()
-    advised = hugepages[0]() if hugepages else None
-    if hugepages is None:
+    set_hugepages = _hugepage_setter()
+    if set_hugepages is None:
         log.warning("this numpy has no switch for huge-page advice: large arrays may stall")
+        advised = None
     else:
-        hugepages[1](False)
+        advised = set_hugepages(False)
     sys.setswitchinterval(switch_interval_s)
     try:
         yield
     finally:
         sys.setswitchinterval(switch_interval)
-        if hugepages is not None:
-            hugepages[1](advised)
+        if set_hugepages is not None:
+            set_hugepages(advised)
 
 
 def settle() -> None:
