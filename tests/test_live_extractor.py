@@ -160,3 +160,77 @@ def test_a_packet_gone_stale_while_newer_ones_wait_is_left_for_them(station, tmp
     assert live._track.events["middle"] == 0
     live._consume(live.subscription.get(0))
     assert live._track.events["middle"] > 0  # the fresh one is taken
+
+
+def test_the_warm_up_compiles_every_kernel_layout_a_shot_uses(station, tmp_path):
+    """A kernel first compiled (or loaded from cache) mid-shot stalls the extractor at the
+    flash, when it is already furthest behind."""
+    import numba
+
+    import fieldrig.live._kernels as kernels
+    from fieldrig.live.bus import Delivery
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
+                          settings=RigSettings(shots_dir=tmp_path))
+    live = LiveExtractor(rig)  # not started: this test drives it
+    dispatchers = {name: k for name, k in vars(kernels).items()
+                   if isinstance(k, numba.core.registry.CPUDispatcher)}
+    before = {name: len(k.signatures) for name, k in dispatchers.items()}
+    sim = SimRig(station, SimConfig(**SCENE))
+    sim.detonate(FIRE_US)
+    machine.begin("s1", ShotWindow(post_trigger_ms=20), "test", "armed")
+    machine.fire_time_us = FIRE_US
+    machine.transition(ShotState.TRIGGERED, "controller", "fire")
+    live._sync_shot()
+    for t0 in range(FIRE_US, FIRE_US + 20_000, PACKET_US):
+        events, triggers = sim.window("middle", t0, t0 + PACKET_US)
+        live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + PACKET_US),
+                               time.monotonic_ns()))
+    live._refit(force=True)
+    assert live._track.events["middle"] > 0
+    assert {name: len(k.signatures) for name, k in dispatchers.items()} == before
+
+
+def test_thinning_reads_less_while_behind_and_everything_once_caught_up():
+    from fieldrig.live.extractor import MAX_KEEP_EVERY, Thinning
+
+    thinning = Thinning(max_age_ns=15_000_000)
+    assert thinning.update(1_000_000, more_waiting=True) == 1
+    assert thinning.update(6_000_000, more_waiting=False) == 1  # nothing newer waits
+    assert [thinning.update(6_000_000, more_waiting=True) for _ in range(3)] == [2, 4, 8]
+    assert thinning.update(3_000_000, more_waiting=True) == 8  # between the bounds: holds
+    for _ in range(10):
+        thinning.update(14_000_000, more_waiting=True)
+    assert thinning.keep_every == MAX_KEEP_EVERY
+    assert thinning.update(1_000_000, more_waiting=True) == MAX_KEEP_EVERY // 2
+
+
+def test_a_backlog_is_read_thinned_and_what_was_passed_over_is_counted(station, tmp_path):
+    from fieldrig.live.bus import Delivery
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
+                          settings=RigSettings(shots_dir=tmp_path))
+    live = LiveExtractor(rig)  # not started: this test drives it
+    sim = SimRig(station, SimConfig(**SCENE))
+    sim.detonate(FIRE_US)
+    machine.begin("s1", ShotWindow(post_trigger_ms=20), "test", "armed")
+    machine.fire_time_us = FIRE_US
+    machine.transition(ShotState.TRIGGERED, "controller", "fire")
+    live._sync_shot()
+    t0 = FIRE_US + 8000  # the front is in view
+    events, triggers = sim.window("middle", t0, t0 + PACKET_US)
+    rig.bus.publish(Packet("middle", events[:0], triggers, t0 + PACKET_US, t0 + 2 * PACKET_US))
+    waited_ms = 10  # within the age bound (15 ms), past a third of it
+    live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + PACKET_US),
+                           time.monotonic_ns() - waited_ms * 1_000_000))
+    stats = live.stats()
+    assert stats["keep_every"] == 32  # doubled on each of the packet's five 1 ms slices
+    assert stats["skipped_events"] == 0
+    assert 0 < stats["thinned_events"] < len(events)
+    live._refit(force=True)
+    result = live._shot_result(live._track)
+    assert result["thinned_events"] == stats["thinned_events"]
+    assert result["keep_every_max"] == 32
+    assert live._track.events["middle"] > 0

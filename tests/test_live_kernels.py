@@ -37,20 +37,34 @@ def test_local_to_master_on_a_field_of_a_structured_array():
     assert (events["x"] == 5).all()
 
 
-def naive_accumulate(hist, x, y, t, cell_lut, t0, t_bin):
-    """Each pixel's first event from t0 on within the time bins, by a plain loop."""
+def naive_accumulate(hist, x, y, t, cell_lut, t0, t_bin, keep_every=1, block=64):
+    """Each pixel's first event from t0 on within the time bins, by a plain loop; thinned,
+    only the first ``block`` of every ``keep_every * block`` events, each counted pixel
+    weighing ``keep_every``. Returns the histogram, the pixels counted or marked, the count
+    and the events of the window passed over."""
     out = hist.astype(np.int64).copy()
     seen = set()
-    added = 0
-    for xi, yi, ti in zip(x.tolist(), y.tolist(), t.tolist(), strict=True):
-        kt = (ti - t0) // t_bin
-        if ti < t0 or kt >= hist.shape[0] or (yi, xi) in seen:
+    added = passed_over = 0
+    first = int(np.searchsorted(t, t0))
+    t_end = t0 + hist.shape[0] * t_bin
+    for i in range(first, len(t)):
+        xi, yi, ti = int(x[i]), int(y[i]), int(t[i])
+        if ti >= t_end:
+            break
+        if (i - first) % (keep_every * block) >= block:
+            passed_over += 1
+            continue
+        if (yi, xi) in seen or cell_lut[yi, xi] < 0:
             continue
         seen.add((yi, xi))
-        if cell_lut[yi, xi] >= 0:
-            out[kt, cell_lut[yi, xi]] += 1
-            added += 1
-    return out, seen, added
+        out[(ti - t0) // t_bin, cell_lut[yi, xi]] += keep_every
+        added += 1
+    return out, seen, added, passed_over
+
+
+def cell_table(cell_lut):
+    """The kernel's form of a cell table: uint16, the maximum for 'none'."""
+    return np.where(cell_lut < 0, np.iinfo(np.uint16).max, cell_lut).astype(np.uint16)
 
 
 def test_time_cuts_match_searchsorted_on_a_strided_field():
@@ -65,7 +79,8 @@ def test_time_cuts_match_searchsorted_on_a_strided_field():
     assert time_cuts(events["t"][:0], ends).tolist() == [0] * len(ends)
 
 
-def test_accumulate_dt_takes_each_pixels_first_event_as_the_reference():
+@pytest.mark.parametrize("keep_every,block", [(1, 64), (2, 7), (4, 64), (16, 3)])
+def test_accumulate_dt_takes_each_pixels_first_event_as_the_reference(keep_every, block):
     from fieldrig.live._kernels import accumulate_dt
 
     rng = np.random.default_rng(2)
@@ -76,32 +91,63 @@ def test_accumulate_dt_takes_each_pixels_first_event_as_the_reference():
     y = rng.integers(0, height, n).astype(np.uint16)
     t = np.sort(rng.integers(900, 12_000, n)).astype(np.int64)
     hist = np.zeros((n_t, cells), np.uint16)
-    seen = np.zeros((height, width), np.bool_)
-    # Two packets: the second sees the pixels the first marked.
+    table = cell_table(cell_lut)
+    # One packet, read in two parts: the second sees the pixels the first marked.
     half = n // 2
-    expected, seen_expected, count = naive_accumulate(hist, x, y, t, cell_lut, 1000, 200)
-    added = sum(accumulate_dt(hist, seen, x[part], y[part], t[part], cell_lut, np.int64(1000),
-                              np.int64(200)) for part in (slice(0, half), slice(half, n)))
+    expected, seen_expected, count, passed_expected = naive_accumulate(
+        hist, x[:half], y[:half], t[:half], cell_lut, 1000, 200, keep_every, block)
+    seen_expected2 = set(seen_expected)
+    added, passed_over = accumulate_dt(hist, table, x[:half], y[:half], t[:half], np.int64(1000),
+                                       np.int64(200), np.int64(keep_every), np.int64(block))
     np.testing.assert_array_equal(hist, expected)
-    assert added == count
-    assert {tuple(p) for p in np.argwhere(seen).tolist()} == seen_expected
+    assert (added, passed_over) == (count, passed_expected)
+    second, seen_second, count2, passed2 = naive_accumulate(
+        np.zeros_like(hist), x[half:], y[half:], t[half:], np.where(
+            np.isin(np.arange(width * height).reshape(height, width),
+                    [yy * width + xx for yy, xx in seen_expected2]), -1, cell_lut),
+        1000, 200, keep_every, block)
+    added, passed_over = accumulate_dt(hist, table, x[half:], y[half:], t[half:], np.int64(1000),
+                                       np.int64(200), np.int64(keep_every), np.int64(block))
+    np.testing.assert_array_equal(hist, expected + second)
+    assert (added, passed_over) == (count2, passed2)
+    counted = seen_expected2 | seen_second
+    assert {tuple(p) for p in np.argwhere(table == np.iinfo(np.uint16).max).tolist()} == \
+        counted | {tuple(p) for p in np.argwhere(cell_lut < 0).tolist()}
+    if keep_every > 1:
+        assert passed_over > 0
 
 
 def test_accumulate_dt_events_outside_the_bins_do_not_mark_their_pixel():
     from fieldrig.live._kernels import accumulate_dt
 
-    cell_lut = np.array([[0, 1], [-1, 1]], np.int32)
+    none = np.iinfo(np.uint16).max
+    cells = np.array([[0, 1], [none, 1]], np.uint16)
     hist = np.zeros((3, 2), np.uint16)
-    seen = np.zeros((2, 2), np.bool_)
-    # (x, y) = (0, 0): before t0, then bin 1; (1, 0): bin 2, twice; (0, 1), outside every
-    # sector: marked, not counted; (1, 1): past the last bin only.
+    # (x, y) = (0, 0): before t0, then bin 1; (1, 0): bin 2, twice; (0, 1): outside every
+    # sector; (1, 1): past the last bin only.
     x = np.array([0, 0, 1, 1, 0, 1], np.uint16)
     y = np.array([0, 0, 0, 0, 1, 1], np.uint16)
     t = np.array([50, 350, 560, 570, 580, 900], np.int64)
-    added = accumulate_dt(hist, seen, x, y, t, cell_lut, np.int64(100), np.int64(200))
-    assert added == 2
+    added, passed_over = accumulate_dt(hist, cells, x, y, t, np.int64(100), np.int64(200),
+                                       np.int64(1), np.int64(64))
+    assert (added, passed_over) == (2, 0)
     np.testing.assert_array_equal(hist, [[0, 0], [1, 0], [0, 1]])
-    np.testing.assert_array_equal(seen, [[True, True], [True, False]])
+    np.testing.assert_array_equal(cells, [[none, none], [none, 1]])
+
+
+def test_accumulate_dt_counts_no_thinning_past_the_window():
+    from fieldrig.live._kernels import accumulate_dt
+
+    cells = np.zeros((1, 100), np.uint16)  # every pixel in cell 0
+    x = np.arange(100, dtype=np.uint16)
+    y = np.zeros(100, np.uint16)
+    t = np.arange(100, dtype=np.int64)  # bins of 10 us from 0: 4 bins end the window at 40
+    hist = np.zeros((4, 1), np.uint16)
+    added, passed_over = accumulate_dt(hist, cells, x, y, t, np.int64(0), np.int64(10),
+                                       np.int64(4), np.int64(3))
+    # Read 0-2, 12-14, 24-26, 36-38; passed over 3-11, 15-23, 27-35 and 39.
+    assert (added, passed_over) == (12, 28)
+    assert hist[:, 0].tolist() == [12, 12, 12, 12]
 
 
 def naive_leading_edge(hist, n_t, min_count, fraction):

@@ -1,4 +1,11 @@
-"""Numba kernels of the live path (checked against NumPy references in tests/test_live_kernels.py)."""
+"""Numba kernels of the live path (checked against NumPy references in tests/test_live_kernels.py).
+
+The live extractor's kernels keep the GIL: each runs for well under a millisecond, and a
+kernel that released it would wait to get it back behind the camera threads, which on
+a loaded 2-core machine cost the extractor several times the kernel's own time (on the
+simulated shot: 450 ms of wall time for 60 ms of work). Kernels of the camera threads
+(clock conversion) release it.
+"""
 
 from __future__ import annotations
 
@@ -30,42 +37,62 @@ def time_cuts(t: np.ndarray, ends: np.ndarray) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True, nogil=True)
-def accumulate_dt(hist: np.ndarray, seen: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray,
-                  cell_lut: np.ndarray, t0: np.int64, t_bin_us: np.int64) -> int:
+@numba.njit(cache=True)
+def accumulate_dt(hist: np.ndarray, cells: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray,
+                  t0: np.int64, t_bin_us: np.int64, keep_every: np.int64,
+                  block: np.int64) -> tuple[int, int]:
     """Add each pixel's first event from ``t0`` on to the d-t histograms of every sector,
-    ``hist[t_bin, cell]``.
+    ``hist[t_bin, cell]``; ``t`` is sorted (a packet in master time).
 
     As offline (measure's ``first_events_per_pixel = 1``): the front is the first
-    disturbance to reach a pixel, its later events trail it. ``seen[y, x]`` (per camera,
-    cleared at the fire) marks the pixels already counted, so a later event (the front's
-    OFF half, the products cloud, a hot pixel) costs one load. ``cell_lut[y, x]`` is the
-    pixel's column of ``hist`` (sector * n_d + distance bin; -1 for none). Time-major: a
-    packet spans a few time bins, so its increments stay within a few cache-friendly
-    rows. Events before ``t0`` or past the last time bin are left out (and do not mark
-    their pixel); a cell's count is at most its pixels, far below the uint16 range.
-    Returns the events added.
+    disturbance to reach a pixel, its later events trail it. ``cells[y, x]`` is the
+    pixel's column of ``hist`` (sector * n_d + distance bin), or ``cells``' dtype maximum
+    for a pixel outside every sector or already counted: the kernel writes that once it
+    counts a pixel, so a later event (the front's OFF half, the products cloud, a hot
+    pixel) costs one load of a table that stays in cache. Events before ``t0`` (the flash)
+    are passed by a binary search; the first past the last time bin ends the pass, and
+    neither marks its pixel.
+
+    Thinned (``keep_every`` > 1, while the extractor is behind): only the first
+    ``block`` events of every ``keep_every * block`` are read, and each pixel counted
+    adds ``keep_every``, so a column's counts estimate the full ones and the leading-edge
+    thresholds keep their meaning. Returns (pixels counted, events passed over by thinning).
     """
     n_t = hist.shape[0]
+    n = t.shape[0]
+    none = cells.dtype.type(np.iinfo(cells.dtype).max)
+    weight = hist.dtype.type(keep_every)
+    t_end = t0 + n_t * t_bin_us
+    lo, hi = 0, n
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if t[mid] < t0:
+            lo = mid + 1
+        else:
+            hi = mid
     added = 0
-    for i in range(t.shape[0]):
-        if t[i] < t0:
-            continue
-        kt = (t[i] - t0) // t_bin_us
-        if kt >= n_t:
-            continue
-        if seen[y[i], x[i]]:
-            continue
-        seen[y[i], x[i]] = True
-        cell = cell_lut[y[i], x[i]]
-        if cell < 0:
-            continue
-        hist[kt, cell] += 1
-        added += 1
-    return added
+    passed_over = 0
+    for start in range(lo, n, block * keep_every):
+        for i in range(start, min(n, start + block)):
+            cell = cells[y[i], x[i]]
+            if cell == none:
+                continue
+            if t[i] >= t_end:
+                return added, passed_over
+            cells[y[i], x[i]] = none
+            hist[(t[i] - t0) // t_bin_us, cell] += weight
+            added += 1
+        gap_end = min(n, start + block * keep_every)
+        if start + block < gap_end:
+            if t[gap_end - 1] >= t_end:  # the window ends in this gap: count up to it
+                while gap_end > start + block and t[gap_end - 1] >= t_end:
+                    gap_end -= 1
+                return added, passed_over + gap_end - (start + block)
+            passed_over += gap_end - (start + block)
+    return added, passed_over
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def leading_edges(hist: np.ndarray, n_d: int, active: np.ndarray, min_count: int,
                   fraction: float) -> np.ndarray:
     """Per sector ``s`` (where ``active[s]``) and time row of ``hist[t, s * n_d + d]``: the
@@ -89,7 +116,7 @@ def leading_edges(hist: np.ndarray, n_d: int, active: np.ndarray, min_count: int
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def accept_front_points(edge: np.ndarray, radius_of_bin: np.ndarray, exit_bin: int,
                         floor_bin: int, tail: np.ndarray, window: int, behind_bins: int,
                         min_radius: float) -> tuple[np.ndarray, int, bool, np.ndarray]:

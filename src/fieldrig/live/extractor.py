@@ -67,6 +67,12 @@ of its first millisecond."""
 REFIT_MIN_S = 0.01
 """Caught up, an estimate follows each packet, but at most this often (one refit of a
 camera costs about half a millisecond)."""
+THIN_BLOCK = 64
+"""Thinned, the extractor reads runs of this many events (a cache line holds four) and
+passes over the runs between them."""
+MAX_KEEP_EVERY = 64
+"""At most one run in this many is read (measured on the simulated shot, every event of
+it thinned this much: velocities at 4-8 m within 1.1 % of the full pass)."""
 LATENCY_SAMPLES = 20_000
 DISTANCES_M = (4.0, 6.0, 8.0)
 """Where the summary compares live and offline velocity (``fieldrig analyze``'s default)."""
@@ -75,8 +81,10 @@ DISTANCES_M = (4.0, 6.0, 8.0)
 class _CameraTables:
     """What the extractor needs of measure's PolarMap for one camera.
 
-    ``cell_lut[y, x]`` is the pixel's histogram row, ``sector * n_d + distance bin``
-    (-1 outside every sector), so accumulating an event is one lookup.
+    ``cells[y, x]`` is the pixel's histogram column, ``sector * n_d + distance bin``, or
+    the dtype's maximum outside every sector; each shot works on a copy in which the
+    kernel marks the pixels it counted the same way, so accumulating an event is one
+    lookup in a table of 2 bytes per pixel (4 where the columns need it).
     """
 
     def __init__(self, polar: Any, sector_count: int) -> None:
@@ -84,13 +92,39 @@ class _CameraTables:
         self.sector_count = sector_count
         inside = polar.sector >= 0
         self.n_d = int(np.ceil(float(polar.distance_px[inside].max(initial=0.0)) / D_BIN_PX)) + 1
-        kd = (polar.distance_px / D_BIN_PX).astype(np.int32)
-        self.cell_lut = np.ascontiguousarray(
-            np.where(inside, polar.sector.astype(np.int32) * self.n_d + kd, -1).astype(np.int32))
+        kd = (polar.distance_px / D_BIN_PX).astype(np.int64)
+        dtype = np.uint16 if sector_count * self.n_d < np.iinfo(np.uint16).max else np.uint32
+        self.cells = np.ascontiguousarray(np.where(inside, polar.sector.astype(np.int64) * self.n_d + kd,
+                                                   np.iinfo(dtype).max).astype(dtype))
         self.radius_of_bin = [polar.radius_along(s, (np.arange(self.n_d) + 0.5) * D_BIN_PX)
                               for s in range(sector_count)]
         self.exit_bin = [int(polar.visible_extent_px(s) // D_BIN_PX) - EXIT_MARGIN_BINS
                          for s in range(sector_count)]
+
+
+class Thinning:
+    """How much of the stream the extractor reads: all of it while it keeps up.
+
+    A blast is a burst of several times what one core can take (ADR 0004). Skipping
+    whole packets would leave holes in time, and a hole at the wrong moment loses the
+    velocity at a distance; reading a sample of every packet keeps each time column's
+    leading edge, with counts that are noisier but still estimate the full ones. The
+    share is set from how long the slice about to be read has waited since it arrived:
+    past a third of the age bound with more waiting, half as much is read (down to
+    1 / ``MAX_KEEP_EVERY``); under an eighth, twice as much, up to everything.
+    """
+
+    def __init__(self, max_age_ns: int) -> None:
+        self.keep_every = 1
+        self.behind_ns = max_age_ns // 3
+        self.caught_up_ns = max_age_ns // 8
+
+    def update(self, waited_ns: int, more_waiting: bool) -> int:
+        if waited_ns > self.behind_ns and more_waiting:
+            self.keep_every = min(MAX_KEEP_EVERY, self.keep_every * 2)
+        elif waited_ns < self.caught_up_ns:
+            self.keep_every = max(1, self.keep_every // 2)
+        return self.keep_every
 
 
 class FrontState:
@@ -163,8 +197,8 @@ class _ShotTrack:
         self.n_t = n_t
         self.hist = {name: np.zeros((n_t, tab.sector_count * tab.n_d), np.uint16)
                      for name, tab in tables.items()}
-        self.seen = {name: np.zeros(tab.cell_lut.shape, np.bool_) for name, tab in tables.items()}
-        """Per camera, the pixels whose first event after the flash is already counted."""
+        self.cells = {name: tab.cells.copy() for name, tab in tables.items()}
+        """Per camera, the cell table with the pixels already counted since the flash marked."""
         self.fronts = {name: [_SectorFront() for _ in range(tab.sector_count)]
                        for name, tab in tables.items()}
         self.last_valid: dict[str, dict[str, Any]] = {}
@@ -172,6 +206,9 @@ class _ShotTrack:
         self.columns_done = dict.fromkeys(tables, 0)
         self.newest_us = dict.fromkeys(tables, start_us)
         self.events = dict.fromkeys(tables, 0)
+        self.thinned = dict.fromkeys(tables, 0)
+        """Per camera, events inside the shot's window that thinning passed over."""
+        self.keep_every_max = 1
         self.estimate: dict[str, Any] | None = None
         self.cameras: dict[str, dict[str, Any]] = {}
         """Each camera's newest estimate; a refit redoes only the cameras with new data."""
@@ -220,6 +257,9 @@ class LiveExtractor:
         self._skipped_partial = 0
         """Events of packets this thread stopped on part-way (too old by then)."""
         self._skipped_partial_by_camera: dict[str, int] = {}
+        self.thinning = Thinning(int(rig.settings.live_max_age_s * 1e9))
+        self._thinned = 0
+        """Events passed over by thinning, since start."""
         self._last_fit = 0.0
         self.fits = 0
         self._stop = threading.Event()
@@ -228,11 +268,12 @@ class LiveExtractor:
 
     def _warm_up(self) -> None:
         """Compile (or load from cache) the kernels before any shot can be armed."""
-        # The same array layouts as in a shot (fields of packets, sector blocks of the histogram).
-        events = np.zeros(1, EVENT_DTYPE)
+        # The same array layouts as in a shot (fields of packets, sector blocks of the histogram):
+        # a field of one event is contiguous, of two strided, as in a packet.
+        events = np.zeros(2, EVENT_DTYPE)
         tab = next(iter(self.tables.values()))
-        accumulate_dt(np.zeros((1, 1), np.uint16), np.zeros(tab.cell_lut.shape, np.bool_),
-                      events["x"], events["y"], events["t"], tab.cell_lut, np.int64(1), np.int64(T_BIN_US))
+        accumulate_dt(np.zeros((1, 1), np.uint16), tab.cells.copy(), events["x"], events["y"],
+                      events["t"], np.int64(1), np.int64(T_BIN_US), np.int64(1), np.int64(THIN_BLOCK))
         time_cuts(events["t"], np.zeros(1, np.int64))
         _SectorFront().add(np.arange(2), np.array([3, -1]), np.linspace(2.5, 9.0, 8), 6, 0)
         leading_edges(np.zeros((2, 4), np.uint16)[0:1], 2, np.ones(2, np.bool_), MIN_CELL_EVENTS,
@@ -314,7 +355,6 @@ class LiveExtractor:
         if track is None or packet.camera not in track.hist:
             return
         events, name = packet.events, packet.camera
-        tab = self.tables[name]
         t = events["t"]
         # Slice ends on the SLICE_US grid (events are time-sorted), the last one at the packet's end.
         first = (int(t[0]) // SLICE_US + 1) * SLICE_US if len(t) else packet.t_end
@@ -324,17 +364,25 @@ class LiveExtractor:
         start = 0
         max_age_ns = self.subscription.max_age_ns
         for end, cut in zip(ends, cuts, strict=True):
-            if max_age_ns is not None and start < len(t) and self.subscription.queued() and \
-                    time.monotonic_ns() - delivery.arrived_ns > max_age_ns:
-                # Starved mid-packet (a burst, a busy CPU): newer packets wait; skip to them.
+            waited_ns = time.monotonic_ns() - delivery.arrived_ns
+            more_waiting = self.subscription.queued() > 0
+            if max_age_ns is not None and start < len(t) and more_waiting and waited_ns > max_age_ns:
+                # Starved mid-packet (a burst, a busy CPU) even thinned: newer packets wait;
+                # skip to them.
                 self._skip_rest(packet, start)
                 track.newest_us[name] = max(track.newest_us[name], packet.t_end)
                 break
             if cut > start:
                 part = events[start:cut]
-                track.events[name] += accumulate_dt(
-                    track.hist[name], track.seen[name], part["x"], part["y"], part["t"], tab.cell_lut,
-                    np.int64(track.start_us), np.int64(T_BIN_US))
+                keep_every = self.thinning.update(waited_ns, more_waiting)
+                added, passed_over = accumulate_dt(
+                    track.hist[name], track.cells[name], part["x"], part["y"], part["t"],
+                    np.int64(track.start_us), np.int64(T_BIN_US), np.int64(keep_every),
+                    np.int64(THIN_BLOCK))
+                track.events[name] += added
+                track.thinned[name] += passed_over
+                track.keep_every_max = max(track.keep_every_max, keep_every)
+                self._thinned += passed_over
                 self._pending.append((delivery.arrived_ns, cut - start))
             start = cut
             track.newest_us[name] = max(track.newest_us[name], end)
@@ -477,6 +525,8 @@ class LiveExtractor:
             velocity_at.append({"distance_m": distance, "per_camera": per_camera, "count": len(every),
                                 "velocity_mps": float(np.median(every)) if every else None})
         return {"estimate": track.estimate, "velocity_at": velocity_at, "events": dict(track.events),
+                "thinned_events": sum(track.thinned.values()),
+                "thinned_by_camera": dict(track.thinned), "keep_every_max": track.keep_every_max,
                 "method": "leading edge of the per-sector d-t histogram "
                           f"({D_BIN_PX:g} px x {T_BIN_US} us); velocity at a distance from Psi "
                           f"(degree {PSI_DEGREE}) and measure's local fit"}
@@ -490,12 +540,14 @@ class LiveExtractor:
         with self._lock:
             samples = np.array(self._latency, float).reshape(-1, 2)
             partial, partial_by_camera = self._skipped_partial, dict(self._skipped_partial_by_camera)
+            thinned = self._thinned
         sub = self.subscription.stats()
         by_camera = dict(sub.dropped_by_camera)
         for camera, n in partial_by_camera.items():
             by_camera[camera] = by_camera.get(camera, 0) + n
         return {"fits": self.fits, "skipped_events": sub.dropped_events + partial,
                 "skipped_by_camera": by_camera, "queued_events": sub.queued_events,
+                "thinned_events": thinned, "keep_every": self.thinning.keep_every,
                 "latency_p50_s": _event_percentile(samples, 50),
                 "latency_p99_s": _event_percentile(samples, 99),
                 "latency_samples": len(samples)}
