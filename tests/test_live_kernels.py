@@ -160,25 +160,6 @@ def naive_leading_edge(hist, n_t, min_count, fraction):
     return out
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_leading_edges_match_reference(seed):
-    from fieldrig.live._kernels import leading_edges
-
-    rng = np.random.default_rng(seed)
-    n_sectors, n_d = 3, 120
-    hist = rng.poisson(0.5, (40, n_sectors * n_d)).astype(np.uint16)
-    for kt in range(40):  # a front moving outwards in each sector, with its band
-        for s in range(n_sectors):
-            hist[kt, s * n_d + 20 + 2 * kt + s: s * n_d + 24 + 2 * kt + s] += 30
-    active = np.array([True, False, True])
-    got = leading_edges(hist[:35], n_d, active, 4, 0.2)
-    assert np.all(got[1] == -1)
-    for s in (0, 2):
-        block = hist[:, s * n_d:(s + 1) * n_d]
-        np.testing.assert_array_equal(got[s], naive_leading_edge(block, 35, 4, 0.2))
-        np.testing.assert_array_equal(got[s], 23 + s + 2 * np.arange(35))
-
-
 def naive_accept(edges, radius_of_bin, exit_bin, behind, min_radius, window):
     """The sector front's rule, point by point as the extractor first had it."""
     import statistics
@@ -196,28 +177,68 @@ def naive_accept(edges, radius_of_bin, exit_bin, behind, min_radius, window):
     return taken, floor, left
 
 
+def naive_line(t, r):
+    """Radius on the least-squares line at the newest point, and the line's speed (m/s)."""
+    slope, intercept = np.polyfit(np.asarray(t), np.asarray(r), 1)
+    return slope * t[-1] + intercept, slope * 1e6
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
-def test_accept_front_points_matches_the_point_by_point_rule_across_calls(seed):
-    from fieldrig.live._kernels import accept_front_points
+def test_advance_fronts_matches_the_column_by_column_rules_across_calls(seed):
+    from fieldrig.live._kernels import advance_fronts
 
     rng = np.random.default_rng(seed)
-    n_d, n = 200, 400
-    radius_of_bin = np.linspace(0.5, 15.0, n_d)
-    # A front moving out with noise, gaps (-1), points behind it (the cloud) and an exit.
-    front = (20 + np.arange(n) * 0.4 + rng.normal(0, 2, n)).astype(np.int64)
-    edges = np.where(rng.random(n) < 0.2, -1, front)
-    edges = np.where(rng.random(n) < 0.1, rng.integers(0, 40, n), edges)
-    edges = np.clip(edges, -1, n_d - 1)
-    exit_bin = 150
-    expected = naive_accept(edges.tolist(), radius_of_bin, exit_bin, 4, 2.0, 5)
-    taken, floor, left, tail = [], -1, False, np.zeros(0, np.int64)
+    n_sectors, n_d, n_t = 3, 200, 300
+    radius_of_bin = np.stack([np.linspace(0.5, 15.0, n_d) * (1 + 0.1 * s) for s in range(n_sectors)])
+    exit_bin = np.array([110, 140, 120], np.int64)
+    # Per sector a front moving out with its band, gaps, a products cloud behind it and noise.
+    hist = rng.poisson(0.05, (n_t, n_sectors * n_d)).astype(np.uint16)
+    for s in range(n_sectors):
+        front = (20 + np.arange(n_t) * (0.4 + 0.1 * s) + rng.normal(0, 2, n_t)).astype(int)
+        for kt in np.flatnonzero(rng.random(n_t) > 0.15):
+            lo = s * n_d + min(front[kt], n_d - 4)
+            hist[kt, lo:lo + 4] += 12
+            hist[kt, s * n_d + 5: s * n_d + 5 + rng.integers(1, 30)] += 6  # the cloud
+    params = dict(min_count=4, fraction=0.2, behind=4, window=5, min_radius=2.0, recent=10,
+                  min_points=8, max_speed=3000.0)
+    start_us, t_bin = 1_000_000.0, 200.0
+
+    state = dict(bins=np.zeros((n_sectors, n_t), np.int64), t=np.zeros((n_sectors, n_t)),
+                 r=np.zeros((n_sectors, n_t)), count=np.zeros(n_sectors, np.int64),
+                 floor_bin=np.full(n_sectors, -1, np.int64), left=np.zeros(n_sectors, np.bool_),
+                 last_column=np.full(n_sectors, -1, np.int64), estimate=np.zeros((n_sectors, 4)),
+                 has_estimate=np.zeros(n_sectors, np.bool_))
+    expected_estimate = [None] * n_sectors
     start = 0
-    for stop in [*np.sort(rng.choice(np.arange(1, n), 12, replace=False)).tolist(), n]:
-        if left:
-            break
-        got, floor, left, tail = accept_front_points(edges[start:stop], radius_of_bin, exit_bin,
-                                                     floor, tail, 5, 4, 2.0)
-        taken.extend((got + start).tolist())
+    for stop in [*np.sort(rng.choice(np.arange(1, n_t), 40, replace=False)).tolist(), n_t]:
+        before = state["count"].copy()
+        advance_fronts(hist[start:stop], start, n_d, radius_of_bin, exit_bin, start_us, t_bin,
+                       params["min_count"], params["fraction"], params["behind"], params["window"],
+                       params["min_radius"], params["recent"], params["min_points"],
+                       params["max_speed"], *state.values())
+        # A sector that grew to 8 points or more: the line through its newest 10, if plausible.
+        for s in np.flatnonzero((state["count"] > before) & (state["count"] >= 8)):
+            n = state["count"][s]
+            r_now, v_now = naive_line(state["t"][s, max(0, n - 10):n], state["r"][s, max(0, n - 10):n])
+            if 0 < v_now < params["max_speed"]:
+                expected_estimate[s] = [r_now, v_now, state["t"][s, n - 1], n]
+        for s in range(n_sectors):
+            assert state["has_estimate"][s] == (expected_estimate[s] is not None)
+            if expected_estimate[s] is not None:
+                np.testing.assert_allclose(state["estimate"][s], expected_estimate[s], rtol=1e-9)
         start = stop
-    assert (taken, floor, left) == expected
-    assert left and len(taken) > 100
+
+    for s in range(n_sectors):
+        block = hist[:, s * n_d:(s + 1) * n_d]
+        edges = naive_leading_edge(block, n_t, params["min_count"], params["fraction"])
+        taken, floor, left = naive_accept(edges.tolist(), radius_of_bin[s], exit_bin[s],
+                                          params["behind"], params["min_radius"], params["window"])
+        n = state["count"][s]
+        assert n == len(taken) > 30
+        np.testing.assert_array_equal(state["bins"][s, :n], edges[taken])
+        np.testing.assert_allclose(state["t"][s, :n], start_us + (np.array(taken) + 0.5) * t_bin)
+        np.testing.assert_array_equal(state["r"][s, :n], radius_of_bin[s][edges[taken]])
+        assert (state["floor_bin"][s], state["left"][s], state["last_column"][s]) == \
+            (floor, left, taken[-1])
+        assert state["has_estimate"][s]
+    assert state["left"].all()  # every front reached its sector's end of view

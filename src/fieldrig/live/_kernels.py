@@ -3,8 +3,8 @@
 The live extractor's kernels keep the GIL: each runs for well under a millisecond, and a
 kernel that released it would wait to get it back behind the camera threads, which on
 a loaded 2-core machine cost the extractor several times the kernel's own time (on the
-simulated shot: 450 ms of wall time for 60 ms of work). Kernels of the camera threads
-(clock conversion) release it.
+simulated shot: 450 ms of wall time for 60 ms of work). The camera threads' clock
+conversion releases it.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ def local_to_master_inplace(t: np.ndarray, offset_us: float, drift: float, refer
 
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def time_cuts(t: np.ndarray, ends: np.ndarray) -> np.ndarray:
     """``np.searchsorted(t, ends)`` (left) for sorted ``t``, without copying a strided ``t``."""
     out = np.empty(ends.shape[0], np.int64)
@@ -93,73 +93,79 @@ def accumulate_dt(hist: np.ndarray, cells: np.ndarray, x: np.ndarray, y: np.ndar
 
 
 @numba.njit(cache=True)
-def leading_edges(hist: np.ndarray, n_d: int, active: np.ndarray, min_count: int,
-                  fraction: float) -> np.ndarray:
-    """Per sector ``s`` (where ``active[s]``) and time row of ``hist[t, s * n_d + d]``: the
-    outermost d bin whose count reaches ``max(min_count, fraction * the row's max)``;
-    -1 where none does or the sector is not active. One call for every sector of a camera."""
-    out = np.full((active.shape[0], hist.shape[0]), -1, np.int64)
-    for s in range(active.shape[0]):
-        if not active[s]:
+def advance_fronts(hist: np.ndarray, first_column: int, n_d: int, radius_of_bin: np.ndarray,
+                   exit_bin: np.ndarray, start_us: float, t_bin_us: float, min_count: int,
+                   fraction: float, behind_bins: int, floor_window: int, min_radius: float,
+                   recent: int, min_points: int, max_speed: float, bins: np.ndarray, t: np.ndarray,
+                   r: np.ndarray, count: np.ndarray, floor_bin: np.ndarray, left: np.ndarray,
+                   last_column: np.ndarray, estimate: np.ndarray, has_estimate: np.ndarray) -> None:
+    """Grow every sector's front of one camera by new time columns of its d-t histogram.
+
+    ``hist[k, s * n_d + d]`` holds columns ``first_column + k``. Per sector ``s`` not
+    ``left`` and column: the leading edge is the outermost d bin whose count reaches
+    ``max(min_count, fraction * the column's peak)``. It is taken as a front point
+    (``bins``, ``t`` its column's centre in us, ``r`` = ``radius_of_bin[s, d]``, appended at
+    ``count[s]``) unless it lies more than ``behind_bins`` behind ``floor_bin[s]`` or below
+    ``min_radius``; one at or past ``exit_bin[s]`` ends the front (``left``). After each
+    point the floor rises to the median of the newest ``floor_window`` points' bins at most
+    (an even count takes the mean of the middle two, truncated). A sector that grew and
+    holds ``min_points`` gets a new estimate when the line through its newest ``recent``
+    points has a slope in (0, ``max_speed``) m/s: ``estimate[s]`` = (radius on the line at
+    the newest point, speed m/s, newest point's time, points); otherwise its last stands.
+    All state is updated in place.
+    """
+    n_new = hist.shape[0]
+    for s in range(left.shape[0]):
+        if left[s]:
             continue
         base = s * n_d
-        for kt in range(hist.shape[0]):
+        grew = False
+        for k in range(n_new):
             peak = 0
-            for kd in range(n_d):
-                if hist[kt, base + kd] > peak:
-                    peak = hist[kt, base + kd]
+            for d in range(n_d):
+                if hist[k, base + d] > peak:
+                    peak = hist[k, base + d]
             threshold = max(float(min_count), fraction * peak)
-            for kd in range(n_d - 1, -1, -1):
-                if hist[kt, base + kd] >= threshold:
-                    out[s, kt] = kd
+            edge = -1
+            for d in range(n_d - 1, -1, -1):
+                if hist[k, base + d] >= threshold:
+                    edge = d
                     break
-    return out
-
-
-@numba.njit(cache=True)
-def accept_front_points(edge: np.ndarray, radius_of_bin: np.ndarray, exit_bin: int,
-                        floor_bin: int, tail: np.ndarray, window: int, behind_bins: int,
-                        min_radius: float) -> tuple[np.ndarray, int, bool, np.ndarray]:
-    """The leading edges (d bin per new column, -1 for none) a sector's front accepts.
-
-    A point is taken unless it has no edge, lies more than ``behind_bins`` behind
-    ``floor_bin`` or below ``min_radius``; an edge at or past ``exit_bin`` ends the
-    front (``left``). After each point the floor rises to the median of the newest
-    ``window`` accepted bins at most (``tail``: up to ``window - 1`` bins before, oldest
-    first; an even count takes the mean of the middle two, truncated). Returns the
-    accepted columns' positions in ``edge``, the new floor, ``left`` and the new tail.
-    """
-    recent = np.empty(window, np.int64)
-    count = 0
-    for value in tail:
-        recent[count] = value
-        count += 1
-    taken = np.empty(edge.size, np.int64)
-    n = 0
-    left = False
-    ordered = np.empty(window, np.int64)
-    for i in range(edge.size):
-        kd = edge[i]
-        if kd < 0 or kd < floor_bin - behind_bins:
+            if edge < 0 or edge < floor_bin[s] - behind_bins or radius_of_bin[s, edge] < min_radius:
+                continue
+            if edge >= exit_bin[s]:
+                left[s] = True
+                break
+            n = count[s]
+            bins[s, n] = edge
+            t[s, n] = start_us + (first_column + k + 0.5) * t_bin_us
+            r[s, n] = radius_of_bin[s, edge]
+            count[s] = n + 1
+            ordered = np.sort(bins[s, max(0, n + 1 - floor_window):n + 1])
+            m = ordered.shape[0]
+            if m % 2:
+                median = ordered[m // 2]
+            else:
+                median = np.int64((ordered[m // 2 - 1] + ordered[m // 2]) / 2.0)
+            floor_bin[s] = max(floor_bin[s], median)
+            last_column[s] = first_column + k
+            grew = True
+        n = count[s]
+        if not grew or n < min_points:
             continue
-        if radius_of_bin[kd] < min_radius:
-            continue
-        if kd >= exit_bin:
-            left = True
-            break
-        taken[n] = i
-        n += 1
-        if count == window:  # drop the oldest
-            for j in range(window - 1):
-                recent[j] = recent[j + 1]
-            count -= 1
-        recent[count] = kd
-        count += 1
-        ordered[:count] = np.sort(recent[:count])
-        if count % 2:
-            median = ordered[count // 2]
-        else:
-            median = np.int64((ordered[count // 2 - 1] + ordered[count // 2]) / 2.0)
-        floor_bin = max(floor_bin, median)
-    keep = min(count, window - 1)
-    return taken[:n], floor_bin, left, recent[count - keep:count].copy()
+        lo = n - min(recent, n)
+        tm = t[s, lo:n].mean()
+        rm = r[s, lo:n].mean()
+        stt = 0.0
+        str_ = 0.0
+        for i in range(lo, n):
+            stt += (t[s, i] - tm) ** 2
+            str_ += (t[s, i] - tm) * (r[s, i] - rm)
+        slope = str_ / stt
+        speed = slope * 1e6
+        if 0.0 < speed < max_speed:
+            estimate[s, 0] = rm + slope * (t[s, n - 1] - tm)
+            estimate[s, 1] = speed
+            estimate[s, 2] = t[s, n - 1]
+            estimate[s, 3] = n
+            has_estimate[s] = True

@@ -24,14 +24,15 @@ import logging
 import threading
 import time
 from collections import deque
+from statistics import median
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from fieldrig.events import EVENT_DTYPE, Packet
-from fieldrig.live._kernels import accept_front_points, accumulate_dt, leading_edges, time_cuts
+from fieldrig.live._kernels import accumulate_dt, advance_fronts, time_cuts
 from fieldrig.live.bus import BusClosed, Delivery
-from fieldrig.live.shot import ShotState
+from fieldrig.live.shot import ShotState, ShotWindow
 
 if TYPE_CHECKING:
     from fieldrig.live.rig import LiveRig
@@ -96,10 +97,12 @@ class _CameraTables:
         dtype = np.uint16 if sector_count * self.n_d < np.iinfo(np.uint16).max else np.uint32
         self.cells = np.ascontiguousarray(np.where(inside, polar.sector.astype(np.int64) * self.n_d + kd,
                                                    np.iinfo(dtype).max).astype(dtype))
-        self.radius_of_bin = [polar.radius_along(s, (np.arange(self.n_d) + 0.5) * D_BIN_PX)
-                              for s in range(sector_count)]
-        self.exit_bin = [int(polar.visible_extent_px(s) // D_BIN_PX) - EXIT_MARGIN_BINS
-                         for s in range(sector_count)]
+        self.radius_of_bin = np.ascontiguousarray(np.stack(
+            [polar.radius_along(s, (np.arange(self.n_d) + 0.5) * D_BIN_PX)
+             for s in range(sector_count)]).astype(np.float64))
+        """Eq. 12-14 radius (m) at each distance bin's centre, per sector."""
+        self.exit_bin = np.array([int(polar.visible_extent_px(s) // D_BIN_PX) - EXIT_MARGIN_BINS
+                                  for s in range(sector_count)], np.int64)
 
 
 class Thinning:
@@ -137,74 +140,70 @@ class FrontState:
     """The front reached the end of the sector's view (frame border or horizon)."""
 
 
-class _SectorFront:
-    """One sector's front as it grows: the leading-edge points accepted as the front.
+class _CameraFronts:
+    """Every sector's front of one camera as it grows: the leading-edge points accepted
+    as the front, at most one per time column (kernel ``advance_fronts``).
 
     A front only grows. Points behind the radius already reached (the products
     cloud once the front has passed, a reflection) are rejected, and once the edge
     reaches the end of the sector's view the sector stops: its last estimate stands.
+    The radius reached (``floor_bin``, that points may fall behind by at most
+    BEHIND_BINS) is the running maximum of the median of the newest FLOOR_POINTS points.
     """
 
-    __slots__ = ("estimate", "floor_bin", "last_column", "left", "r", "t", "tail")
+    def __init__(self, sector_count: int, n_t: int) -> None:
+        self.bins = np.zeros((sector_count, n_t), np.int64)
+        self.t = np.zeros((sector_count, n_t))
+        """Per sector, the points' times (us, master), ``count`` of them."""
+        self.r = np.zeros((sector_count, n_t))
+        self.count = np.zeros(sector_count, np.int64)
+        self.floor_bin = np.full(sector_count, -1, np.int64)
+        self.left = np.zeros(sector_count, np.bool_)
+        self.last_column = np.full(sector_count, -1, np.int64)
+        self.estimate = np.zeros((sector_count, 4))
+        """Per sector, the newest plausible line through its recent points:
+        radius (m), speed (m/s), time (us), points."""
+        self.has_estimate = np.zeros(sector_count, np.bool_)
 
-    def __init__(self) -> None:
-        self.t: list[float] = []
-        self.r: list[float] = []
-        self.tail = np.zeros(0, np.int64)
-        """The newest accepted d bins (at most FLOOR_POINTS - 1), oldest first."""
-        self.floor_bin = -1
-        self.left = False
-        self.last_column = -1
-        self.estimate: dict[str, Any] | None = None
+    def advance(self, tab: _CameraTables, columns: np.ndarray, first_column: int, start_us: int) -> None:
+        """Take the new complete time columns ``columns`` (rows of the d-t histogram)."""
+        advance_fronts(columns, first_column, tab.n_d, tab.radius_of_bin, tab.exit_bin,
+                       float(start_us), float(T_BIN_US), MIN_CELL_EVENTS, EDGE_FRACTION,
+                       BEHIND_BINS, FLOOR_POINTS, FIT_MIN_RADIUS_M, RECENT_POINTS, MIN_POINTS,
+                       MAX_PLAUSIBLE_MPS, self.bins, self.t, self.r, self.count, self.floor_bin,
+                       self.left, self.last_column, self.estimate, self.has_estimate)
 
-    def add(self, columns: np.ndarray, edge: np.ndarray, radius_of_bin: np.ndarray,
-            exit_bin: int, start_us: int) -> bool:
-        """Take the new columns' leading edges (d bin per column, -1 for none); True if any was kept.
-
-        The floor (the radius reached, that points may fall behind by at most
-        BEHIND_BINS) is the running maximum of the median of the newest FLOOR_POINTS bins.
-        """
-        if self.left:
-            return False
-        taken, self.floor_bin, self.left, self.tail = accept_front_points(
-            np.ascontiguousarray(edge, np.int64), radius_of_bin, exit_bin, self.floor_bin,
-            self.tail, FLOOR_POINTS, BEHIND_BINS, FIT_MIN_RADIUS_M)
-        if not taken.size:
-            return False
-        self.t.extend((start_us + (columns[taken] + 0.5) * T_BIN_US).tolist())
-        self.r.extend(radius_of_bin[edge[taken]].astype(float).tolist())
-        self.last_column = int(columns[taken[-1]])
-        return True
-
-    def state(self, columns_done: int) -> str:
-        if self.left:
-            return FrontState.LEFT_VIEW
-        if not self.t:
-            return FrontState.WAITING
-        if columns_done - 1 - self.last_column > STALL_COLUMNS:
-            return FrontState.STALLED
-        return FrontState.TRACKING
+    def states(self, columns_done: int) -> list[str]:
+        stalled = (columns_done - 1 - self.last_column > STALL_COLUMNS).tolist()
+        return [FrontState.LEFT_VIEW if left else FrontState.WAITING if not n else
+                FrontState.STALLED if late else FrontState.TRACKING
+                for left, n, late in zip(self.left.tolist(), self.count.tolist(), stalled,
+                                         strict=True)]
 
 
 class _ShotTrack:
-    """The histograms and latest fits of one shot."""
+    """The histograms and latest fits of one shot.
 
-    def __init__(self, shot_id: str, fire_us: int, start_us: int, n_t: int,
-                 tables: dict[str, _CameraTables]) -> None:
+    Made when the shot is armed, so that allocating and first touching its tens of MB
+    happens then and not at the flash, when the extractor is furthest behind; the fire
+    time comes with :meth:`begin`.
+    """
+
+    def __init__(self, shot_id: str, n_t: int, tables: dict[str, _CameraTables]) -> None:
         self.shot_id = shot_id
-        self.fire_us = fire_us
-        self.start_us = start_us
+        self.fire_us = self.start_us = 0
         self.n_t = n_t
-        self.hist = {name: np.zeros((n_t, tab.sector_count * tab.n_d), np.uint16)
+        self.hist = {name: np.empty((n_t, tab.sector_count * tab.n_d), np.uint16)
                      for name, tab in tables.items()}
+        for hist in self.hist.values():
+            hist.fill(0)  # written now: np.zeros would leave the pages to be faulted in later
         self.cells = {name: tab.cells.copy() for name, tab in tables.items()}
         """Per camera, the cell table with the pixels already counted since the flash marked."""
-        self.fronts = {name: [_SectorFront() for _ in range(tab.sector_count)]
-                       for name, tab in tables.items()}
+        self.fronts = {name: _CameraFronts(tab.sector_count, n_t) for name, tab in tables.items()}
         self.last_valid: dict[str, dict[str, Any]] = {}
         """Per camera, the newest estimate made from tracking sectors (held once none is)."""
         self.columns_done = dict.fromkeys(tables, 0)
-        self.newest_us = dict.fromkeys(tables, start_us)
+        self.newest_us = dict.fromkeys(tables, 0)
         self.events = dict.fromkeys(tables, 0)
         self.thinned = dict.fromkeys(tables, 0)
         """Per camera, events inside the shot's window that thinning passed over."""
@@ -214,6 +213,16 @@ class _ShotTrack:
         """Each camera's newest estimate; a refit redoes only the cameras with new data."""
         self.dirty = False
         self.dirty_cameras: set[str] = set()
+
+    def begin(self, fire_us: int, start_us: int) -> None:
+        """The fire: events from ``start_us`` (after the flash) on are the shot's."""
+        self.fire_us, self.start_us = fire_us, start_us
+        self.newest_us = dict.fromkeys(self.hist, start_us)
+
+
+def _columns(window: ShotWindow) -> int:
+    """Time columns of a shot's d-t histograms: its post-trigger window."""
+    return max(1, int(window.post_trigger_ms * 1000) // T_BIN_US + 1)
 
 
 def _event_percentile(samples: np.ndarray, q: float) -> float | None:
@@ -243,6 +252,8 @@ class LiveExtractor:
                                                self.config.sector_count)
                        for cam in rig.station.camera}
         self._track: _ShotTrack | None = None
+        self._armed: _ShotTrack | None = None
+        """The armed shot's track, made before its fire."""
         self._finished: dict[str, dict[str, Any]] = {}
         self._started: set[str] = set()
         self._synced_ns = 0
@@ -275,9 +286,8 @@ class LiveExtractor:
         accumulate_dt(np.zeros((1, 1), np.uint16), tab.cells.copy(), events["x"], events["y"],
                       events["t"], np.int64(1), np.int64(T_BIN_US), np.int64(1), np.int64(THIN_BLOCK))
         time_cuts(events["t"], np.zeros(1, np.int64))
-        _SectorFront().add(np.arange(2), np.array([3, -1]), np.linspace(2.5, 9.0, 8), 6, 0)
-        leading_edges(np.zeros((2, 4), np.uint16)[0:1], 2, np.ones(2, np.bool_), MIN_CELL_EVENTS,
-                      EDGE_FRACTION)
+        _CameraFronts(tab.sector_count, 2).advance(
+            tab, np.zeros((2, tab.sector_count * tab.n_d), np.uint16)[0:1], 0, 0)
         # measure's fit kernels too: compiled mid-shot on a cold cache they stalled a first shot.
         from fieldrig.measure.fit import robust_polyfit
         from fieldrig.measure.fit import velocity_at as local_velocity
@@ -339,12 +349,19 @@ class LiveExtractor:
                 skipped = self._skipped_in_shot.pop(track.shot_id, 0)
             self._finished[track.shot_id] = {**self._shot_result(track), "skipped_events": skipped}
             self._track = None
+        if state == ShotState.ARMED and window is not None and \
+                (self._armed is None or self._armed.shot_id != shot_id):
+            assert shot_id is not None
+            self._armed = _ShotTrack(shot_id, _columns(window), self.tables)
+        elif state == ShotState.IDLE:
+            self._armed = None
         if self._track is None and fire is not None and state in (ShotState.TRIGGERED,
                                                                    ShotState.RECORDING):
             assert shot_id is not None and window is not None
-            start = fire + self.config.flash_skip_us
-            n_t = max(1, int(window.post_trigger_ms * 1000) // T_BIN_US + 1)
-            self._track = _ShotTrack(shot_id, fire, start, n_t, self.tables)
+            armed = self._armed if self._armed is not None and self._armed.shot_id == shot_id \
+                else _ShotTrack(shot_id, _columns(window), self.tables)  # the arm went by unseen
+            self._track, self._armed = armed, None
+            self._track.begin(fire, fire + self.config.flash_skip_us)
             self._started.add(shot_id)
             with self._lock:  # latency is reported per shot
                 self._latency.clear()
@@ -406,60 +423,26 @@ class LiveExtractor:
         self._count_skipped(rest)
 
     # --- fits -------------------------------------------------------------------------
-    def _advance(self, track: _ShotTrack, name: str) -> list[int]:
-        """Bring the camera's sector fronts up to its newest complete time column; the
-        sectors that got new front points."""
-        tab = self.tables[name]
+    def _camera_estimate(self, track: _ShotTrack, name: str) -> dict[str, Any]:
+        tab, fronts = self.tables[name], track.fronts[name]
+        # Up to the newest complete time column: a column is final once the camera has passed it.
         n_t = int(min(track.n_t, max(0, track.newest_us[name] - track.start_us) // T_BIN_US))
         done = track.columns_done[name]
-        changed: list[int] = []
         if n_t > done:
-            fronts, columns = track.fronts[name], np.arange(done, n_t)
-            active = np.array([not front.left for front in fronts])
-            # Only the new columns: a column is final once the camera has passed it.
-            edges = leading_edges(track.hist[name][done:n_t], tab.n_d, active, MIN_CELL_EVENTS,
-                                  EDGE_FRACTION)
-            for s in np.flatnonzero(active & (edges >= 0).any(axis=1)).tolist():
-                if fronts[s].add(columns, edges[s], tab.radius_of_bin[s], tab.exit_bin[s],
-                                 track.start_us):
-                    changed.append(s)
+            fronts.advance(tab, track.hist[name][done:n_t], done, track.start_us)
             track.columns_done[name] = n_t
-        return changed
-
-    def _sector_estimate(self, tab: _CameraTables, s: int, front: _SectorFront) -> dict[str, Any] | None:
-        """A line through the sector's newest front points: its current radius and speed."""
-        if len(front.t) < MIN_POINTS:
-            return None
-        t = np.array(front.t[-RECENT_POINTS:])
-        r = np.array(front.r[-RECENT_POINTS:])
-        tm, rm = t.mean(), r.mean()
-        slope = float(np.dot(t - tm, r - rm) / np.dot(t - tm, t - tm))
-        v_now = slope * 1e6
-        if not 0.0 < v_now < MAX_PLAUSIBLE_MPS:
-            return None  # noise or a reflection: the sector's previous estimate stands
-        t_now = float(t[-1])
-        return {"sector": s, "alpha_deg": float(tab.polar.sector_centres_deg[s]),
-                "r_m": float(rm + slope * (t_now - tm)), "v_mps": v_now, "t_us": t_now,
-                "points": len(front.t)}
-
-    def _camera_estimate(self, track: _ShotTrack, name: str) -> dict[str, Any]:
-        tab = self.tables[name]
-        for s in self._advance(track, name):
-            front = track.fronts[name][s]
-            front.estimate = self._sector_estimate(tab, s, front) or front.estimate
-        columns_done = track.columns_done[name]
-        sectors, states = [], []
-        for front in track.fronts[name]:
-            state = front.state(columns_done)
-            states.append(state)
-            if front.estimate is not None:
-                sectors.append({**front.estimate, "state": state})
+        states = fronts.states(track.columns_done[name])
+        sectors = [{"sector": s, "alpha_deg": float(tab.polar.sector_centres_deg[s]), "r_m": r_m,
+                    "v_mps": v_mps, "t_us": t_us, "points": int(points), "state": states[s]}
+                   for s in np.flatnonzero(fronts.has_estimate).tolist()
+                   for r_m, v_mps, t_us, points in [fronts.estimate[s].tolist()]]
         tracking = [x for x in sectors if x["state"] == FrontState.TRACKING]
         if tracking:
+            # (statistics.median: a tenth of np.median's cost on a few dozen values)
             track.last_valid[name] = {
-                "radius_m": float(np.median([x["r_m"] for x in tracking])),
-                "velocity_mps": float(np.median([x["v_mps"] for x in tracking])),
-                "estimate_t_after_fire_ms": (float(np.median([x["t_us"] for x in tracking]))
+                "radius_m": float(median([x["r_m"] for x in tracking])),
+                "velocity_mps": float(median([x["v_mps"] for x in tracking])),
+                "estimate_t_after_fire_ms": (float(median([x["t_us"] for x in tracking]))
                                              - track.fire_us) / 1000}
             front_state = FrontState.TRACKING
         elif FrontState.LEFT_VIEW in states:
@@ -503,9 +486,10 @@ class LiveExtractor:
         fronts: dict[str, list[tuple]] = {}
         for name in track.hist:
             fronts[name] = []
-            for front in track.fronts[name]:
-                if len(front.t) >= MIN_POINTS:
-                    t, r = np.array(front.t), np.array(front.r)
+            sector_fronts = track.fronts[name]
+            for s, n in enumerate(sector_fronts.count.tolist()):
+                if n >= MIN_POINTS:
+                    t, r = sector_fronts.t[s, :n].copy(), sector_fronts.r[s, :n].copy()
                     psi, _ = robust_polyfit(t, r, PSI_DEGREE, config.outlier_sigma)
                     fronts[name].append((psi, t, r))
         velocity_at = []
