@@ -62,6 +62,20 @@ def naive_accumulate(hist, x, y, t, cell_lut, t0, t_bin, keep_every=1, block=64)
     return out, seen, added, passed_over
 
 
+def column_summaries(hist, n_d):
+    """Per time column and sector: the largest count and the outermost non-empty bin (-1)."""
+    blocks = hist.reshape(hist.shape[0], -1, n_d)
+    nonzero = blocks > 0
+    outer = np.where(nonzero.any(-1), n_d - 1 - np.argmax(nonzero[..., ::-1], -1), -1)
+    return blocks.max(-1), outer
+
+
+def summaries_for(hist, n_d):
+    """Empty peak and outer arrays for ``hist``, as the extractor allocates them."""
+    return (np.zeros((hist.shape[0], hist.shape[1] // n_d), np.uint16),
+            np.full((hist.shape[0], hist.shape[1] // n_d), -1, np.int32))
+
+
 def cell_table(cell_lut):
     """The kernel's form of a cell table: uint16, the maximum for 'none'."""
     return np.where(cell_lut < 0, np.iinfo(np.uint16).max, cell_lut).astype(np.uint16)
@@ -97,8 +111,10 @@ def test_accumulate_dt_takes_each_pixels_first_event_as_the_reference(keep_every
     expected, seen_expected, count, passed_expected = naive_accumulate(
         hist, x[:half], y[:half], t[:half], cell_lut, 1000, 200, keep_every, block)
     seen_expected2 = set(seen_expected)
-    added, passed_over = accumulate_dt(hist, table, x[:half], y[:half], t[:half], np.int64(1000),
-                                       np.int64(200), np.int64(keep_every), np.int64(block))
+    peak, outer = summaries_for(hist, 10)  # 30 cells: 3 sectors of 10 distance bins
+    added, passed_over = accumulate_dt(hist, peak, outer, table, x[:half], y[:half], t[:half],
+                                       np.int64(1000), np.int64(200), np.int64(n_t), np.int64(10),
+                                       np.int64(keep_every), np.int64(block))
     np.testing.assert_array_equal(hist, expected)
     assert (added, passed_over) == (count, passed_expected)
     second, seen_second, count2, passed2 = naive_accumulate(
@@ -106,9 +122,12 @@ def test_accumulate_dt_takes_each_pixels_first_event_as_the_reference(keep_every
             np.isin(np.arange(width * height).reshape(height, width),
                     [yy * width + xx for yy, xx in seen_expected2]), -1, cell_lut),
         1000, 200, keep_every, block)
-    added, passed_over = accumulate_dt(hist, table, x[half:], y[half:], t[half:], np.int64(1000),
-                                       np.int64(200), np.int64(keep_every), np.int64(block))
+    added, passed_over = accumulate_dt(hist, peak, outer, table, x[half:], y[half:], t[half:],
+                                       np.int64(1000), np.int64(200), np.int64(n_t), np.int64(10),
+                                       np.int64(keep_every), np.int64(block))
     np.testing.assert_array_equal(hist, expected + second)
+    for got, want in zip((peak, outer), column_summaries(hist, 10), strict=True):
+        np.testing.assert_array_equal(got, want)
     assert (added, passed_over) == (count2, passed2)
     counted = seen_expected2 | seen_second
     assert {tuple(p) for p in np.argwhere(table == np.iinfo(np.uint16).max).tolist()} == \
@@ -128,8 +147,10 @@ def test_accumulate_dt_events_outside_the_bins_do_not_mark_their_pixel():
     x = np.array([0, 0, 1, 1, 0, 1], np.uint16)
     y = np.array([0, 0, 0, 0, 1, 1], np.uint16)
     t = np.array([50, 350, 560, 570, 580, 900], np.int64)
-    added, passed_over = accumulate_dt(hist, cells, x, y, t, np.int64(100), np.int64(200),
-                                       np.int64(1), np.int64(64))
+    peak, outer = summaries_for(hist, 1)
+    added, passed_over = accumulate_dt(hist, peak, outer, cells, x, y, t, np.int64(100),
+                                       np.int64(200), np.int64(3), np.int64(1), np.int64(1),
+                                       np.int64(64))
     assert (added, passed_over) == (2, 0)
     np.testing.assert_array_equal(hist, [[0, 0], [1, 0], [0, 1]])
     np.testing.assert_array_equal(cells, [[none, none], [none, 1]])
@@ -143,8 +164,10 @@ def test_accumulate_dt_counts_no_thinning_past_the_window():
     y = np.zeros(100, np.uint16)
     t = np.arange(100, dtype=np.int64)  # bins of 10 us from 0: 4 bins end the window at 40
     hist = np.zeros((4, 1), np.uint16)
-    added, passed_over = accumulate_dt(hist, cells, x, y, t, np.int64(0), np.int64(10),
-                                       np.int64(4), np.int64(3))
+    peak, outer = summaries_for(hist, 1)
+    added, passed_over = accumulate_dt(hist, peak, outer, cells, x, y, t, np.int64(0),
+                                       np.int64(10), np.int64(4), np.int64(1), np.int64(4),
+                                       np.int64(3))
     # Read 0-2, 12-14, 24-26, 36-38; passed over 3-11, 15-23, 27-35 and 39.
     assert (added, passed_over) == (12, 28)
     assert hist[:, 0].tolist() == [12, 12, 12, 12]
@@ -199,6 +222,8 @@ def test_advance_fronts_matches_the_column_by_column_rules_across_calls(seed):
             lo = s * n_d + min(front[kt], n_d - 4)
             hist[kt, lo:lo + 4] += 12
             hist[kt, s * n_d + 5: s * n_d + 5 + rng.integers(1, 30)] += 6  # the cloud
+    peak, outer = column_summaries(hist, n_d)
+    ring, ring_peak, ring_outer = hist.copy(), peak.astype(np.uint16), outer.astype(np.int32)
     params = dict(min_count=4, fraction=0.2, behind=4, window=5, min_radius=2.0, recent=10,
                   min_points=8, max_speed=3000.0)
     start_us, t_bin = 1_000_000.0, 200.0
@@ -212,7 +237,8 @@ def test_advance_fronts_matches_the_column_by_column_rules_across_calls(seed):
     start = 0
     for stop in [*np.sort(rng.choice(np.arange(1, n_t), 40, replace=False)).tolist(), n_t]:
         before = state["count"].copy()
-        advance_fronts(hist[start:stop], start, n_d, radius_of_bin, exit_bin, start_us, t_bin,
+        advance_fronts(ring, ring_peak, ring_outer, start, stop - start, n_d,
+                       radius_of_bin, exit_bin, start_us, t_bin,
                        params["min_count"], params["fraction"], params["behind"], params["window"],
                        params["min_radius"], params["recent"], params["min_points"],
                        params["max_speed"], *state.values())
@@ -242,3 +268,48 @@ def test_advance_fronts_matches_the_column_by_column_rules_across_calls(seed):
             (floor, left, taken[-1])
         assert state["has_estimate"][s]
     assert state["left"].all()  # every front reached its sector's end of view
+    assert not ring.any() and not ring_peak.any() and (ring_outer == -1).all()  # rows cleared
+
+
+@pytest.mark.parametrize("ring_columns", [8, 13])
+def test_a_ring_of_columns_grows_the_same_fronts_as_the_whole_histogram(ring_columns):
+    """Accumulate, then advance up to the columns the packet has passed, packet by packet:
+    rows are reused once their column is taken."""
+    from fieldrig.live._kernels import accumulate_dt, advance_fronts
+
+    rng = np.random.default_rng(5)
+    n_d, width, height, n_t, t_bin = 40, 80, 60, 120, 100
+    # Two sectors (left and right half), distance = |x - 40|: a front moving out from the middle.
+    xs = np.broadcast_to(np.arange(width), (height, width))
+    distance = np.abs(xs - width // 2)
+    cells = np.where(distance < n_d, (xs >= width // 2) * n_d + distance, 65535).astype(np.uint16)
+    px = rng.integers(0, width, 60_000)
+    py = rng.integers(0, height, 60_000)
+    arrival = np.abs(px - width // 2) * 250.0 + rng.normal(0, 60, px.size)  # 0.4 px per 100 us
+    order = np.argsort(arrival)
+    t = np.maximum(arrival[order], 0).astype(np.int64)
+    x, y = px[order].astype(np.uint16), py[order].astype(np.uint16)
+    radius_of_bin = np.stack([np.linspace(2.5, 12.0, n_d)] * 2)
+    exit_bin = np.array([35, 35], np.int64)
+
+    def run(ring):
+        hist = np.zeros((ring, 2 * n_d), np.uint16)
+        peak, outer = summaries_for(hist, n_d)
+        table = cells.copy()
+        fronts = (np.zeros((2, n_t), np.int64), np.zeros((2, n_t)), np.zeros((2, n_t)),
+                  np.zeros(2, np.int64), np.full(2, -1, np.int64), np.zeros(2, np.bool_),
+                  np.full(2, -1, np.int64), np.zeros((2, 4)), np.zeros(2, np.bool_))
+        done = 0
+        for packet_end in range(500, n_t * t_bin + 1, 500):
+            lo, hi = np.searchsorted(t, [packet_end - 500, packet_end])
+            accumulate_dt(hist, peak, outer, table, x[lo:hi], y[lo:hi], t[lo:hi], np.int64(0),
+                          np.int64(t_bin), np.int64(n_t), np.int64(n_d), np.int64(1), np.int64(64))
+            complete = packet_end // t_bin
+            advance_fronts(hist, peak, outer, done, complete - done, n_d, radius_of_bin, exit_bin,
+                           0.0, float(t_bin), 4, 0.2, 4, 5, 0.0, 10, 8, 3000.0, *fronts)
+            done = complete
+        return fronts
+
+    for got, want in zip(run(ring_columns), run(n_t), strict=True):
+        np.testing.assert_array_equal(got, want)
+    assert run(n_t)[3].min() > 20  # both sectors tracked a front

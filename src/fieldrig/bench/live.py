@@ -220,8 +220,11 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
     for path in tmp.glob("*"):
         path.unlink()
     events = sum(c["events"] for c in summary["cameras"].values())
+    shot_live = summary.get("live") or {}
     return {"drops": sum(c["recorder_dropped"] for c in summary["cameras"].values()),
-            "events": events, "wall": wall, "skipped": live["skipped_events"],
+            "events": events, "wall": wall, "skipped": shot_live.get("skipped_events", 0),
+            "skipped_since_start": live["skipped_events"],
+            "thinned": shot_live.get("thinned_events", 0),
             "behind_ms": max(s.behind_max for s in sources.values()) * PACKET_US / 1000,
             "p99": live["latency_p99_s"]}
 

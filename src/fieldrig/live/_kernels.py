@@ -38,11 +38,18 @@ def time_cuts(t: np.ndarray, ends: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def accumulate_dt(hist: np.ndarray, cells: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray,
-                  t0: np.int64, t_bin_us: np.int64, keep_every: np.int64,
+def accumulate_dt(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray, cells: np.ndarray,
+                  x: np.ndarray, y: np.ndarray, t: np.ndarray, t0: np.int64, t_bin_us: np.int64,
+                  n_t: np.int64, n_d: np.int64, keep_every: np.int64,
                   block: np.int64) -> tuple[int, int]:
-    """Add each pixel's first event from ``t0`` on to the d-t histograms of every sector,
-    ``hist[t_bin, cell]``; ``t`` is sorted (a packet in master time).
+    """Add each pixel's first event from ``t0`` on, within ``n_t`` time bins, to the d-t
+    histograms of every sector; ``t`` is sorted (a packet in master time).
+
+    Time bin ``kt`` is row ``kt % len(hist)`` of ``hist[row, cell]`` (cell = sector *
+    ``n_d`` + distance bin): a ring, whose rows :func:`advance_fronts` clears once done.
+    ``peak[row, sector]`` follows the largest count of the sector's column and
+    ``outer[row, sector]`` its outermost non-empty bin (-1: none), so that finding a
+    column's leading edge does not scan its empty bins.
 
     As offline (measure's ``first_events_per_pixel = 1``): the front is the first
     disturbance to reach a pixel, its later events trail it. ``cells[y, x]`` is the
@@ -58,7 +65,7 @@ def accumulate_dt(hist: np.ndarray, cells: np.ndarray, x: np.ndarray, y: np.ndar
     adds ``keep_every``, so a column's counts estimate the full ones and the leading-edge
     thresholds keep their meaning. Returns (pixels counted, events passed over by thinning).
     """
-    n_t = hist.shape[0]
+    ring = hist.shape[0]
     n = t.shape[0]
     none = cells.dtype.type(np.iinfo(cells.dtype).max)
     weight = hist.dtype.type(keep_every)
@@ -80,7 +87,13 @@ def accumulate_dt(hist: np.ndarray, cells: np.ndarray, x: np.ndarray, y: np.ndar
             if t[i] >= t_end:
                 return added, passed_over
             cells[y[i], x[i]] = none
-            hist[(t[i] - t0) // t_bin_us, cell] += weight
+            row = (t[i] - t0) // t_bin_us % ring
+            hist[row, cell] += weight
+            sector = cell // n_d
+            if hist[row, cell] > peak[row, sector]:
+                peak[row, sector] = hist[row, cell]
+            if cell - sector * n_d > outer[row, sector]:
+                outer[row, sector] = cell - sector * n_d
             added += 1
         gap_end = min(n, start + block * keep_every)
         if start + block < gap_end:
@@ -93,7 +106,8 @@ def accumulate_dt(hist: np.ndarray, cells: np.ndarray, x: np.ndarray, y: np.ndar
 
 
 @numba.njit(cache=True)
-def advance_fronts(hist: np.ndarray, first_column: int, n_d: int, radius_of_bin: np.ndarray,
+def advance_fronts(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray, first_column: int,
+                   n_new: int, n_d: int, radius_of_bin: np.ndarray,
                    exit_bin: np.ndarray, start_us: float, t_bin_us: float, min_count: int,
                    fraction: float, behind_bins: int, floor_window: int, min_radius: float,
                    recent: int, min_points: int, max_speed: float, bins: np.ndarray, t: np.ndarray,
@@ -101,8 +115,10 @@ def advance_fronts(hist: np.ndarray, first_column: int, n_d: int, radius_of_bin:
                    last_column: np.ndarray, estimate: np.ndarray, has_estimate: np.ndarray) -> None:
     """Grow every sector's front of one camera by new time columns of its d-t histogram.
 
-    ``hist[k, s * n_d + d]`` holds columns ``first_column + k``. Per sector ``s`` not
-    ``left`` and column: the leading edge is the outermost d bin whose count reaches
+    Columns ``first_column`` to ``first_column + n_new`` are taken from the rings
+    ``hist``, ``peak`` and ``outer`` as :func:`accumulate_dt` fills them, and their rows are
+    cleared for reuse. Per sector ``s`` not ``left`` and column:
+    the leading edge is the outermost d bin whose count reaches
     ``max(min_count, fraction * the column's peak)``. It is taken as a front point
     (``bins``, ``t`` its column's centre in us, ``r`` = ``radius_of_bin[s, d]``, appended at
     ``count[s]``) unless it lies more than ``behind_bins`` behind ``floor_bin[s]`` or below
@@ -114,21 +130,20 @@ def advance_fronts(hist: np.ndarray, first_column: int, n_d: int, radius_of_bin:
     the newest point, speed m/s, newest point's time, points); otherwise its last stands.
     All state is updated in place.
     """
-    n_new = hist.shape[0]
+    ring = hist.shape[0]
     for s in range(left.shape[0]):
         if left[s]:
             continue
         base = s * n_d
         grew = False
         for k in range(n_new):
-            peak = 0
-            for d in range(n_d):
-                if hist[k, base + d] > peak:
-                    peak = hist[k, base + d]
-            threshold = max(float(min_count), fraction * peak)
+            row = (first_column + k) % ring
+            if peak[row, s] < min_count:
+                continue  # no bin reaches the threshold (most columns of most sectors)
+            threshold = max(float(min_count), fraction * peak[row, s])
             edge = -1
-            for d in range(n_d - 1, -1, -1):
-                if hist[k, base + d] >= threshold:
+            for d in range(outer[row, s], -1, -1):
+                if hist[row, base + d] >= threshold:
                     edge = d
                     break
             if edge < 0 or edge < floor_bin[s] - behind_bins or radius_of_bin[s, edge] < min_radius:
@@ -169,3 +184,8 @@ def advance_fronts(hist: np.ndarray, first_column: int, n_d: int, radius_of_bin:
             estimate[s, 2] = t[s, n - 1]
             estimate[s, 3] = n
             has_estimate[s] = True
+    for k in range(n_new):
+        row = (first_column + k) % ring
+        hist[row] = 0
+        peak[row] = 0
+        outer[row] = -1

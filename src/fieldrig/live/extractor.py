@@ -65,6 +65,10 @@ SLICE_US = 1000
 """Packets are accumulated in slices of this span (a multiple of ``T_BIN_US``, so a slice
 ends on complete columns): a catch-up packet of 20 ms does not hold back the estimate
 of its first millisecond."""
+RING_COLUMNS = 256
+"""Time columns (51 ms) of the d-t histogram kept at once: a column is taken into the
+fronts once the camera has passed it, and its row reused; a long shot window costs no
+more memory than a short one."""
 REFIT_MIN_S = 0.01
 """Caught up, an estimate follows each packet, but at most this often (one refit of a
 camera costs about half a millisecond)."""
@@ -165,10 +169,11 @@ class _CameraFronts:
         radius (m), speed (m/s), time (us), points."""
         self.has_estimate = np.zeros(sector_count, np.bool_)
 
-    def advance(self, tab: _CameraTables, columns: np.ndarray, first_column: int, start_us: int) -> None:
-        """Take the new complete time columns ``columns`` (rows of the d-t histogram)."""
-        advance_fronts(columns, first_column, tab.n_d, tab.radius_of_bin, tab.exit_bin,
-                       float(start_us), float(T_BIN_US), MIN_CELL_EVENTS, EDGE_FRACTION,
+    def advance(self, tab: _CameraTables, track: _ShotTrack, name: str, done: int, n_t: int) -> None:
+        """Take the camera's new complete time columns ``done`` to ``n_t``."""
+        advance_fronts(track.hist[name], track.peak[name], track.outer[name], done, n_t - done,
+                       tab.n_d, tab.radius_of_bin, tab.exit_bin,
+                       float(track.start_us), float(T_BIN_US), MIN_CELL_EVENTS, EDGE_FRACTION,
                        BEHIND_BINS, FLOOR_POINTS, FIT_MIN_RADIUS_M, RECENT_POINTS, MIN_POINTS,
                        MAX_PLAUSIBLE_MPS, self.bins, self.t, self.r, self.count, self.floor_bin,
                        self.left, self.last_column, self.estimate, self.has_estimate)
@@ -193,10 +198,17 @@ class _ShotTrack:
         self.shot_id = shot_id
         self.fire_us = self.start_us = 0
         self.n_t = n_t
-        self.hist = {name: np.empty((n_t, tab.sector_count * tab.n_d), np.uint16)
+        ring = min(n_t, RING_COLUMNS)
+        self.hist = {name: np.empty((ring, tab.sector_count * tab.n_d), np.uint16)
                      for name, tab in tables.items()}
+        """Per camera, the d-t histograms of every sector: a ring of time columns."""
         for hist in self.hist.values():
             hist.fill(0)  # written now: np.zeros would leave the pages to be faulted in later
+        self.peak = {name: np.zeros((ring, tab.sector_count), np.uint16) for name, tab in tables.items()}
+        """Per camera, time column and sector: the column's largest count."""
+        self.outer = {name: np.full((ring, tab.sector_count), -1, np.int32)
+                      for name, tab in tables.items()}
+        """Per camera, time column and sector: the column's outermost non-empty distance bin."""
         self.cells = {name: tab.cells.copy() for name, tab in tables.items()}
         """Per camera, the cell table with the pixels already counted since the flash marked."""
         self.fronts = {name: _CameraFronts(tab.sector_count, n_t) for name, tab in tables.items()}
@@ -279,15 +291,16 @@ class LiveExtractor:
 
     def _warm_up(self) -> None:
         """Compile (or load from cache) the kernels before any shot can be armed."""
-        # The same array layouts as in a shot (fields of packets, sector blocks of the histogram):
-        # a field of one event is contiguous, of two strided, as in a packet.
+        # Through the shot's own code, so the array layouts are the shot's: a field of one
+        # event is contiguous, of two strided, as in a packet.
+        track = _ShotTrack("warm-up", 2, self.tables)
+        track.begin(0, 0)
+        name = next(iter(self.tables))
         events = np.zeros(2, EVENT_DTYPE)
-        tab = next(iter(self.tables.values()))
-        accumulate_dt(np.zeros((1, 1), np.uint16), tab.cells.copy(), events["x"], events["y"],
-                      events["t"], np.int64(1), np.int64(T_BIN_US), np.int64(1), np.int64(THIN_BLOCK))
+        self._accumulate(track, name, events, keep_every=1)
+        track.newest_us[name] = T_BIN_US
+        self._camera_estimate(track, name)
         time_cuts(events["t"], np.zeros(1, np.int64))
-        _CameraFronts(tab.sector_count, 2).advance(
-            tab, np.zeros((2, tab.sector_count * tab.n_d), np.uint16)[0:1], 0, 0)
         # measure's fit kernels too: compiled mid-shot on a cold cache they stalled a first shot.
         from fieldrig.measure.fit import robust_polyfit
         from fieldrig.measure.fit import velocity_at as local_velocity
@@ -390,16 +403,11 @@ class LiveExtractor:
                 track.newest_us[name] = max(track.newest_us[name], packet.t_end)
                 break
             if cut > start:
-                part = events[start:cut]
-                keep_every = self.thinning.update(waited_ns, more_waiting)
-                added, passed_over = accumulate_dt(
-                    track.hist[name], track.cells[name], part["x"], part["y"], part["t"],
-                    np.int64(track.start_us), np.int64(T_BIN_US), np.int64(keep_every),
-                    np.int64(THIN_BLOCK))
-                track.events[name] += added
-                track.thinned[name] += passed_over
-                track.keep_every_max = max(track.keep_every_max, keep_every)
-                self._thinned += passed_over
+                if (end - track.start_us) // T_BIN_US - track.columns_done[name] >= \
+                        len(track.hist[name]) - 1:
+                    self._advance(track, name)  # before the slice reuses rows not taken yet
+                self._accumulate(track, name, events[start:cut],
+                                 self.thinning.update(waited_ns, more_waiting))
                 self._pending.append((delivery.arrived_ns, cut - start))
             start = cut
             track.newest_us[name] = max(track.newest_us[name], end)
@@ -412,6 +420,17 @@ class LiveExtractor:
                     (since_fit >= REFIT_MIN_S and not self.subscription.queued()):
                 self._refit()
 
+    def _accumulate(self, track: _ShotTrack, name: str, events: np.ndarray, keep_every: int) -> None:
+        added, passed_over = accumulate_dt(
+            track.hist[name], track.peak[name], track.outer[name], track.cells[name], events["x"],
+            events["y"], events["t"], np.int64(track.start_us), np.int64(T_BIN_US),
+            np.int64(track.n_t), np.int64(self.tables[name].n_d), np.int64(keep_every),
+            np.int64(THIN_BLOCK))
+        track.events[name] += added
+        track.thinned[name] += passed_over
+        track.keep_every_max = max(track.keep_every_max, keep_every)
+        self._thinned += passed_over
+
     def _skip_rest(self, packet: Packet, start: int) -> None:
         rest = Packet(packet.camera, packet.events[start:], packet.triggers[:0], packet.t_start,
                       packet.t_end, packet.status)
@@ -423,14 +442,18 @@ class LiveExtractor:
         self._count_skipped(rest)
 
     # --- fits -------------------------------------------------------------------------
-    def _camera_estimate(self, track: _ShotTrack, name: str) -> dict[str, Any]:
-        tab, fronts = self.tables[name], track.fronts[name]
-        # Up to the newest complete time column: a column is final once the camera has passed it.
+    def _advance(self, track: _ShotTrack, name: str) -> None:
+        """Grow the camera's fronts up to its newest complete time column (a column is
+        final once the camera has passed it)."""
         n_t = int(min(track.n_t, max(0, track.newest_us[name] - track.start_us) // T_BIN_US))
         done = track.columns_done[name]
         if n_t > done:
-            fronts.advance(tab, track.hist[name][done:n_t], done, track.start_us)
+            track.fronts[name].advance(self.tables[name], track, name, done, n_t)
             track.columns_done[name] = n_t
+
+    def _camera_estimate(self, track: _ShotTrack, name: str) -> dict[str, Any]:
+        tab, fronts = self.tables[name], track.fronts[name]
+        self._advance(track, name)
         states = fronts.states(track.columns_done[name])
         sectors = [{"sector": s, "alpha_deg": float(tab.polar.sector_centres_deg[s]), "r_m": r_m,
                     "v_mps": v_mps, "t_us": t_us, "points": int(points), "state": states[s]}
