@@ -104,6 +104,17 @@ def test_drain_takes_everything_queued():
     assert sub.stats().queued_events == 0 and sub.stats().delivered_events == 6
 
 
+def test_drain_takes_at_most_what_is_asked_and_at_least_one_packet():
+    bus = PacketBus()
+    sub = bus.subscribe("c", 100)
+    for i, n in enumerate([3, 3, 5, 2]):
+        bus.publish(packet("cam", n, 10 * i))
+    assert [d.packet.t_start for d in sub.drain(7)] == [0, 10]
+    assert [d.packet.t_start for d in sub.drain(2)] == [20]  # larger than asked: taken alone
+    assert sub.stats().queued_events == 2 and sub.stats().delivered_events == 11
+    assert [d.packet.t_start for d in sub.drain(100)] == [30]
+
+
 def test_names_are_unique():
     bus = PacketBus()
     bus.subscribe("c", 1)

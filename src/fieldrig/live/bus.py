@@ -152,13 +152,22 @@ class Subscription:
         """Packets waiting now (no lock: a consumer's hint of whether it is behind)."""
         return len(self._queue)
 
-    def drain(self) -> list[Delivery]:
-        """Everything queued now, oldest first (for consumers that batch their work)."""
+    def drain(self, max_events: int | None = None) -> list[Delivery]:
+        """What is queued now, oldest first, up to ``max_events`` (at least one packet, if
+        any): for consumers that batch their work."""
         with self._cond:
-            deliveries = list(self._queue)
-            self._queue.clear()
-            self._delivered += self._queued
-            self._queued = 0
+            if max_events is None or self._queued <= max_events:
+                deliveries = list(self._queue)
+                self._queue.clear()
+            else:
+                deliveries, taken = [], 0
+                while self._queue and (not deliveries or
+                                       taken + len(self._queue[0].packet.events) <= max_events):
+                    deliveries.append(self._queue.popleft())
+                    taken += len(deliveries[-1].packet.events)
+            n = sum(len(d.packet.events) for d in deliveries)
+            self._delivered += n
+            self._queued -= n
             return deliveries
 
     def close(self) -> None:

@@ -34,6 +34,8 @@ log = logging.getLogger(__name__)
 
 _POLL_S = 0.05
 _STALL_S = 5.0
+_BATCH_EVENTS = 8_000_000
+"""At most this many events (128 MB) per batch written."""
 """Finish a shot whose cameras all stopped advancing for this long (wall time)."""
 
 
@@ -161,8 +163,9 @@ class Recorder:
                 first = self.subscription.get(_POLL_S)
             except BusClosed:
                 return
-            # Everything queued goes in one batch: large appends write several times faster.
-            batch = ([first] if first else []) + self.subscription.drain()
+            # What is queued goes in one batch (large appends write several times faster), up
+            # to a bound: a full queue in one batch would double its memory.
+            batch = ([first] if first else []) + self.subscription.drain(_BATCH_EVENTS)
             try:
                 self._step([d.packet for d in batch])
             except (OSError, FieldrigError) as error:  # disk full, file gone: end the shot visibly
@@ -231,6 +234,7 @@ class Recorder:
         t0 = outcome.fire_time_us - int(window.pre_trigger_ms * 1000)
         t1 = outcome.fire_time_us + int(window.post_trigger_ms * 1000)
         by_camera: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {}
+        advanced = False
         for packet in packets:
             events, triggers = _clip(packet, t0, t1)
             parts = by_camera.setdefault(packet.camera, ([], []))
@@ -238,7 +242,7 @@ class Recorder:
             parts[1].append(triggers)
             if packet.t_end > self._camera_t.get(packet.camera, -(1 << 62)):
                 self._camera_t[packet.camera] = packet.t_end
-                self._last_progress = time.monotonic()
+                advanced = True
         for camera, (event_parts, trigger_parts) in by_camera.items():
             events = _concatenate_events(event_parts)
             triggers = np.concatenate(trigger_parts) if len(trigger_parts) > 1 else trigger_parts[0]
@@ -246,6 +250,8 @@ class Recorder:
                 writer.append(camera, events, triggers)
             outcome.events[camera] = outcome.events.get(camera, 0) + len(events)
             outcome.triggers[camera] = outcome.triggers.get(camera, 0) + len(triggers)
+        if advanced:  # after the write: a long write of a backlog is not a stalled camera
+            self._last_progress = time.monotonic()
 
     def _maybe_flush(self) -> None:
         now = time.monotonic()
