@@ -193,17 +193,19 @@ def test_the_warm_up_compiles_every_kernel_layout_a_shot_uses(station, tmp_path)
 
 
 def test_thinning_reads_less_while_behind_and_everything_once_caught_up():
-    from fieldrig.live.extractor import MAX_KEEP_EVERY, Thinning
+    from fieldrig.live.extractor import Thinning
 
-    thinning = Thinning(max_age_ns=15_000_000)
+    thinning = Thinning(max_age_ns=15_000_000, max_keep_every=64)
     assert thinning.update(1_000_000, more_waiting=True) == 1
     assert thinning.update(6_000_000, more_waiting=False) == 1  # nothing newer waits
     assert [thinning.update(6_000_000, more_waiting=True) for _ in range(3)] == [2, 4, 8]
     assert thinning.update(3_000_000, more_waiting=True) == 8  # between the bounds: holds
     for _ in range(10):
         thinning.update(14_000_000, more_waiting=True)
-    assert thinning.keep_every == MAX_KEEP_EVERY
-    assert thinning.update(1_000_000, more_waiting=True) == MAX_KEEP_EVERY // 2
+    assert thinning.keep_every == 64
+    assert thinning.update(1_000_000, more_waiting=True) == 32
+    never = Thinning(max_age_ns=15_000_000, max_keep_every=1)
+    assert [never.update(14_000_000, more_waiting=True) for _ in range(3)] == [1, 1, 1]
 
 
 def test_a_backlog_is_read_thinned_and_what_was_passed_over_is_counted(station, tmp_path):

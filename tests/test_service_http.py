@@ -53,12 +53,12 @@ def daemon(station, tmp_path_factory):
     tokens.write_text(f'[[token]]\nname = "bunker"\nrole = "operator"\nsha256 = "{hash_token(OPERATOR)}"\n'
                       f'[[token]]\nname = "laptop"\nrole = "viewer"\nsha256 = "{hash_token(VIEWER)}"\n')
     light = station.model_copy(update={"sim": LIGHT_SIM})
-    # Half real time and no age bound on live packets: these tests check behaviour, and
-    # the live-vs-offline comparison needs an extractor that skipped nothing, even on a
-    # loaded CI machine (the bench measures latency and skips).
+    # Half real time, no age bound on live packets and no thinning: these tests check
+    # behaviour, and the live-vs-offline comparison needs an extractor that read every
+    # event, even on a loaded CI machine (the bench measures latency, skips and thinning).
     settings = ServiceSettings(station=Path("unused.toml"), port=_free_port(), tokens_file=tokens,
                                shots_dir=root / "shots", speed=0.5, flush_interval_s=0.2,
-                               live_max_age_s=60.0)
+                               live_max_age_s=60.0, live_max_keep_every=1)
     app = create_app(lambda s: compose_rig(light, s), settings)
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=settings.port, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
@@ -103,6 +103,7 @@ def test_health_metrics_and_page(daemon):
     metrics = client.get("/metrics").text
     assert 'fieldrig_camera_events_total{camera="middle"}' in metrics
     assert 'fieldrig_bus_dropped_events_total{consumer="recorder"} 0' in metrics
+    assert "fieldrig_live_keep_every 1" in metrics  # the daemon's live extractor never thins
     assert "fieldrig live" in client.get("/").text
 
 
@@ -163,6 +164,8 @@ def test_shot_end_to_end(daemon):
     assert live, "no live estimate arrived"
     radii = [c["radius_m"] for u in live for c in u["estimates"]["cameras"].values() if c["radius_m"]]
     assert radii and 2.0 < max(radii) < 14.0
+    assert all(u["extractor"]["keep_every"] == 1 for _, u in reader.updates)
+    assert summary["live"]["thinned_events"] == 0
     # The summary states live against offline at the same distances.
     comparison = {row["distance_m"]: row for row in summary["live_vs_offline"]}
     offline = {row["distance_m"]: row["velocity_mps"] for row in summary["offline"]["velocity_at"]}

@@ -42,7 +42,8 @@ def compose_rig(station: Any, settings: Any) -> Any:
         box.start()
         controller = PulseBoxControl(box, station.controller.pulse_period_us)
     rig_settings = RigSettings(shots_dir=settings.shots_dir, flush_interval_s=settings.flush_interval_s,
-                               live_max_age_s=settings.live_max_age_s)
+                               live_max_age_s=settings.live_max_age_s,
+                               live_max_keep_every=settings.live_max_keep_every)
     rig = LiveRig(station, adapters, controller, settings=rig_settings,
                   analyzer=ProcessAnalyzer(), extractor_factory=LiveExtractor,
                   environment=environment)

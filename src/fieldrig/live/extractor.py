@@ -75,9 +75,6 @@ camera costs about half a millisecond)."""
 THIN_BLOCK = 64
 """Thinned, the extractor reads runs of this many events (a cache line holds four) and
 passes over the runs between them."""
-MAX_KEEP_EVERY = 64
-"""At most one run in this many is read (measured on the simulated shot, every event of
-it thinned this much: velocities at 4-8 m within 1.1 % of the full pass)."""
 LATENCY_SAMPLES = 20_000
 DISTANCES_M = (4.0, 6.0, 8.0)
 """Where the summary compares live and offline velocity (``fieldrig analyze``'s default)."""
@@ -118,17 +115,18 @@ class Thinning:
     leading edge, with counts that are noisier but still estimate the full ones. The
     share is set from how long the slice about to be read has waited since it arrived:
     past a third of the age bound with more waiting, half as much is read (down to
-    1 / ``MAX_KEEP_EVERY``); under an eighth, twice as much, up to everything.
+    1 / ``max_keep_every``); under an eighth, twice as much, up to everything.
     """
 
-    def __init__(self, max_age_ns: int) -> None:
+    def __init__(self, max_age_ns: int, max_keep_every: int) -> None:
         self.keep_every = 1
+        self.max_keep_every = max_keep_every
         self.behind_ns = max_age_ns // 3
         self.caught_up_ns = max_age_ns // 8
 
     def update(self, waited_ns: int, more_waiting: bool) -> int:
         if waited_ns > self.behind_ns and more_waiting:
-            self.keep_every = min(MAX_KEEP_EVERY, self.keep_every * 2)
+            self.keep_every = min(self.max_keep_every, self.keep_every * 2)
         elif waited_ns < self.caught_up_ns:
             self.keep_every = max(1, self.keep_every // 2)
         return self.keep_every
@@ -280,7 +278,8 @@ class LiveExtractor:
         self._skipped_partial = 0
         """Events of packets this thread stopped on part-way (too old by then)."""
         self._skipped_partial_by_camera: dict[str, int] = {}
-        self.thinning = Thinning(int(rig.settings.live_max_age_s * 1e9))
+        self.thinning = Thinning(int(rig.settings.live_max_age_s * 1e9),
+                                 rig.settings.live_max_keep_every)
         self._thinned = 0
         """Events passed over by thinning, since start."""
         self._last_fit = 0.0
@@ -542,6 +541,14 @@ class LiveExtractor:
     def latest(self) -> dict[str, Any] | None:
         with self._lock:
             return self._latest
+
+    def reading(self) -> dict[str, int]:
+        """How much of the stream the extractor reads now (cheap: for every live update)."""
+        sub = self.subscription.stats()
+        with self._lock:
+            skipped = sub.dropped_events + self._skipped_partial
+        return {"keep_every": self.thinning.keep_every, "thinned_events": self._thinned,
+                "skipped_events": skipped}
 
     def stats(self) -> dict[str, Any]:
         with self._lock:

@@ -68,11 +68,14 @@ class RigSettings(BaseModel):
     live_max_age_s: float = Field(default=0.015, gt=0)
     """The live extractor skips (and counts) packets that waited longer than this: it
     shows the newest data; the offline pass at the end of the shot sees everything.
-    Measured on 2 cores: at the design rate (3 x 10 M events/s) 15 ms keeps the latency
-    p99 at 40-56 ms, 250 ms lets it grow to 275-293 ms. The default simulated shot's
-    burst (600 M events/s) is more than the extractor can take at any setting: 15-250
-    ms all skipped 5-14 M of its 21 M events, and lost the live velocity at some of
-    4, 6, 8 m in about half the runs (docs/daemon.md)."""
+    Before that it thins (``live_max_keep_every``): past a third of this wait it reads
+    less of each packet. Measured on 2 cores (docs/benchmarks.md): the default simulated
+    shot's burst (600 M events/s over three cameras) skips 0-1.9 M of 21 M events,
+    latency p99 22-35 ms."""
+    live_max_keep_every: int = Field(default=64, ge=1, le=1024)
+    """While behind, the live extractor reads at least one run of events in this many (1:
+    it never thins, and skips instead). Every event of the simulated shot thinned 1/64:
+    velocities at 4-8 m within 0.9 % of offline."""
     flush_interval_s: float = Field(default=1.0, gt=0)
     ring_margin_ms: float = Field(default=200.0, ge=0)
     min_free_bytes: int = Field(default=256 * 1024 * 1024, ge=0)

@@ -31,6 +31,9 @@ class ServiceSettings(BaseSettings):
     live_max_age_s: float = Field(default=0.015, gt=0)
     """The live extractor skips (and counts) packets older than this: the live view
     stays current during a burst; the offline pass at the end sees every event."""
+    live_max_keep_every: int = Field(default=64, ge=1, le=1024)
+    """While behind, the live extractor reads at least one run of events in this many
+    (1: never thin, skip instead)."""
     gil_switch_interval_s: float = Field(default=0.001, gt=0, le=0.1)
     """Python's thread switch interval while the daemon runs (5 ms by default in Python):
     shorter keeps the HTTP loop's replies prompt while the worker threads are busy."""

@@ -77,6 +77,12 @@ def prometheus_text(rig: LiveRig) -> str:
         live = rig.extractor.stats()
         metric("fieldrig_live_skipped_events_total", "counter",
                "Events the live extractor skipped to keep up.", [({}, live.get("skipped_events", 0))])
+        metric("fieldrig_live_thinned_events_total", "counter",
+               "Events the live extractor passed over while it read a sample of each packet.",
+               [({}, live.get("thinned_events", 0))])
+        metric("fieldrig_live_keep_every", "gauge",
+               "The live extractor reads one run of events in this many (1: all of them).",
+               [({}, live.get("keep_every", 1))])
         metric("fieldrig_live_latency_p99_seconds", "gauge",
                "p99 over events of camera read to the first estimate including it.", [({}, live.get("latency_p99_s", 0.0))])
     return "\n".join(lines) + "\n"

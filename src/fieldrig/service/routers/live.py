@@ -35,7 +35,9 @@ def live_snapshot(rig: LiveRig) -> dict[str, Any]:
                for name, w in rig.workers.items()}
     drops = {s.name: s.dropped_events for s in bus}
     estimates = rig.extractor.latest() if rig.extractor is not None else None
-    return {"shot": shot, "cameras": cameras, "dropped": drops, "estimates": estimates}
+    reading = rig.extractor.reading() if rig.extractor is not None else None
+    return {"shot": shot, "cameras": cameras, "dropped": drops, "estimates": estimates,
+            "extractor": reading}
 
 
 class SharedSnapshot:
