@@ -106,7 +106,11 @@ def _sim_realtime(quick: bool) -> list[BenchResult]:
         BenchResult(NAME, "sim rig shot: recorder drops", float(recorder_drops), "events",
                     target=0.0, lower_is_better=True),
         BenchResult(NAME, "sim rig shot: live events skipped", float(live.get("skipped_events", 0)),
-                    "events", note="the live extractor may skip; it says how much"),
+                    "events", lower_is_better=True,
+                    note=f"of {shot_events / 1e6:.1f} M; read thinned (passed over) "
+                         f"{live.get('thinned_events', 0) / 1e6:.1f} M, down to 1 in "
+                         f"{live.get('keep_every_max', 1)}: the live extractor may skip and "
+                         "thin; it says how much"),
         BenchResult(NAME, "sim rig shot: live vs offline velocity, largest difference",
                     _largest_difference(compared), "%", lower_is_better=True,
                     note="at " + ", ".join(
@@ -239,7 +243,8 @@ def _throughput(quick: bool) -> list[BenchResult]:
             # Sustained: nothing dropped and the source stayed within 50 ms of its schedule.
             ok = run["drops"] == 0 and run["behind_ms"] <= 50
             rows.append(f"{3 * rate / 1e6:g} M/s: drops {run['drops']}, source behind "
-                        f"{run['behind_ms']:.0f} ms, live skipped {run['skipped'] / 1e6:.1f} M")
+                        f"{run['behind_ms']:.0f} ms, live skipped {run['skipped'] / 1e6:.1f} M, "
+                        f"thinned {run['thinned'] / 1e6:.1f} M")
             if ok:
                 best, best_p99 = 3 * rate / 1e6, run["p99"]
             else:
