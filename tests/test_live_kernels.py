@@ -54,9 +54,11 @@ def naive_accumulate(hist, x, y, t, cell_lut, t0, t_bin, keep_every=1, block=64)
         if (i - first) % (keep_every * block) >= block:
             passed_over += 1
             continue
-        if (yi, xi) in seen or cell_lut[yi, xi] < 0:
+        if (yi, xi) in seen:
             continue
-        seen.add((yi, xi))
+        seen.add((yi, xi))  # outside every sector too: its later events cost one bit test
+        if cell_lut[yi, xi] < 0:
+            continue
         out[(ti - t0) // t_bin, cell_lut[yi, xi]] += keep_every
         added += 1
     return out, seen, added, passed_over
@@ -74,6 +76,18 @@ def summaries_for(hist, n_d):
     """Empty peak and outer arrays for ``hist``, as the extractor allocates them."""
     return (np.zeros((hist.shape[0], hist.shape[1] // n_d), np.uint16),
             np.full((hist.shape[0], hist.shape[1] // n_d), -1, np.int32))
+
+
+def seen_bits(height, width):
+    """The kernel's per-shot map of pixels already taken: a bit per pixel."""
+    return np.zeros((height, -(-width // 64)), np.uint64)
+
+
+def pixels_of(bits):
+    """The (y, x) pixels set in a :func:`seen_bits` map."""
+    ys, words = np.nonzero(bits)
+    return {(int(y), int(w * 64 + b)) for y, w in zip(ys, words, strict=True) for b in range(64)
+            if int(bits[y, w]) >> b & 1}
 
 
 def cell_table(cell_lut):
@@ -112,7 +126,8 @@ def test_accumulate_dt_takes_each_pixels_first_event_as_the_reference(keep_every
         hist, x[:half], y[:half], t[:half], cell_lut, 1000, 200, keep_every, block)
     seen_expected2 = set(seen_expected)
     peak, outer = summaries_for(hist, 10)  # 30 cells: 3 sectors of 10 distance bins
-    added, passed_over = accumulate_dt(hist, peak, outer, table, x[:half], y[:half], t[:half],
+    seen = seen_bits(height, width)
+    added, passed_over = accumulate_dt(hist, peak, outer, seen, table, x[:half], y[:half], t[:half],
                                        np.int64(1000), np.int64(200), np.int64(n_t), np.int64(10),
                                        np.int64(keep_every), np.int64(block))
     np.testing.assert_array_equal(hist, expected)
@@ -122,16 +137,15 @@ def test_accumulate_dt_takes_each_pixels_first_event_as_the_reference(keep_every
             np.isin(np.arange(width * height).reshape(height, width),
                     [yy * width + xx for yy, xx in seen_expected2]), -1, cell_lut),
         1000, 200, keep_every, block)
-    added, passed_over = accumulate_dt(hist, peak, outer, table, x[half:], y[half:], t[half:],
+    added, passed_over = accumulate_dt(hist, peak, outer, seen, table, x[half:], y[half:], t[half:],
                                        np.int64(1000), np.int64(200), np.int64(n_t), np.int64(10),
                                        np.int64(keep_every), np.int64(block))
     np.testing.assert_array_equal(hist, expected + second)
     for got, want in zip((peak, outer), column_summaries(hist, 10), strict=True):
         np.testing.assert_array_equal(got, want)
     assert (added, passed_over) == (count2, passed2)
-    counted = seen_expected2 | seen_second
-    assert {tuple(p) for p in np.argwhere(table == np.iinfo(np.uint16).max).tolist()} == \
-        counted | {tuple(p) for p in np.argwhere(cell_lut < 0).tolist()}
+    assert pixels_of(seen) == seen_expected2 | seen_second
+    np.testing.assert_array_equal(table, cell_table(cell_lut))  # the cell table is only read
     if keep_every > 1:
         assert passed_over > 0
 
@@ -148,12 +162,13 @@ def test_accumulate_dt_events_outside_the_bins_do_not_mark_their_pixel():
     y = np.array([0, 0, 0, 0, 1, 1], np.uint16)
     t = np.array([50, 350, 560, 570, 580, 900], np.int64)
     peak, outer = summaries_for(hist, 1)
-    added, passed_over = accumulate_dt(hist, peak, outer, cells, x, y, t, np.int64(100),
+    seen = seen_bits(2, 2)
+    added, passed_over = accumulate_dt(hist, peak, outer, seen, cells, x, y, t, np.int64(100),
                                        np.int64(200), np.int64(3), np.int64(1), np.int64(1),
                                        np.int64(64))
     assert (added, passed_over) == (2, 0)
     np.testing.assert_array_equal(hist, [[0, 0], [1, 0], [0, 1]])
-    np.testing.assert_array_equal(cells, [[none, none], [none, 1]])
+    assert pixels_of(seen) == {(0, 0), (0, 1), (1, 0)}  # (1, 1) only past the window
 
 
 def test_accumulate_dt_counts_no_thinning_past_the_window():
@@ -165,7 +180,8 @@ def test_accumulate_dt_counts_no_thinning_past_the_window():
     t = np.arange(100, dtype=np.int64)  # bins of 10 us from 0: 4 bins end the window at 40
     hist = np.zeros((4, 1), np.uint16)
     peak, outer = summaries_for(hist, 1)
-    added, passed_over = accumulate_dt(hist, peak, outer, cells, x, y, t, np.int64(0),
+    added, passed_over = accumulate_dt(hist, peak, outer, seen_bits(1, 100), cells, x, y, t,
+                                       np.int64(0),
                                        np.int64(10), np.int64(4), np.int64(1), np.int64(4),
                                        np.int64(3))
     # Read 0-2, 12-14, 24-26, 36-38; passed over 3-11, 15-23, 27-35 and 39.
@@ -295,14 +311,14 @@ def test_a_ring_of_columns_grows_the_same_fronts_as_the_whole_histogram(ring_col
     def run(ring):
         hist = np.zeros((ring, 2 * n_d), np.uint16)
         peak, outer = summaries_for(hist, n_d)
-        table = cells.copy()
+        seen = seen_bits(height, width)
         fronts = (np.zeros((2, n_t), np.int64), np.zeros((2, n_t)), np.zeros((2, n_t)),
                   np.zeros(2, np.int64), np.full(2, -1, np.int64), np.zeros(2, np.bool_),
                   np.full(2, -1, np.int64), np.zeros((2, 4)), np.zeros(2, np.bool_))
         done = 0
         for packet_end in range(500, n_t * t_bin + 1, 500):
             lo, hi = np.searchsorted(t, [packet_end - 500, packet_end])
-            accumulate_dt(hist, peak, outer, table, x[lo:hi], y[lo:hi], t[lo:hi], np.int64(0),
+            accumulate_dt(hist, peak, outer, seen, cells, x[lo:hi], y[lo:hi], t[lo:hi], np.int64(0),
                           np.int64(t_bin), np.int64(n_t), np.int64(n_d), np.int64(1), np.int64(64))
             complete = packet_end // t_bin
             advance_fronts(hist, peak, outer, done, complete - done, n_d, radius_of_bin, exit_bin,

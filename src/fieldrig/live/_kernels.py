@@ -38,8 +38,9 @@ def time_cuts(t: np.ndarray, ends: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def accumulate_dt(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray, cells: np.ndarray,
-                  x: np.ndarray, y: np.ndarray, t: np.ndarray, t0: np.int64, t_bin_us: np.int64,
+def accumulate_dt(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray, seen: np.ndarray,
+                  cells: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray, t0: np.int64,
+                  t_bin_us: np.int64,
                   n_t: np.int64, n_d: np.int64, keep_every: np.int64,
                   block: np.int64) -> tuple[int, int]:
     """Add each pixel's first event from ``t0`` on, within ``n_t`` time bins, to the d-t
@@ -52,13 +53,14 @@ def accumulate_dt(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray, cells: 
     column's leading edge does not scan its empty bins.
 
     As offline (measure's ``first_events_per_pixel = 1``): the front is the first
-    disturbance to reach a pixel, its later events trail it. ``cells[y, x]`` is the
-    pixel's column of ``hist`` (sector * n_d + distance bin), or ``cells``' dtype maximum
-    for a pixel outside every sector or already counted: the kernel writes that once it
-    counts a pixel, so a later event (the front's OFF half, the products cloud, a hot
-    pixel) costs one load of a table that stays in cache. Events before ``t0`` (the flash)
-    are passed by a binary search; the first past the last time bin ends the pass, and
-    neither marks its pixel.
+    disturbance to reach a pixel, its later events trail it. ``seen`` holds a bit per
+    pixel (``seen[y, x // 64]``, bit ``x % 64``), set once its first event is taken, so a
+    later event (the front's OFF half, the products cloud, a hot pixel) costs one bit test
+    in a map of 112 kB per camera that stays in cache, also when events scatter over the
+    frame. ``cells[y, x]`` is the pixel's column of ``hist`` (sector * n_d + distance
+    bin), or ``cells``' dtype maximum outside every sector. Events before ``t0`` (the
+    flash) are passed by a binary search; the first past the last time bin ends the pass,
+    and neither marks its pixel.
 
     Thinned (``keep_every`` > 1, while the extractor is behind): only the first
     ``block`` events of every ``keep_every * block`` are read, and each pixel counted
@@ -81,12 +83,16 @@ def accumulate_dt(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray, cells: 
     passed_over = 0
     for start in range(lo, n, block * keep_every):
         for i in range(start, min(n, start + block)):
-            cell = cells[y[i], x[i]]
-            if cell == none:
+            xi, yi = x[i], y[i]
+            bit = np.uint64(1) << np.uint64(xi & 63)
+            if seen[yi, xi >> 6] & bit:
                 continue
             if t[i] >= t_end:
                 return added, passed_over
-            cells[y[i], x[i]] = none
+            seen[yi, xi >> 6] |= bit
+            cell = cells[yi, xi]
+            if cell == none:
+                continue
             row = (t[i] - t0) // t_bin_us % ring
             hist[row, cell] += weight
             sector = cell // n_d

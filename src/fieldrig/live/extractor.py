@@ -84,9 +84,8 @@ class _CameraTables:
     """What the extractor needs of measure's PolarMap for one camera.
 
     ``cells[y, x]`` is the pixel's histogram column, ``sector * n_d + distance bin``, or
-    the dtype's maximum outside every sector; each shot works on a copy in which the
-    kernel marks the pixels it counted the same way, so accumulating an event is one
-    lookup in a table of 2 bytes per pixel (4 where the columns need it).
+    the dtype's maximum outside every sector: a pixel's first event costs one lookup in
+    a table of 2 bytes per pixel (4 where the columns need it).
     """
 
     def __init__(self, polar: Any, sector_count: int) -> None:
@@ -207,8 +206,9 @@ class _ShotTrack:
         self.outer = {name: np.full((ring, tab.sector_count), -1, np.int32)
                       for name, tab in tables.items()}
         """Per camera, time column and sector: the column's outermost non-empty distance bin."""
-        self.cells = {name: tab.cells.copy() for name, tab in tables.items()}
-        """Per camera, the cell table with the pixels already counted since the flash marked."""
+        self.seen = {name: np.zeros((tab.cells.shape[0], -(-tab.cells.shape[1] // 64)), np.uint64)
+                     for name, tab in tables.items()}
+        """Per camera, a bit per pixel: its first event since the flash is counted."""
         self.fronts = {name: _CameraFronts(tab.sector_count, n_t) for name, tab in tables.items()}
         self.last_valid: dict[str, dict[str, Any]] = {}
         """Per camera, the newest estimate made from tracking sectors (held once none is)."""
@@ -421,7 +421,8 @@ class LiveExtractor:
 
     def _accumulate(self, track: _ShotTrack, name: str, events: np.ndarray, keep_every: int) -> None:
         added, passed_over = accumulate_dt(
-            track.hist[name], track.peak[name], track.outer[name], track.cells[name], events["x"],
+            track.hist[name], track.peak[name], track.outer[name], track.seen[name],
+            self.tables[name].cells, events["x"],
             events["y"], events["t"], np.int64(track.start_us), np.int64(T_BIN_US),
             np.int64(track.n_t), np.int64(self.tables[name].n_d), np.int64(keep_every),
             np.int64(THIN_BLOCK))
