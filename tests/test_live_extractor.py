@@ -162,6 +162,18 @@ def test_a_packet_gone_stale_while_newer_ones_wait_is_left_for_them(station, tmp
     assert live._track.events["middle"] > 0  # the fresh one is taken
 
 
+def fire(live: LiveExtractor, machine: ShotMachine) -> SimRig:
+    """Arm and fire a 20 ms shot that ``live`` (not started) takes; the blast to feed it."""
+    sim = SimRig(live.rig.station, SimConfig(**SCENE))
+    sim.detonate(FIRE_US)
+    machine.begin("s1", ShotWindow(post_trigger_ms=20), "test", "armed")
+    live._sync_shot()
+    machine.fire_time_us = FIRE_US
+    machine.transition(ShotState.TRIGGERED, "controller", "fire")
+    live._sync_shot()
+    return sim
+
+
 def test_the_warm_up_compiles_every_kernel_layout_a_shot_uses(station, tmp_path):
     """A kernel first compiled (or loaded from cache) mid-shot stalls the extractor at the
     flash, when it is already furthest behind."""
@@ -177,12 +189,7 @@ def test_the_warm_up_compiles_every_kernel_layout_a_shot_uses(station, tmp_path)
     dispatchers = {name: k for name, k in vars(kernels).items()
                    if isinstance(k, numba.core.registry.CPUDispatcher)}
     before = {name: len(k.signatures) for name, k in dispatchers.items()}
-    sim = SimRig(station, SimConfig(**SCENE))
-    sim.detonate(FIRE_US)
-    machine.begin("s1", ShotWindow(post_trigger_ms=20), "test", "armed")
-    machine.fire_time_us = FIRE_US
-    machine.transition(ShotState.TRIGGERED, "controller", "fire")
-    live._sync_shot()
+    sim = fire(live, machine)
     for t0 in range(FIRE_US, FIRE_US + 20_000, PACKET_US):
         events, triggers = sim.window("middle", t0, t0 + PACKET_US)
         live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + PACKET_US),
@@ -215,12 +222,7 @@ def test_a_backlog_is_read_thinned_and_what_was_passed_over_is_counted(station, 
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
                           settings=RigSettings(shots_dir=tmp_path))
     live = LiveExtractor(rig)  # not started: this test drives it
-    sim = SimRig(station, SimConfig(**SCENE))
-    sim.detonate(FIRE_US)
-    machine.begin("s1", ShotWindow(post_trigger_ms=20), "test", "armed")
-    machine.fire_time_us = FIRE_US
-    machine.transition(ShotState.TRIGGERED, "controller", "fire")
-    live._sync_shot()
+    sim = fire(live, machine)
     t0 = FIRE_US + 8000  # the front is in view
     events, triggers = sim.window("middle", t0, t0 + PACKET_US)
     rig.bus.publish(Packet("middle", events[:0], triggers, t0 + PACKET_US, t0 + 2 * PACKET_US))

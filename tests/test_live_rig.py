@@ -143,6 +143,28 @@ class SlowDisk(MemoryWriter):
         super().append(camera, events, triggers)
 
 
+def record_one_shot(station, tmp_path, writer, post_trigger_ms, **settings):
+    """A rig of its own writing with ``writer``: arm, fire, the shot's summary."""
+    env = AdapterEnvironment(station, speed=SPEED)
+    session = sim_session(env, rig=UniformRig(station))
+    adapters = build_adapters(station, env, {"sim": sim_camera})
+    MemoryWriter.instances.clear()
+    live = LiveRig(station, adapters, FakeController(session.clock.now_us), writer,
+                   RigSettings(shots_dir=tmp_path, min_free_bytes=0, assumed_rate_ev_s=1.0,
+                               **settings),
+                   clock_factory=lambda camera, station: SharedTimebase(), sync_check=clock_check)
+    live.start()
+    try:
+        wait_for(lambda: all(w.stats.packets > 3 for w in live.workers.values()))
+        shot_id = live.arm(ShotWindow(pre_trigger_ms=10, post_trigger_ms=post_trigger_ms), "alice")
+        time.sleep(0.02)
+        live.fire("alice")
+        wait_for(lambda: live.shots_finalized == 1, timeout_s=30, what="shot end")
+    finally:
+        live.stop()
+    return live.shot_summary(shot_id)
+
+
 class VerySlowDisk(MemoryWriter):
     def append(self, camera, events, triggers):
         time.sleep(0.3)
@@ -156,23 +178,7 @@ def test_a_write_slower_than_the_stall_timeout_is_not_a_stalled_camera(station, 
     import fieldrig.live.recorder as recorder
 
     monkeypatch.setattr(recorder, "_STALL_S", 0.2)
-    env = AdapterEnvironment(station, speed=SPEED)
-    session = sim_session(env, rig=UniformRig(station))
-    adapters = build_adapters(station, env, {"sim": sim_camera})
-    MemoryWriter.instances.clear()
-    live = LiveRig(station, adapters, FakeController(session.clock.now_us), VerySlowDisk,
-                   RigSettings(shots_dir=tmp_path, min_free_bytes=0, assumed_rate_ev_s=1.0),
-                   clock_factory=lambda camera, station: SharedTimebase(), sync_check=clock_check)
-    live.start()
-    try:
-        wait_for(lambda: all(w.stats.packets > 3 for w in live.workers.values()))
-        shot_id = live.arm(ShotWindow(pre_trigger_ms=10, post_trigger_ms=1000), "alice")
-        time.sleep(0.02)
-        live.fire("alice")
-        wait_for(lambda: live.shots_finalized == 1, timeout_s=30, what="shot end")
-    finally:
-        live.stop()
-    summary = live.shot_summary(shot_id)
+    summary = record_one_shot(station, tmp_path, VerySlowDisk, post_trigger_ms=1000)
     assert summary["ended_by"] == "window complete"
     for camera in ("left", "middle", "right"):
         assert summary["cameras"][camera]["recorder_dropped"] == 0
@@ -180,24 +186,8 @@ def test_a_write_slower_than_the_stall_timeout_is_not_a_stalled_camera(station, 
 
 
 def test_recorder_drops_are_counted_in_the_file_and_summary(station, tmp_path):
-    env = AdapterEnvironment(station, speed=SPEED)
-    session = sim_session(env, rig=UniformRig(station))
-    adapters = build_adapters(station, env, {"sim": sim_camera})
-    MemoryWriter.instances.clear()
-    live = LiveRig(station, adapters, FakeController(session.clock.now_us), SlowDisk,
-                   RigSettings(shots_dir=tmp_path, min_free_bytes=0, assumed_rate_ev_s=1.0,
-                               recorder_queue_events=300),
-                   clock_factory=lambda camera, station: SharedTimebase(), sync_check=clock_check)
-    live.start()
-    try:
-        wait_for(lambda: all(w.stats.packets > 3 for w in live.workers.values()))
-        shot_id = live.arm(ShotWindow(pre_trigger_ms=10, post_trigger_ms=300), "alice")
-        time.sleep(0.02)
-        live.fire("alice")
-        wait_for(lambda: live.shots_finalized == 1, what="shot end")
-    finally:
-        live.stop()
-    summary = live.shot_summary(shot_id)
+    summary = record_one_shot(station, tmp_path, SlowDisk, post_trigger_ms=300,
+                              recorder_queue_events=300)
     writer = MemoryWriter.instances[-1]
     dropped = {c: summary["cameras"][c]["recorder_dropped"] for c in ("left", "middle", "right")}
     assert sum(dropped.values()) > 0

@@ -12,6 +12,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from fieldrig.measure._kernels import first_at_or_after
+
 
 @numba.njit(cache=True, nogil=True)
 def local_to_master_inplace(t: np.ndarray, offset_us: float, drift: float, reference_us: float) -> None:
@@ -26,14 +28,7 @@ def time_cuts(t: np.ndarray, ends: np.ndarray) -> np.ndarray:
     """``np.searchsorted(t, ends)`` (left) for sorted ``t``, without copying a strided ``t``."""
     out = np.empty(ends.shape[0], np.int64)
     for j in range(ends.shape[0]):
-        lo, hi = 0, t.shape[0]
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if t[mid] < ends[j]:
-                lo = mid + 1
-            else:
-                hi = mid
-        out[j] = lo
+        out[j] = first_at_or_after(t, ends[j])
     return out
 
 
@@ -72,13 +67,7 @@ def accumulate_dt(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray, seen: n
     none = cells.dtype.type(np.iinfo(cells.dtype).max)
     weight = hist.dtype.type(keep_every)
     t_end = t0 + n_t * t_bin_us
-    lo, hi = 0, n
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if t[mid] < t0:
-            lo = mid + 1
-        else:
-            hi = mid
+    lo = first_at_or_after(t, t0)
     added = 0
     passed_over = 0
     for start in range(lo, n, block * keep_every):
