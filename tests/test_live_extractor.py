@@ -238,3 +238,34 @@ def test_a_backlog_is_read_thinned_and_what_was_passed_over_is_counted(station, 
     assert result["thinned_events"] == stats["thinned_events"]
     assert result["keep_every_max"] == 32
     assert live._track.events["middle"] > 0
+
+
+@pytest.mark.parametrize("keep_every", [1, 16])
+def test_thinned_reading_keeps_the_velocity_in_a_noisy_scene(station, tmp_path, keep_every):
+    """Read 1 event run in 16 throughout, with ten times the default background and hot
+    pixels: a lone noise pixel weighs 16 and must not pass for the leading edge (before
+    the 2-samples rule, the velocities were lost)."""
+    from fieldrig.live.bus import Delivery
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
+                          settings=RigSettings(shots_dir=tmp_path))
+    live = LiveExtractor(rig)  # not started: this test drives it
+    live.thinning.update = lambda waited_ns, more_waiting: keep_every
+    sim = SimRig(station, SimConfig(flash=False, background_hz=5.0, hot_pixels=200))
+    sim.detonate(FIRE_US)
+    machine.begin("s1", ShotWindow(post_trigger_ms=40), "test", "armed")
+    machine.fire_time_us = FIRE_US
+    machine.transition(ShotState.TRIGGERED, "controller", "fire")
+    live._sync_shot()
+    for t0 in range(FIRE_US, FIRE_US + 40_000, 1000):
+        events, triggers = sim.window("middle", t0, t0 + 1000)
+        live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000),
+                               time.monotonic_ns()))
+    live._refit(force=True)
+    result = live._shot_result(live._track)
+    assert (result["thinned_events"] > 0) == (keep_every > 1)
+    for row in result["velocity_at"]:
+        expected = float(physics.empirical_velocity(row["distance_m"], station.blast.charge_kg))
+        # Measured, one camera: +0.2 to +0.3 % reading everything, +0.0 to +1.7 % thinned.
+        assert row["velocity_mps"] == pytest.approx(expected, rel=0.025), row

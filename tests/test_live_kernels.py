@@ -127,7 +127,9 @@ def test_accumulate_dt_takes_each_pixels_first_event_as_the_reference(keep_every
     seen_expected2 = set(seen_expected)
     peak, outer = summaries_for(hist, 10)  # 30 cells: 3 sectors of 10 distance bins
     seen = seen_bits(height, width)
-    added, passed_over = accumulate_dt(hist, peak, outer, seen, table, x[:half], y[:half], t[:half],
+    weight = np.zeros(n_t, np.uint16)
+    added, passed_over = accumulate_dt(hist, peak, outer, weight, seen, table, x[:half], y[:half],
+                                       t[:half],
                                        np.int64(1000), np.int64(200), np.int64(n_t), np.int64(10),
                                        np.int64(keep_every), np.int64(block))
     np.testing.assert_array_equal(hist, expected)
@@ -137,7 +139,8 @@ def test_accumulate_dt_takes_each_pixels_first_event_as_the_reference(keep_every
             np.isin(np.arange(width * height).reshape(height, width),
                     [yy * width + xx for yy, xx in seen_expected2]), -1, cell_lut),
         1000, 200, keep_every, block)
-    added, passed_over = accumulate_dt(hist, peak, outer, seen, table, x[half:], y[half:], t[half:],
+    added, passed_over = accumulate_dt(hist, peak, outer, weight, seen, table, x[half:], y[half:],
+                                       t[half:],
                                        np.int64(1000), np.int64(200), np.int64(n_t), np.int64(10),
                                        np.int64(keep_every), np.int64(block))
     np.testing.assert_array_equal(hist, expected + second)
@@ -145,6 +148,7 @@ def test_accumulate_dt_takes_each_pixels_first_event_as_the_reference(keep_every
         np.testing.assert_array_equal(got, want)
     assert (added, passed_over) == (count2, passed2)
     assert pixels_of(seen) == seen_expected2 | seen_second
+    np.testing.assert_array_equal(weight, np.where(hist.any(axis=1), keep_every, 0))
     np.testing.assert_array_equal(table, cell_table(cell_lut))  # the cell table is only read
     if keep_every > 1:
         assert passed_over > 0
@@ -163,7 +167,8 @@ def test_accumulate_dt_events_outside_the_bins_do_not_mark_their_pixel():
     t = np.array([50, 350, 560, 570, 580, 900], np.int64)
     peak, outer = summaries_for(hist, 1)
     seen = seen_bits(2, 2)
-    added, passed_over = accumulate_dt(hist, peak, outer, seen, cells, x, y, t, np.int64(100),
+    added, passed_over = accumulate_dt(hist, peak, outer, np.zeros(3, np.uint16), seen, cells, x,
+                                       y, t, np.int64(100),
                                        np.int64(200), np.int64(3), np.int64(1), np.int64(1),
                                        np.int64(64))
     assert (added, passed_over) == (2, 0)
@@ -180,7 +185,8 @@ def test_accumulate_dt_counts_no_thinning_past_the_window():
     t = np.arange(100, dtype=np.int64)  # bins of 10 us from 0: 4 bins end the window at 40
     hist = np.zeros((4, 1), np.uint16)
     peak, outer = summaries_for(hist, 1)
-    added, passed_over = accumulate_dt(hist, peak, outer, seen_bits(1, 100), cells, x, y, t,
+    added, passed_over = accumulate_dt(hist, peak, outer, np.zeros(4, np.uint16),
+                                       seen_bits(1, 100), cells, x, y, t,
                                        np.int64(0),
                                        np.int64(10), np.int64(4), np.int64(1), np.int64(4),
                                        np.int64(3))
@@ -189,11 +195,13 @@ def test_accumulate_dt_counts_no_thinning_past_the_window():
     assert hist[:, 0].tolist() == [12, 12, 12, 12]
 
 
-def naive_leading_edge(hist, n_t, min_count, fraction):
+def naive_leading_edge(hist, n_t, min_count, fraction, weight=None, min_samples=2):
+    """Per column the outermost bin reaching the threshold; ``weight`` per column (thinned)."""
     out = np.full(n_t, -1)
     for kt in range(n_t):
         column = hist[kt]
-        above = np.flatnonzero(column >= max(min_count, fraction * column.max()))
+        w = 0 if weight is None else weight[kt]
+        above = np.flatnonzero(column >= max(min_count, min_samples * w, fraction * column.max()))
         if above.size:
             out[kt] = above.max()
     return out
@@ -238,8 +246,11 @@ def test_advance_fronts_matches_the_column_by_column_rules_across_calls(seed):
             lo = s * n_d + min(front[kt], n_d - 4)
             hist[kt, lo:lo + 4] += 12
             hist[kt, s * n_d + 5: s * n_d + 5 + rng.integers(1, 30)] += 6  # the cloud
+    # Some columns read thinned: a pixel weighs 4 there, a bin must hold 2 of them.
+    weight = rng.choice(np.array([0, 1, 1, 4], np.uint16), n_t)
     peak, outer = column_summaries(hist, n_d)
     ring, ring_peak, ring_outer = hist.copy(), peak.astype(np.uint16), outer.astype(np.int32)
+    ring_weight = weight.copy()
     params = dict(min_count=4, fraction=0.2, behind=4, window=5, min_radius=2.0, recent=10,
                   min_points=8, max_speed=3000.0)
     start_us, t_bin = 1_000_000.0, 200.0
@@ -253,9 +264,9 @@ def test_advance_fronts_matches_the_column_by_column_rules_across_calls(seed):
     start = 0
     for stop in [*np.sort(rng.choice(np.arange(1, n_t), 40, replace=False)).tolist(), n_t]:
         before = state["count"].copy()
-        advance_fronts(ring, ring_peak, ring_outer, start, stop - start, n_d,
+        advance_fronts(ring, ring_peak, ring_outer, ring_weight, start, stop - start, n_d,
                        radius_of_bin, exit_bin, start_us, t_bin,
-                       params["min_count"], params["fraction"], params["behind"], params["window"],
+                       params["min_count"], 2, params["fraction"], params["behind"], params["window"],
                        params["min_radius"], params["recent"], params["min_points"],
                        params["max_speed"], *state.values())
         # A sector that grew to 8 points or more: the line through its newest 10, if plausible.
@@ -272,7 +283,7 @@ def test_advance_fronts_matches_the_column_by_column_rules_across_calls(seed):
 
     for s in range(n_sectors):
         block = hist[:, s * n_d:(s + 1) * n_d]
-        edges = naive_leading_edge(block, n_t, params["min_count"], params["fraction"])
+        edges = naive_leading_edge(block, n_t, params["min_count"], params["fraction"], weight)
         taken, floor, left = naive_accept(edges.tolist(), radius_of_bin[s], exit_bin[s],
                                           params["behind"], params["min_radius"], params["window"])
         n = state["count"][s]
@@ -285,6 +296,7 @@ def test_advance_fronts_matches_the_column_by_column_rules_across_calls(seed):
         assert state["has_estimate"][s]
     assert state["left"].all()  # every front reached its sector's end of view
     assert not ring.any() and not ring_peak.any() and (ring_outer == -1).all()  # rows cleared
+    assert not ring_weight.any()
 
 
 @pytest.mark.parametrize("ring_columns", [8, 13])
@@ -312,17 +324,19 @@ def test_a_ring_of_columns_grows_the_same_fronts_as_the_whole_histogram(ring_col
         hist = np.zeros((ring, 2 * n_d), np.uint16)
         peak, outer = summaries_for(hist, n_d)
         seen = seen_bits(height, width)
+        weight = np.zeros(ring, np.uint16)
         fronts = (np.zeros((2, n_t), np.int64), np.zeros((2, n_t)), np.zeros((2, n_t)),
                   np.zeros(2, np.int64), np.full(2, -1, np.int64), np.zeros(2, np.bool_),
                   np.full(2, -1, np.int64), np.zeros((2, 4)), np.zeros(2, np.bool_))
         done = 0
         for packet_end in range(500, n_t * t_bin + 1, 500):
             lo, hi = np.searchsorted(t, [packet_end - 500, packet_end])
-            accumulate_dt(hist, peak, outer, seen, cells, x[lo:hi], y[lo:hi], t[lo:hi], np.int64(0),
+            accumulate_dt(hist, peak, outer, weight, seen, cells, x[lo:hi], y[lo:hi], t[lo:hi],
+                          np.int64(0),
                           np.int64(t_bin), np.int64(n_t), np.int64(n_d), np.int64(1), np.int64(64))
             complete = packet_end // t_bin
-            advance_fronts(hist, peak, outer, done, complete - done, n_d, radius_of_bin, exit_bin,
-                           0.0, float(t_bin), 4, 0.2, 4, 5, 0.0, 10, 8, 3000.0, *fronts)
+            advance_fronts(hist, peak, outer, weight, done, complete - done, n_d, radius_of_bin,
+                           exit_bin, 0.0, float(t_bin), 4, 2, 0.2, 4, 5, 0.0, 10, 8, 3000.0, *fronts)
             done = complete
         return fronts
 

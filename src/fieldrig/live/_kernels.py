@@ -33,11 +33,10 @@ def time_cuts(t: np.ndarray, ends: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def accumulate_dt(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray, seen: np.ndarray,
-                  cells: np.ndarray, x: np.ndarray, y: np.ndarray, t: np.ndarray, t0: np.int64,
-                  t_bin_us: np.int64,
-                  n_t: np.int64, n_d: np.int64, keep_every: np.int64,
-                  block: np.int64) -> tuple[int, int]:
+def accumulate_dt(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray,
+                  column_weight: np.ndarray, seen: np.ndarray, cells: np.ndarray, x: np.ndarray,
+                  y: np.ndarray, t: np.ndarray, t0: np.int64, t_bin_us: np.int64, n_t: np.int64,
+                  n_d: np.int64, keep_every: np.int64, block: np.int64) -> tuple[int, int]:
     """Add each pixel's first event from ``t0`` on, within ``n_t`` time bins, to the d-t
     histograms of every sector; ``t`` is sorted (a packet in master time).
 
@@ -45,7 +44,8 @@ def accumulate_dt(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray, seen: n
     ``n_d`` + distance bin): a ring, whose rows :func:`advance_fronts` clears once done.
     ``peak[row, sector]`` follows the largest count of the sector's column and
     ``outer[row, sector]`` its outermost non-empty bin (-1: none), so that finding a
-    column's leading edge does not scan its empty bins.
+    column's leading edge does not scan its empty bins; ``column_weight[row]`` is the
+    largest weight (``keep_every``) a pixel counted in the column had.
 
     As offline (measure's ``first_events_per_pixel = 1``): the front is the first
     disturbance to reach a pixel, its later events trail it. ``seen`` holds a bit per
@@ -84,6 +84,8 @@ def accumulate_dt(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray, seen: n
                 continue
             row = (t[i] - t0) // t_bin_us % ring
             hist[row, cell] += weight
+            if weight > column_weight[row]:
+                column_weight[row] = weight
             sector = cell // n_d
             if hist[row, cell] > peak[row, sector]:
                 peak[row, sector] = hist[row, cell]
@@ -101,20 +103,22 @@ def accumulate_dt(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray, seen: n
 
 
 @numba.njit(cache=True)
-def advance_fronts(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray, first_column: int,
-                   n_new: int, n_d: int, radius_of_bin: np.ndarray,
-                   exit_bin: np.ndarray, start_us: float, t_bin_us: float, min_count: int,
-                   fraction: float, behind_bins: int, floor_window: int, min_radius: float,
+def advance_fronts(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray,
+                   column_weight: np.ndarray, first_column: int, n_new: int, n_d: int,
+                   radius_of_bin: np.ndarray, exit_bin: np.ndarray, start_us: float,
+                   t_bin_us: float, min_count: int, min_samples: int, fraction: float,
+                   behind_bins: int, floor_window: int, min_radius: float,
                    recent: int, min_points: int, max_speed: float, bins: np.ndarray, t: np.ndarray,
                    r: np.ndarray, count: np.ndarray, floor_bin: np.ndarray, left: np.ndarray,
                    last_column: np.ndarray, estimate: np.ndarray, has_estimate: np.ndarray) -> None:
     """Grow every sector's front of one camera by new time columns of its d-t histogram.
 
     Columns ``first_column`` to ``first_column + n_new`` are taken from the rings
-    ``hist``, ``peak`` and ``outer`` as :func:`accumulate_dt` fills them, and their rows are
-    cleared for reuse. Per sector ``s`` not ``left`` and column:
+    ``hist``, ``peak``, ``outer`` and ``column_weight`` as :func:`accumulate_dt` fills
+    them, and their rows are cleared for reuse. Per sector ``s`` not ``left`` and column:
     the leading edge is the outermost d bin whose count reaches
-    ``max(min_count, fraction * the column's peak)``. It is taken as a front point
+    ``max(min_count, min_samples * the column's weight, fraction * the column's peak)``
+    (thinned, one pixel read weighs ``keep_every``: a lone noise pixel must not pass). It is taken as a front point
     (``bins``, ``t`` its column's centre in us, ``r`` = ``radius_of_bin[s, d]``, appended at
     ``count[s]``) unless it lies more than ``behind_bins`` behind ``floor_bin[s]`` or below
     ``min_radius``; one at or past ``exit_bin[s]`` ends the front (``left``). After each
@@ -133,9 +137,10 @@ def advance_fronts(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray, first_
         grew = False
         for k in range(n_new):
             row = (first_column + k) % ring
-            if peak[row, s] < min_count:
+            threshold = max(float(min_count), float(min_samples * column_weight[row]),
+                            fraction * peak[row, s])
+            if peak[row, s] < threshold:
                 continue  # no bin reaches the threshold (most columns of most sectors)
-            threshold = max(float(min_count), fraction * peak[row, s])
             edge = -1
             for d in range(outer[row, s], -1, -1):
                 if hist[row, base + d] >= threshold:
@@ -182,5 +187,6 @@ def advance_fronts(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray, first_
     for k in range(n_new):
         row = (first_column + k) % ring
         hist[row] = 0
+        column_weight[row] = 0
         peak[row] = 0
         outer[row] = -1

@@ -42,6 +42,9 @@ log = logging.getLogger(__name__)
 D_BIN_PX = 2.0
 T_BIN_US = 200
 MIN_CELL_EVENTS = 4
+MIN_CELL_SAMPLES = 2
+"""Thinned, a leading edge needs at least this many pixels read in its bin: each weighs
+``keep_every``, and one would let a lone noise pixel pass for the front."""
 EDGE_FRACTION = 0.2
 MIN_POINTS = 8
 """Fewest leading-edge points (time columns) before a sector gets a fit."""
@@ -168,11 +171,11 @@ class _CameraFronts:
 
     def advance(self, tab: _CameraTables, track: _ShotTrack, name: str, done: int, n_t: int) -> None:
         """Take the camera's new complete time columns ``done`` to ``n_t``."""
-        advance_fronts(track.hist[name], track.peak[name], track.outer[name], done, n_t - done,
-                       tab.n_d, tab.radius_of_bin, tab.exit_bin,
-                       float(track.start_us), float(T_BIN_US), MIN_CELL_EVENTS, EDGE_FRACTION,
-                       BEHIND_BINS, FLOOR_POINTS, FIT_MIN_RADIUS_M, RECENT_POINTS, MIN_POINTS,
-                       MAX_PLAUSIBLE_MPS, self.bins, self.t, self.r, self.count, self.floor_bin,
+        advance_fronts(track.hist[name], track.peak[name], track.outer[name],
+                       track.column_weight[name], done, n_t - done, tab.n_d, tab.radius_of_bin,
+                       tab.exit_bin, float(track.start_us), float(T_BIN_US), MIN_CELL_EVENTS,
+                       MIN_CELL_SAMPLES, EDGE_FRACTION, BEHIND_BINS, FLOOR_POINTS,
+                       FIT_MIN_RADIUS_M, RECENT_POINTS, MIN_POINTS, MAX_PLAUSIBLE_MPS, self.bins, self.t, self.r, self.count, self.floor_bin,
                        self.left, self.last_column, self.estimate, self.has_estimate)
 
     def states(self, columns_done: int) -> list[str]:
@@ -206,6 +209,8 @@ class _ShotTrack:
         self.outer = {name: np.full((ring, tab.sector_count), -1, np.int32)
                       for name, tab in tables.items()}
         """Per camera, time column and sector: the column's outermost non-empty distance bin."""
+        self.column_weight = {name: np.zeros(ring, np.uint16) for name in tables}
+        """Per camera and time column: the largest weight of a pixel counted in it."""
         self.seen = {name: np.zeros((tab.cells.shape[0], -(-tab.cells.shape[1] // 64)), np.uint64)
                      for name, tab in tables.items()}
         """Per camera, a bit per pixel: its first event since the flash is counted."""
@@ -421,7 +426,8 @@ class LiveExtractor:
 
     def _accumulate(self, track: _ShotTrack, name: str, events: np.ndarray, keep_every: int) -> None:
         added, passed_over = accumulate_dt(
-            track.hist[name], track.peak[name], track.outer[name], track.seen[name],
+            track.hist[name], track.peak[name], track.outer[name], track.column_weight[name],
+            track.seen[name],
             self.tables[name].cells, events["x"],
             events["y"], events["t"], np.int64(track.start_us), np.int64(T_BIN_US),
             np.int64(track.n_t), np.int64(self.tables[name].n_d), np.int64(keep_every),

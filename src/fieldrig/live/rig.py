@@ -75,7 +75,8 @@ class RigSettings(BaseModel):
     live_max_keep_every: int = Field(default=64, ge=1, le=1024)
     """While behind, the live extractor reads at least one run of events in this many (1:
     it never thins, and skips instead). Every event of the simulated shot thinned 1/64:
-    velocities at 4-8 m within 0.9 % of offline."""
+    velocities at 4-8 m within 0.8 % of reading everything (1.7 % with ten times the
+    default noise)."""
     flush_interval_s: float = Field(default=1.0, gt=0)
     ring_margin_ms: float = Field(default=200.0, ge=0)
     min_free_bytes: int = Field(default=256 * 1024 * 1024, ge=0)
