@@ -4,8 +4,8 @@ It is measure's chain cut to what can run on packets as they arrive. Built from
 the same parts: measure's polar lookup tables (d, sector per pixel) and Eq. 12-14
 radius along each sector (``PolarMap.radius_along``), measure's robust Psi fit.
 Per camera and sector a d-t histogram accumulates each pixel's first event after
-the flash, as offline (numba kernel); after each packet (at most ``REFIT_MIN_S`` apart,
-and every ``refit_hz`` while behind) each sector's front is taken as the leading edge
+the flash, as offline (numba kernel); after each packet (at most every
+``REFIT_PERIOD_S``) each sector's front is taken as the leading edge
 of activity per time column, turned into r(t) and fitted with Psi, whose value and
 slope at the newest time are the live radius and velocity.
 
@@ -72,9 +72,10 @@ RING_COLUMNS = 256
 """Time columns (51 ms) of the d-t histogram kept at once: a column is taken into the
 fronts once the camera has passed it, and its row reused; a long shot window costs no
 more memory than a short one."""
-REFIT_MIN_S = 0.01
-"""Caught up, an estimate follows each packet, but at most this often (one refit of a
-camera costs about half a millisecond)."""
+REFIT_PERIOD_S = 0.01
+"""An estimate follows each packet, but at most this often, behind or not (one refit of a
+camera costs about 0.3 ms; refitting every 20 ms while behind raised the simulated
+shot's latency p99 by a few ms and saved nothing measurable)."""
 THIN_BLOCK = 64
 """Thinned, the extractor reads runs of this many events (a cache line holds four) and
 passes over the runs between them."""
@@ -253,13 +254,12 @@ def _event_percentile(samples: np.ndarray, q: float) -> float | None:
 class LiveExtractor:
     """A bus consumer in its own thread; :meth:`latest` is what the HTTP stream shows."""
 
-    def __init__(self, rig: LiveRig, refit_hz: float = 50.0, queue_events: int | None = None) -> None:
+    def __init__(self, rig: LiveRig, queue_events: int | None = None) -> None:
         from fieldrig.measure.config import MeasureConfig
         from fieldrig.measure.polar import PolarMap
 
         self.rig = rig
         self.config = MeasureConfig()
-        self.refit_period_s = 1.0 / refit_hz
         self.subscription = rig.bus.subscribe(
             "live", queue_events or rig.settings.live_queue_events, lossless=False,
             max_age_s=rig.settings.live_max_age_s)
@@ -349,7 +349,7 @@ class LiveExtractor:
             self._sync_shot()
             if delivery is not None:
                 self._consume(delivery)
-            else:  # idle: publish what the last packets added (held back by REFIT_MIN_S)
+            else:  # idle: publish what the last packets added (held back by REFIT_PERIOD_S)
                 self._refit()
 
     def _sync_shot(self) -> None:
@@ -417,11 +417,7 @@ class LiveExtractor:
             track.newest_us[name] = max(track.newest_us[name], end)
             track.dirty = True
             track.dirty_cameras.add(name)
-            # Caught up: publish now; behind: at most every refit period, so refits do not
-            # eat the time the backlog needs.
-            since_fit = time.monotonic() - self._last_fit
-            if since_fit >= self.refit_period_s or \
-                    (since_fit >= REFIT_MIN_S and not self.subscription.queued()):
+            if time.monotonic() - self._last_fit >= REFIT_PERIOD_S:
                 self._refit()
 
     def _accumulate(self, track: _ShotTrack, name: str, events: np.ndarray, keep_every: int) -> None:
