@@ -70,8 +70,8 @@ class RigSettings(BaseModel):
     shows the newest data; the offline pass at the end of the shot sees everything.
     Before that it thins (``live_max_keep_every``): past a third of this wait it reads
     less of each packet. Measured on 2 cores (docs/benchmarks.md): the default simulated
-    shot's burst (600 M events/s over three cameras) skips 0-1.9 M of 21 M events,
-    latency p99 22-35 ms."""
+    shot's burst (600 M events/s over three cameras) skips 0-2.2 M of 21 M events,
+    latency p99 22-41 ms."""
     live_max_keep_every: int = Field(default=64, ge=1, le=1024)
     """While behind, the live extractor reads at least one run of events in this many (1:
     it never thins, and skips instead). Every event of the simulated shot thinned 1/64:
