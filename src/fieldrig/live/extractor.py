@@ -5,17 +5,19 @@ the same parts: measure's polar lookup tables (d, sector per pixel) and Eq. 12-1
 radius along each sector (``PolarMap.radius_along``), measure's robust Psi fit.
 Per camera and sector a d-t histogram accumulates each pixel's first event after
 the flash, as offline (numba kernel); after each packet (at most every
-``REFIT_PERIOD_S``) each sector's front is taken as the leading edge
-of activity per time column, turned into r(t) and fitted with Psi, whose value and
-slope at the newest time are the live radius and velocity.
+``REFIT_PERIOD_S``) each sector's front is taken as the leading edge of activity per
+time column and turned into r(t) (kernel ``advance_fronts``); a line through its newest
+points gives the live radius and velocity, and at the end of the shot a Psi fit per
+sector and measure's local fit give the velocity at 4, 6 and 8 m.
 
 The difference from the offline pass is stated, not hidden: offline, the adaptive
 ROI and the slope-iterative search (Eq. 5-11) need the whole d-t diagram, so the
 live path uses the leading edge instead, which sits up to a band width ahead of the
 front's densest events; the shot summary lists live and offline velocities at the
-same distances and their difference. The extractor may skip work: its bus queue
-is bounded in events and in age (``RigSettings.live_max_age_s``: a live view wants
-the newest data, not a backlog), and every event skipped is counted.
+same distances and their difference. The extractor may thin and skip work: behind,
+it reads a sample of each packet (:class:`Thinning`), and its bus queue is bounded in
+events and in age (``RigSettings.live_max_age_s``: a live view wants the newest data,
+not a backlog); every event passed over or skipped is counted.
 """
 
 from __future__ import annotations
@@ -176,8 +178,9 @@ class _CameraFronts:
                        track.column_weight[name], done, n_t - done, tab.n_d, tab.radius_of_bin,
                        tab.exit_bin, float(track.start_us), float(T_BIN_US), MIN_CELL_EVENTS,
                        MIN_CELL_SAMPLES, EDGE_FRACTION, BEHIND_BINS, FLOOR_POINTS,
-                       FIT_MIN_RADIUS_M, RECENT_POINTS, MIN_POINTS, MAX_PLAUSIBLE_MPS, self.bins, self.t, self.r, self.count, self.floor_bin,
-                       self.left, self.last_column, self.estimate, self.has_estimate)
+                       FIT_MIN_RADIUS_M, RECENT_POINTS, MIN_POINTS, MAX_PLAUSIBLE_MPS,
+                       self.bins, self.t, self.r, self.count, self.floor_bin, self.left,
+                       self.last_column, self.estimate, self.has_estimate)
 
     def states(self, columns_done: int) -> list[str]:
         stalled = (columns_done - 1 - self.last_column > STALL_COLUMNS).tolist()
@@ -421,13 +424,12 @@ class LiveExtractor:
                 self._refit()
 
     def _accumulate(self, track: _ShotTrack, name: str, events: np.ndarray, keep_every: int) -> None:
+        tab = self.tables[name]
         added, passed_over = accumulate_dt(
             track.hist[name], track.peak[name], track.outer[name], track.column_weight[name],
-            track.seen[name],
-            self.tables[name].cells, events["x"],
-            events["y"], events["t"], np.int64(track.start_us), np.int64(T_BIN_US),
-            np.int64(track.n_t), np.int64(self.tables[name].n_d), np.int64(keep_every),
-            np.int64(THIN_BLOCK))
+            track.seen[name], tab.cells, events["x"], events["y"], events["t"],
+            np.int64(track.start_us), np.int64(T_BIN_US), np.int64(track.n_t), np.int64(tab.n_d),
+            np.int64(keep_every), np.int64(THIN_BLOCK))
         track.events[name] += added
         track.thinned[name] += passed_over
         track.keep_every_max = max(track.keep_every_max, keep_every)
