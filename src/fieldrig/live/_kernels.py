@@ -186,7 +186,9 @@ def advance_fronts(hist: np.ndarray, peak: np.ndarray, outer: np.ndarray,
             has_estimate[s] = True
     for k in range(n_new):
         row = (first_column + k) % ring
-        hist[row] = 0
+        for s in range(left.shape[0]):  # up to each sector's outermost bin: nothing lies beyond
+            if outer[row, s] >= 0:
+                hist[row, s * n_d:s * n_d + outer[row, s] + 1] = 0
         column_weight[row] = 0
         peak[row] = 0
         outer[row] = -1
