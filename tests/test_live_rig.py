@@ -200,3 +200,32 @@ def test_idle_rig_keeps_a_passed_sync_check_for_arming(rig):
     # The supervisor runs it in the background: an arm need not wait for the check's data.
     wait_for(lambda: rig.last_sync is not None and rig.last_sync.ok, what="background sync check")
     assert rig.last_sync.method == "clock-fit"
+
+
+def test_the_recorder_warm_up_loads_the_writers_kernels_before_any_shot(station, tmp_path):
+    """The first append of a process took 200 ms more than the next, and it comes at the
+    first shot's fire; the warm-up takes that cost at start."""
+    import numba
+
+    import fieldrig.recording._kernels as kernels
+    from fieldrig.events import EVENT_DTYPE, TRIGGER_DTYPE
+    from fieldrig.live.bus import PacketBus
+    from fieldrig.live.recorder import Recorder, shot_writer
+    from fieldrig.live.shot import ShotMachine
+
+    bus = PacketBus()
+    recorder = Recorder(bus.subscribe("recorder", 1000, lossless=True),
+                        ShotMachine(tmp_path / "audit.jsonl"), station, tmp_path, shot_writer,
+                        clocks=dict, live_cameras=set, on_closed=lambda outcome: None)
+    recorder._warm_up()
+    assert not list(tmp_path.glob("*.h5"))  # the throwaway file is gone
+    dispatchers = [k for k in vars(kernels).values() if isinstance(k, numba.core.registry.CPUDispatcher)]
+    before = [len(k.signatures) for k in dispatchers]
+    writer = shot_writer(tmp_path / "shot.h5", station, "s1", ShotWindow())
+    packet_events = np.zeros(1000, EVENT_DTYPE)
+    packet_events["t"] = np.arange(1000)
+    triggers = np.zeros(3, TRIGGER_DTYPE)
+    triggers["t"] = [0, 10, 20]
+    writer.append("middle", packet_events[100:], triggers)
+    writer.close()
+    assert [len(k.signatures) for k in dispatchers] == before

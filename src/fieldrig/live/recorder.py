@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -24,7 +25,7 @@ import numpy as np
 
 from fieldrig.clock import ClockModel
 from fieldrig.errors import FieldrigError
-from fieldrig.events import Packet
+from fieldrig.events import EVENT_DTYPE, TRIGGER_DTYPE, Packet
 from fieldrig.live.bus import BusClosed, Subscription
 from fieldrig.live.ring import PreTriggerRing
 from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow, TransitionRefused
@@ -131,7 +132,24 @@ class Recorder:
         self._stop = threading.Event()
 
     def start(self) -> None:
+        self._warm_up()
         self._thread.start()
+
+    def _warm_up(self) -> None:
+        """Write a throwaway shot, once: the first append of a process took 200 ms more than
+        the next (the writer's kernels loaded from cache, the compression threads started),
+        and the first shot's first append comes at its fire, with the burst."""
+        with tempfile.TemporaryDirectory(prefix="fieldrig-warm-up-") as folder:
+            writer = self.writer_factory(Path(folder) / "warm-up.h5", self.station, "warm-up",
+                                         ShotWindow(label="warm-up"))
+            try:
+                # Two of each: a packet's fields are strided (one alone is contiguous).
+                events, triggers = np.zeros(2, EVENT_DTYPE), np.zeros(2, TRIGGER_DTYPE)
+                for camera in self.station.camera:
+                    writer.append(camera.name, events, triggers)
+                writer.flush()
+            finally:
+                writer.close()
 
     def _on_drop(self, packet: Packet) -> None:
         # Only drops while a shot is armed or recording can cost the file anything.
