@@ -214,10 +214,9 @@ def test_the_recorder_warm_up_loads_the_writers_kernels_before_any_shot(station,
     from fieldrig.live.shot import ShotMachine
 
     bus = PacketBus()
-    recorder = Recorder(bus.subscribe("recorder", 1000, lossless=True),
-                        ShotMachine(tmp_path / "audit.jsonl"), station, tmp_path, shot_writer,
-                        clocks=dict, live_cameras=set, on_closed=lambda outcome: None)
-    recorder._warm_up()
+    Recorder(bus.subscribe("recorder", 1000, lossless=True), ShotMachine(tmp_path / "audit.jsonl"),
+             station, tmp_path, shot_writer, clocks=dict, live_cameras=set,
+             on_closed=lambda outcome: None)  # it warms up as it is made
     assert not list(tmp_path.glob("*.h5"))  # the throwaway file is gone
     dispatchers = [k for k in vars(kernels).values() if isinstance(k, numba.core.registry.CPUDispatcher)]
     before = [len(k.signatures) for k in dispatchers]

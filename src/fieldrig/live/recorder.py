@@ -130,15 +130,16 @@ class Recorder:
         self.flushes = 0
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._stop = threading.Event()
+        self._warm_up()
 
     def start(self) -> None:
-        self._warm_up()
         self._thread.start()
 
     def _warm_up(self) -> None:
         """Write a throwaway shot, once: the first append of a process took 200 ms more than
         the next (the writer's kernels loaded from cache, the compression threads started),
-        and the first shot's first append comes at its fire, with the burst."""
+        and the first shot's first append comes at its fire, with the burst. Done before
+        the cameras start: with them streaming, its GIL time would put them behind."""
         with tempfile.TemporaryDirectory(prefix="fieldrig-warm-up-") as folder:
             writer = self.writer_factory(Path(folder) / "warm-up.h5", self.station, "warm-up",
                                          ShotWindow(label="warm-up"))
