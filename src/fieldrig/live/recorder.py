@@ -35,9 +35,9 @@ log = logging.getLogger(__name__)
 
 _POLL_S = 0.05
 _STALL_S = 5.0
+"""Finish a shot whose cameras all stopped advancing for this long (wall time)."""
 _BATCH_EVENTS = 8_000_000
 """At most this many events (128 MB) per batch written."""
-"""Finish a shot whose cameras all stopped advancing for this long (wall time)."""
 
 
 class ShotFileWriter(Protocol):
@@ -140,17 +140,20 @@ class Recorder:
         the next (the writer's kernels loaded from cache, the compression threads started),
         and the first shot's first append comes at its fire, with the burst. Done before
         the cameras start: with them streaming, its GIL time would put them behind."""
-        with tempfile.TemporaryDirectory(prefix="fieldrig-warm-up-") as folder:
-            writer = self.writer_factory(Path(folder) / "warm-up.h5", self.station, "warm-up",
-                                         ShotWindow(label="warm-up"))
-            try:
-                # Two of each: a packet's fields are strided (one alone is contiguous).
-                events, triggers = np.zeros(2, EVENT_DTYPE), np.zeros(2, TRIGGER_DTYPE)
-                for camera in self.station.camera:
-                    writer.append(camera.name, events, triggers)
-                writer.flush()
-            finally:
-                writer.close()
+        try:
+            with tempfile.TemporaryDirectory(prefix="fieldrig-warm-up-") as folder:
+                writer = self.writer_factory(Path(folder) / "warm-up.h5", self.station,
+                                             "warm-up", ShotWindow(label="warm-up"))
+                try:
+                    # Two of each: a packet's fields are strided (one alone is contiguous).
+                    events, triggers = np.zeros(2, EVENT_DTYPE), np.zeros(2, TRIGGER_DTYPE)
+                    for camera in self.station.camera:
+                        writer.append(camera.name, events, triggers)
+                    writer.flush()
+                finally:
+                    writer.close()
+        except (OSError, FieldrigError) as error:  # a full /tmp is no reason not to start
+            log.warning("recorder warm-up skipped (the first shot pays for it): %s", error)
 
     def _on_drop(self, packet: Packet) -> None:
         # Only drops while a shot is armed or recording can cost the file anything.
