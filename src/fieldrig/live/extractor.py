@@ -556,17 +556,16 @@ class LiveExtractor:
                 "skipped_events": skipped}
 
     def stats(self) -> dict[str, Any]:
+        """:meth:`reading`, and skips per camera, queue depth and latency percentiles."""
         with self._lock:
             samples = np.array(self._latency, float).reshape(-1, 2)
-            partial, partial_by_camera = self._skipped_partial, dict(self._skipped_partial_by_camera)
-            thinned = self._thinned
+            partial_by_camera = dict(self._skipped_partial_by_camera)
         sub = self.subscription.stats()
         by_camera = dict(sub.dropped_by_camera)
         for camera, n in partial_by_camera.items():
             by_camera[camera] = by_camera.get(camera, 0) + n
-        return {"fits": self.fits, "skipped_events": sub.dropped_events + partial,
+        return {"fits": self.fits, **self.reading(),
                 "skipped_by_camera": by_camera, "queued_events": sub.queued_events,
-                "thinned_events": thinned, "keep_every": self.thinning.keep_every,
                 "latency_p50_s": _event_percentile(samples, 50),
                 "latency_p99_s": _event_percentile(samples, 99),
                 "latency_samples": len(samples)}
