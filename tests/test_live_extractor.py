@@ -269,3 +269,33 @@ def test_thinned_reading_keeps_the_velocity_in_a_noisy_scene(station, tmp_path, 
         expected = float(physics.empirical_velocity(row["distance_m"], station.blast.charge_kg))
         # Measured, one camera: +0.2 to +0.3 % reading everything, +0.0 to +1.7 % thinned.
         assert row["velocity_mps"] == pytest.approx(expected, rel=0.025), row
+
+
+def test_packets_past_the_fire_that_came_before_its_notice_are_taken(station, tmp_path):
+    """The fire is known only after the controller's notice and the master's edges; the
+    cameras have streamed past it by then. What came meanwhile is held while armed and
+    taken at the fire: the same first events as with a notice on time."""
+    from fieldrig.live.bus import Delivery
+
+    def run(notice_after_us: int) -> dict:
+        machine = ShotMachine(tmp_path / f"audit{notice_after_us}.jsonl")
+        rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
+                              settings=RigSettings(shots_dir=tmp_path, live_max_age_s=60.0))
+        live = LiveExtractor(rig)  # not started: this test drives it
+        sim = SimRig(station, SimConfig(**SCENE))
+        sim.detonate(FIRE_US)
+        machine.begin("s1", ShotWindow(post_trigger_ms=20), "test", "armed")
+        live._sync_shot()
+        for t0 in range(FIRE_US - 2000, FIRE_US + 20_000, 1000):
+            if t0 == FIRE_US + notice_after_us:
+                machine.fire_time_us = FIRE_US
+                machine.transition(ShotState.TRIGGERED, "controller", "fire")
+                live._sync_shot()
+            events, triggers = sim.window("middle", t0, t0 + 1000)
+            live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000),
+                                   time.monotonic_ns()))
+        return dict(live._track.events)
+
+    on_time, late = run(0), run(12_000)
+    assert on_time["middle"] > 1000
+    assert late == on_time

@@ -34,6 +34,7 @@ import numpy as np
 from fieldrig.events import EVENT_DTYPE, Packet
 from fieldrig.live._kernels import accumulate_dt, advance_fronts, time_cuts
 from fieldrig.live.bus import BusClosed, Delivery
+from fieldrig.live.ring import PreTriggerRing
 from fieldrig.live.shot import ShotState, ShotWindow
 
 if TYPE_CHECKING:
@@ -272,6 +273,9 @@ class LiveExtractor:
         self._track: _ShotTrack | None = None
         self._armed: _ShotTrack | None = None
         """The armed shot's track, made before its fire."""
+        self._held: PreTriggerRing[Delivery] | None = None
+        """While armed, the newest packets (``ring_margin_ms``), for when the fire is
+        known."""
         self._finished: dict[str, dict[str, Any]] = {}
         self._started: set[str] = set()
         self._synced_ns = 0
@@ -373,8 +377,10 @@ class LiveExtractor:
                 (self._armed is None or self._armed.shot_id != shot_id):
             assert shot_id is not None
             self._armed = _ShotTrack(shot_id, _columns(window), self.tables)
+            self._held = PreTriggerRing(int(self.rig.settings.ring_margin_ms * 1000),
+                                        packet_of=lambda delivery: delivery.packet)
         elif state == ShotState.IDLE:
-            self._armed = None
+            self._armed = self._held = None
         if self._track is None and fire is not None and state in (ShotState.TRIGGERED,
                                                                    ShotState.RECORDING):
             assert shot_id is not None and window is not None
@@ -386,10 +392,19 @@ class LiveExtractor:
             with self._lock:  # latency is reported per shot
                 self._latency.clear()
             self._pending = []
+            # The fire is known some time after the cameras streamed past it: take what
+            # came meanwhile (without it, the first milliseconds of the front were lost,
+            # uncounted, whenever the notice was late).
+            held, self._held = self._held, None
+            for deliveries in (held.since(fire) if held is not None else {}).values():
+                for delivery in deliveries:
+                    self._consume(delivery)
 
     def _consume(self, delivery: Delivery) -> None:
         track, packet = self._track, delivery.packet
         if track is None or packet.camera not in track.hist:
+            if self._held is not None:  # armed: the fire may already be behind this packet
+                self._held.push(delivery)
             return
         events, name = packet.events, packet.camera
         t = events["t"]
