@@ -1,6 +1,6 @@
 """Plain, obvious NumPy references for the measurement kernels, and a naive limb model.
 
-Slow on purpose: each function says what its kernel in fieldrig.measure._kernels
+Slow on purpose: each function says what its kernel in fieldrig.measure._*_kernels
 computes, one event or one corner at a time where that is clearer.
 """
 

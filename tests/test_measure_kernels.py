@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from fieldrig.events import EVENT_DTYPE
-from fieldrig.measure import _kernels
+from fieldrig.measure import (
+    _extract_kernels,
+    _fit_kernels,
+    _polar_kernels,
+    _stats_kernels,
+    _uncertainty_kernels,
+)
 from fieldrig.measure.polar import limb_radius
 
 from . import naive
@@ -23,12 +29,12 @@ def events():
 
 def test_pixel_counts(events):
     args = (events["x"], events["y"], events["t"], 1000, 15_000, 64, 36)
-    np.testing.assert_array_equal(_kernels.pixel_counts(*args), naive.pixel_counts(*args))
+    np.testing.assert_array_equal(_extract_kernels.pixel_counts(*args), naive.pixel_counts(*args))
 
 
 def test_rate_histogram(events):
     args = (events["t"], 100, 37, 400)
-    np.testing.assert_array_equal(_kernels.rate_histogram(*args), naive.rate_histogram(*args))
+    np.testing.assert_array_equal(_extract_kernels.rate_histogram(*args), naive.rate_histogram(*args))
 
 
 @pytest.mark.parametrize("first_k", [0, 1, 2])
@@ -36,12 +42,12 @@ def test_sector_split(events, first_k):
     rng = np.random.default_rng(3)
     sectors = rng.integers(-1, 5, (36, 64)).astype(np.int16)
     args = (events["x"], events["y"], events["t"], sectors, 0, 18_000, 5)
-    offsets, index = _kernels.sector_split(*args, 0)
+    offsets, index = _extract_kernels.sector_split(*args, 0)
     ref_offsets, ref_index = naive.sector_split(*args)
     np.testing.assert_array_equal(offsets, ref_offsets)
     np.testing.assert_array_equal(index, ref_index)
     if first_k:
-        _, index_k = _kernels.sector_split(*args, first_k)
+        _, index_k = _extract_kernels.sector_split(*args, first_k)
         kept = set(index_k.tolist())
         seen: dict[tuple[int, int], int] = {}
         for i in index:  # sector order; within a pixel, time order
@@ -59,7 +65,7 @@ def test_box_density_is_eq8_window_sum():
     i[band] = (0.5 * j[band] + rng.integers(0, 6, int(band.sum()))).astype(np.int64)
     hist = naive.dt_histogram(i.astype(float), j, 0.0, 1.0, n_d, 0, 1, n_t)
     for rd, rt in [(0, 0), (2, 2), (3, 1)]:
-        np.testing.assert_array_equal(_kernels.box_density(i, j, n_d, n_t, rd, rt),
+        np.testing.assert_array_equal(_extract_kernels.box_density(i, j, n_d, n_t, rd, rt),
                                       naive.box_density(i, j, hist, rd, rt))
 
 
@@ -76,7 +82,7 @@ def test_slope_walk_is_algorithm_1(direction):
     benchmark = (d[mid], t[mid])
     k = (benchmark[0] - reference[0]) / (benchmark[1] - reference[1])
     keep = np.zeros(t.size, bool)
-    _kernels.slope_walk(d, t, start, stop, direction, reference[0], reference[1],
+    _extract_kernels.slope_walk(d, t, start, stop, direction, reference[0], reference[1],
                         benchmark[0], benchmark[1], k, 0.2 * abs(k), 10.0, keep)
     expected = naive.slope_walk(d, t, start, stop, direction, reference, benchmark, k,
                                 0.2 * abs(k), 10.0)
@@ -90,7 +96,7 @@ def test_limb_radius_kernel_and_vectorised_equal_eq_12_14():
         xa, ya, xb, yb = rng.uniform(0, 1280, 4)
         args = (xa, ya, xb, yb, 632.0, 355.0, 856.0, 21.5)
         expected = naive.limb_radius_vectors(*args)
-        assert _kernels._limb_radius(*args) == pytest.approx(expected, rel=1e-12, abs=1e-12)
+        assert _polar_kernels.limb_radius(*args) == pytest.approx(expected, rel=1e-12, abs=1e-12)
         assert float(limb_radius(*args)) == pytest.approx(expected, rel=1e-9, abs=1e-9)
 
 
@@ -99,7 +105,7 @@ def test_radius_bounds_are_the_corners_of_the_error_box():
     xa = rng.uniform(300, 900, 6)
     ya = rng.uniform(100, 500, 6)
     args = (600.0, 500.0, 632.0, 355.0, 856.0, 22.0, 20.0, 5.0, 2.0, 1.0, 0.001)
-    lo, hi = _kernels.radius_bounds(xa, ya, *args)
+    lo, hi = _uncertainty_kernels.radius_bounds(xa, ya, *args)
     ref_lo, ref_hi = naive.radius_bounds(xa, ya, *args)
     np.testing.assert_allclose(lo, ref_lo, rtol=1e-12)
     np.testing.assert_allclose(hi, ref_hi, rtol=1e-12)
@@ -120,7 +126,7 @@ def test_polar_tables_match_numpy():
     alpha_rad = np.arctan2(ys - yb, xs - xb)
     alpha = alpha_rad.copy()
     geometry = (np.ascontiguousarray(cam.R.T), cam.position, station.blast.center, 0.0)
-    d, radius, visible = _kernels.polar_tables(alpha, xb, yb, xo, yo, cam.focal_px, 22.0,
+    d, radius, visible = _polar_kernels.polar_tables(alpha, xb, yb, xo, yo, cam.focal_px, 22.0,
                                                *geometry)
     np.testing.assert_allclose(d, np.hypot(xs - xb, ys - yb))
     np.testing.assert_array_equal(d, np.sqrt((xs - xb) ** 2 + (ys - yb) ** 2))
@@ -130,7 +136,7 @@ def test_polar_tables_match_numpy():
     rays = cam.ray(xs, ys)
     tangent_z = cam.position[2] + rays[..., 2] * (rays @ (station.blast.center - cam.position))
     np.testing.assert_array_equal(visible, tangent_z > 0.0)
-    sector = _kernels.sector_table(alpha_rad, xb, yb, xo, yo, cam.focal_px, *geometry, 5.0, 36,
+    sector = _polar_kernels.sector_table(alpha_rad, xb, yb, xo, yo, cam.focal_px, *geometry, 5.0, 36,
                                    4.0)
     np.testing.assert_array_equal(alpha_rad, np.arctan2(ys - yb, xs - xb))  # left as it was
     np.testing.assert_array_equal(sector, naive.sector_table(alpha, d, visible, 5.0, 36, 4.0))
@@ -149,26 +155,26 @@ def test_robust_polyfit_rejects_outliers_and_reaches_the_quantile():
     y = truth + rng.normal(0, 0.01, x.size)
     y[::50] += 3.0  # outliers
     mask = np.ones(x.size, bool)
-    coefficients, inlier, _ = _kernels.robust_polyfit(x, y, mask, 3, 3.0, 8, 0.5, 0)
+    coefficients, inlier, _ = _fit_kernels.robust_polyfit(x, y, mask, 3, 3.0, 8, 0.5, 0)
     fitted = np.polynomial.polynomial.polyval(x, coefficients)
     assert np.abs(fitted - truth).max() < 2e-3  # a fifth of the noise; outliers would be 0.06
     assert not inlier[::50].any() and inlier.sum() > 0.97 * (x.size - x.size // 50)
     reference = np.polynomial.polynomial.polyfit(x[inlier], y[inlier], 3)
     np.testing.assert_allclose(coefficients, reference, atol=1e-10)
-    coefficients, inlier, _ = _kernels.robust_polyfit(x, y, mask, 3, 3.0, 8, 0.9, 30)
+    coefficients, inlier, _ = _fit_kernels.robust_polyfit(x, y, mask, 3, 3.0, 8, 0.9, 30)
     above = y[inlier] > np.polynomial.polynomial.polyval(x[inlier], coefficients)
     assert above.mean() == pytest.approx(0.1, abs=0.01)
 
 
 def test_sorted_rate_histogram(events):
     for args in [(100, 37, 400), (-700, 20, 1500), (25_000, 10, 5)]:
-        np.testing.assert_array_equal(_kernels.sorted_rate_histogram(events["t"], *args),
+        np.testing.assert_array_equal(_extract_kernels.sorted_rate_histogram(events["t"], *args),
                                       naive.rate_histogram(events["t"], *args))
 
 
 def _census(x, y, t, sectors, first, first_k, dtype=np.uint16, hot_events=40):
     state = np.empty(sectors.size, dtype)
-    return _kernels.pixel_census(x, y, t, sectors, state, first, first_k, hot_events)
+    return _extract_kernels.pixel_census(x, y, t, sectors, state, first, first_k, hot_events)
 
 
 @pytest.mark.parametrize("first_k", [0, 1, 3, 300, 2000])
@@ -213,7 +219,7 @@ def test_row_of_is_integer_division(width):
     rng = np.random.default_rng(width)
     pixels = np.concatenate([np.arange(3 * width + 2), rng.integers(0, 2**31 - 1, 20_000),
                              np.arange(2**31 - 3 * width, 2**31 - 1)])
-    rows = np.array([_kernels._row_of(int(p), width, 1.0 / width) for p in pixels[::7]])
+    rows = np.array([_extract_kernels._row_of(int(p), width, 1.0 / width) for p in pixels[::7]])
     np.testing.assert_array_equal(rows, pixels[::7] // width)
 
 
@@ -226,9 +232,9 @@ def test_census_then_grouping_equals_the_two_pass_split(events, first_k):
     first = int(np.searchsorted(t, 0))
     _, kept, pixel, kept_t, kept_sector, _ = _census(x, y, t, sectors, first, first_k)
     xb, yb = 30.25, 17.5
-    offsets, index, pixel_grouped, d, t_grouped = _kernels.group_by_sector(
+    offsets, index, pixel_grouped, d, t_grouped = _extract_kernels.group_by_sector(
         kept, pixel, kept_t, kept_sector, hot, xb, yb, 5)
-    two_pass = _kernels.sector_split(x, y, t, np.where(hot, -1, sectors).astype(np.int16), 0,
+    two_pass = _extract_kernels.sector_split(x, y, t, np.where(hot, -1, sectors).astype(np.int16), 0,
                                      int(t[-1]) + 1, 5, first_k)
     np.testing.assert_array_equal(offsets, two_pass[0])
     np.testing.assert_array_equal(index, two_pass[1])
@@ -266,7 +272,7 @@ def test_extract_fronts_matches_numpy(middle_shot, overrides, strict):
     todo, d_start, d_end, _ = sector_windows(polar, offsets, config)
     args = (d, t, offsets, todo, d_start, d_end)
     config = config.model_copy(update=strict)  # more front events asked for: status 2
-    status, rois, seeds, front = _kernels.extract_fronts(
+    status, rois, seeds, front = _extract_kernels.extract_fronts(
         *args, config.window_width_px, config.t_bin_us, config.window_time_us,
         config.roi_band_px[0], config.roi_band_px[1], config.roi_growth, config.roi_tolerance_px,
         config.d_bin_px, config.density_radius_px, config.density_radius_bins,
@@ -287,19 +293,19 @@ def test_percentile_inplace_is_numpy_percentile():
     for n in [1, 2, 3, 7, 100, 101, 1999, 2000]:
         for values in (rng.normal(size=n), rng.integers(0, 4, n).astype(float)):
             for q in (0.0, 1.0, 2.0, 37.5, 50.0, 98.0, 99.0, 100.0):
-                assert _kernels.percentile_inplace(values.copy(), q) == naive.percentile(values, q)
+                assert _stats_kernels.percentile_inplace(values.copy(), q) == naive.percentile(values, q)
 
 
 def test_median_inplace_is_numpy_median_and_partitions():
     rng = np.random.default_rng(16)
-    assert np.isnan(_kernels.median_inplace(np.empty(0)))
+    assert np.isnan(_stats_kernels.median_inplace(np.empty(0)))
     for n in [1, 2, 3, 8, 100, 101, 1600, 5001]:
         for values in (rng.normal(size=n), rng.integers(0, 4, n).astype(float),
                        np.sort(rng.normal(size=n)), np.sort(rng.normal(size=n))[::-1].copy()):
             expected = naive.median(values)
             for guess in (np.nan, expected, expected + 0.1, -5.0, 5.0, values[0]):
                 work = values.copy()
-                assert _kernels.median_inplace(work, guess) == expected
+                assert _stats_kernels.median_inplace(work, guess) == expected
                 np.testing.assert_array_equal(np.sort(work), np.sort(values))  # reordered
                 k = n // 2
                 assert (work[:k].max(initial=-np.inf) <= work[k]
@@ -308,17 +314,17 @@ def test_median_inplace_is_numpy_median_and_partitions():
 
 def test_median_of_and_select_counting_are_exact_order_statistics():
     rng = np.random.default_rng(21)
-    assert np.isnan(_kernels.median_of(np.empty(0), np.empty(0)))
+    assert np.isnan(_stats_kernels.median_of(np.empty(0), np.empty(0)))
     for n in [1, 2, 3, 8, 100, 511, 512, 513, 1260, 1501, 5000]:
         for values in (rng.normal(size=n), rng.integers(0, 4, n).astype(float),
                        np.abs(rng.standard_cauchy(n)), np.sort(rng.normal(size=n)),
                        np.sort(rng.normal(size=n))[::-1].copy(), np.full(n, 2.5)):
             before = values.copy()
             scratch = np.empty(n)
-            assert _kernels.median_of(values, scratch) == naive.median(values)
+            assert _stats_kernels.median_of(values, scratch) == naive.median(values)
             np.testing.assert_array_equal(values, before)  # left as it is
             for k in {0, min(1, n - 1), n // 3, n // 2, n - 1}:
-                assert _kernels.select_counting(values, k, scratch) == naive.kth_smallest(values, k)
+                assert _stats_kernels.select_counting(values, k, scratch) == naive.kth_smallest(values, k)
 
 
 @pytest.mark.parametrize("degree", [1, 2, 3, 4, 5, 6])
@@ -330,7 +336,7 @@ def test_normal_fit_is_weighted_least_squares(degree):
     weight = rng.uniform(0.0, 1.0, n) / np.maximum(np.abs(rng.normal(0, 0.01, n)), 1e-5)
     weight[rng.random(n) < 0.1] = 0.0  # rejected points take no part
     m = degree + 1
-    got = _kernels._normal_fit(x, y, weight, m, np.empty(n), np.empty((m, m)), np.empty(m))
+    got = _fit_kernels._normal_fit(x, y, weight, m, np.empty(n), np.empty((m, m)), np.empty(m))
     expected = naive.weighted_polyfit(x, y, weight, degree)
     np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-9)
 
@@ -342,7 +348,7 @@ def test_median_of_with_a_guess_is_the_same_median():
         expected = naive.median(values)
         for guess, width in ((expected, 0.1), (expected + 0.05, 0.1), (expected + 0.3, 0.1),
                              (-5.0, 1.0), (np.nan, 0.1), (expected, 0.0), (values[0], 1e-12)):
-            assert _kernels.median_of(values, np.empty(n), guess, width) == expected
+            assert _stats_kernels.median_of(values, np.empty(n), guess, width) == expected
 
 
 def test_percentile_of_is_numpy_percentile():
@@ -352,7 +358,7 @@ def test_percentile_of_is_numpy_percentile():
                        np.sort(rng.uniform(3.0, 5.0, n))):
             before = values.copy()
             for q in (0.0, 1.0, 2.0, 37.5, 50.0, 98.0, 99.0, 100.0):
-                assert _kernels.percentile_of(values, q, np.empty(n)) == naive.percentile(values, q)
+                assert _stats_kernels.percentile_of(values, q, np.empty(n)) == naive.percentile(values, q)
             np.testing.assert_array_equal(values, before)
 
 
@@ -367,7 +373,7 @@ def test_quantile_step_is_one_reweighted_least_squares(degree):
     start = truth + rng.normal(0, 0.01, degree + 1)
     residual = y - np.polynomial.polynomial.polyval(x, start)
     m = degree + 1
-    got = _kernels._quantile_step(x, y, start.copy(), residual, inlier, 0.85, 1e-4,
+    got = _fit_kernels._quantile_step(x, y, start.copy(), residual, inlier, 0.85, 1e-4,
                                   np.empty(n), np.empty(n), np.empty((m, m)), np.empty(m))
     expected = naive.quantile_step(x, y, start, inlier, 0.85, 1e-4)
     np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-9)
@@ -380,7 +386,7 @@ def test_residuals_are_polyval_bit_for_bit(degree):
     y = rng.normal(size=x.size)
     c = rng.normal(size=degree + 1)
     out = np.empty(x.size)
-    _kernels._residuals(x, y, c, out)
+    _fit_kernels._residuals(x, y, c, out)
     np.testing.assert_array_equal(out, y - np.polynomial.polynomial.polyval(x, c))
 
 
@@ -389,7 +395,7 @@ def test_scaled_robust_polyfit_is_the_numpy_fit_on_scaled_time():
     t = np.sort(rng.uniform(2_000.0, 20_000.0, 1500))
     r = 1.0 + 6e-4 * t - 1e-8 * t**2 - rng.exponential(0.02, t.size)
     r[rng.random(t.size) < 0.03] -= 0.5
-    c, kept, mid, scale, lo, hi, rms, count = _kernels.scaled_robust_polyfit(
+    c, kept, mid, scale, lo, hi, rms, count = _fit_kernels.scaled_robust_polyfit(
         t, r, 5, 3.0, 5, 0.85, 12)
     assert mid == 0.5 * (t.min() + t.max()) and scale == 0.5 * (t.max() - t.min())
     x = (t - mid) / scale
@@ -405,7 +411,7 @@ def test_near_window_keeps_the_points_within_the_half_width():
     rng = np.random.default_rng(16)
     r = rng.uniform(0, 10, 3000)
     t = np.sort(rng.uniform(0, 1e4, 3000))
-    t_near, r_near = _kernels.near_window(t, r, 4.0, 1.0)
+    t_near, r_near = _fit_kernels.near_window(t, r, 4.0, 1.0)
     near = np.abs(r - 4.0) <= 1.0
     np.testing.assert_array_equal(t_near, t[near])
     np.testing.assert_array_equal(r_near, r[near])
@@ -421,7 +427,7 @@ def test_interp_rows_is_np_interp_per_row():
     x[:6] = xp[np.arange(6), [0, 5, 10, 11, -1, 3]]  # exactly on knots
     x[6] = np.nan
     rows[:6] = np.arange(6)
-    found = _kernels.interp_rows(x, rows, xp, fp)
+    found = _polar_kernels.interp_rows(x, rows, xp, fp)
     np.testing.assert_array_equal(found, naive.interp_rows(x, rows, xp, fp))
 
 
@@ -463,7 +469,7 @@ def test_front_points_gathers_time_and_table_radius(events):
     pixel = (rng.integers(0, polar.camera.height, index.size) * width
              + rng.integers(0, width, index.size)).astype(np.int32)
     front = np.flatnonzero(rng.random(index.size) < 0.4)
-    found = _kernels.front_points(pixel, front, events["t"][index], width, *polar.limb_parameters)
+    found = _extract_kernels.front_points(pixel, front, events["t"][index], width, *polar.limb_parameters)
     expected = naive.front_points(pixel, front, events["t"][index], polar.radius_m)
     for got, want in zip(found, expected, strict=True):
         assert got.dtype == np.float64
@@ -492,4 +498,4 @@ def test_gradient_is_np_gradient():
         x = np.cumsum(rng.uniform(0.01, 0.5, n))
         f = rng.normal(size=n)
         for grid in (x, np.arange(n) * 0.25, np.linspace(0.5, 14.0, n)):
-            np.testing.assert_array_equal(_kernels.gradient(f, grid), naive.gradient(f, grid))
+            np.testing.assert_array_equal(_uncertainty_kernels.gradient(f, grid), naive.gradient(f, grid))

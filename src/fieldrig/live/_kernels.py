@@ -12,7 +12,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fieldrig.measure._kernels import first_at_or_after
+from fieldrig.measure.extract import first_at_or_after
 
 
 @numba.njit(cache=True, nogil=True)

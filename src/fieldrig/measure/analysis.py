@@ -17,7 +17,7 @@ import numpy as np
 from fieldrig import __version__, physics
 from fieldrig.errors import FieldrigError
 from fieldrig.events import as_events
-from fieldrig.measure import _kernels
+from fieldrig.measure import _extract_kernels
 from fieldrig.measure.config import MeasureConfig
 from fieldrig.measure.extract import CameraFronts, SectorFront, extract_camera
 from fieldrig.measure.fit import Psi, robust_polyfit, velocity_at
@@ -152,7 +152,7 @@ def _fit_camera(fronts: CameraFronts, distances_m: Sequence[float], config: Meas
         angles.append(angle)
         if not sector.ok:
             continue
-        t, r = _kernels.front_points(sector.pixel, sector.front, sector.t_us,
+        t, r = _extract_kernels.front_points(sector.pixel, sector.front, sector.t_us,
                                      polar.camera.width, *polar.limb_parameters)
         quantile = {"quantile": config.front_quantile,
                     "quantile_iterations": config.quantile_iterations}

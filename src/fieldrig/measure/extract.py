@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fieldrig.measure import _kernels
+from fieldrig.measure import _extract_kernels
+from fieldrig.measure._stats_kernels import first_at_or_after
 from fieldrig.measure.config import MeasureConfig
 from fieldrig.measure.polar import PolarMap
 
@@ -115,7 +116,7 @@ def find_flash(t: np.ndarray, config: MeasureConfig, after_us: int | None = None
         return None
     t0 = int(t.min()) if after_us is None else max(int(t.min()), int(after_us))
     n_bins = int((int(t.max()) - t0) // config.flash_bin_us + 1)
-    return flash_onset(_kernels.rate_histogram(t, t0, config.flash_bin_us, n_bins), t0, config)
+    return flash_onset(_extract_kernels.rate_histogram(t, t0, config.flash_bin_us, n_bins), t0, config)
 
 
 def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
@@ -129,27 +130,27 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
     search_from = t_first if detonation_hint_us is None else max(t_first,
                                                                  int(detonation_hint_us) - 5_000)
     n_bins = max((t_max - search_from) // config.flash_bin_us + 1, 0)
-    rate = _kernels.sorted_rate_histogram(t, search_from, config.flash_bin_us, n_bins)
+    rate = _extract_kernels.sorted_rate_histogram(t, search_from, config.flash_bin_us, n_bins)
     flash = flash_onset(rate, search_from, config)
     start = flash if flash is not None else detonation_hint_us
     t_min = t_first if start is None else max(t_first, int(start) + config.flash_skip_us)
-    first = _kernels.first_at_or_after(t, t_min)  # skip the pre-trigger window and the flash
+    first = first_at_or_after(t, t_min)  # skip the pre-trigger window and the flash
     # Hot pixels are counted over the whole recording: pre-trigger noise and the
     # flash add a few events per pixel, a hot pixel hundreds.
     state = np.empty(polar.sector.size, census_state_dtype(config.sector_count))
-    hot, first_events, first_pixels, first_t, first_sectors, ordered = _kernels.pixel_census(
+    hot, first_events, first_pixels, first_t, first_sectors, ordered = _extract_kernels.pixel_census(
         x, y, t, polar.sector, state, first, config.first_events_per_pixel,
         config.hot_pixel_events)
     if not ordered:  # the searches above assumed time order: sort, then all again
         return extract_camera(events[np.argsort(t, kind="stable")], polar, config,
                               detonation_hint_us)
     if config.first_events_per_pixel > 0:
-        offsets, index, pixel_all, d_all, t_all = _kernels.group_by_sector(
+        offsets, index, pixel_all, d_all, t_all = _extract_kernels.group_by_sector(
             first_events, first_pixels, first_t, first_sectors, hot, *polar.centre_px,
             config.sector_count)
     else:
         sector_lut = np.where(hot, -1, polar.sector).astype(np.int16)
-        offsets, index = _kernels.sector_split(x[first:], y[first:], t[first:], sector_lut,
+        offsets, index = _extract_kernels.sector_split(x[first:], y[first:], t[first:], sector_lut,
                                                t_min, t_max, config.sector_count, 0)
         index += first
         d_all, t_all = polar.distance_px[y[index], x[index]], t[index]
@@ -158,7 +159,7 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
                           t_max_us=t_max, hot_pixels=int(hot.sum()), events=events)
     todo, d_start, d_end, reasons = sector_windows(polar, offsets, config)
     w = config.window_width_px
-    status, rois, seeds, front = _kernels.extract_fronts(
+    status, rois, seeds, front = _extract_kernels.extract_fronts(
         d_all, t_all, offsets, todo, d_start, d_end, w, config.t_bin_us, config.window_time_us,
         config.roi_band_px[0], config.roi_band_px[1], config.roi_growth, config.roi_tolerance_px,
         config.d_bin_px, config.density_radius_px, config.density_radius_bins,
@@ -185,9 +186,9 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
 
 
 def census_state_dtype(n_sectors: int) -> type[np.unsignedinteger]:
-    """The narrowest word that holds :func:`_kernels.pixel_census`'s per-pixel state
+    """The narrowest word that holds :func:`_extract_kernels.pixel_census`'s per-pixel state
     (sector + 1 above the count bits) for ``n_sectors`` sectors."""
-    return np.uint16 if (n_sectors + 1) << _kernels.COUNT_BITS <= 0xFFFF else np.uint32
+    return np.uint16 if (n_sectors + 1) << _extract_kernels.COUNT_BITS <= 0xFFFF else np.uint32
 
 
 def sector_windows(polar: PolarMap, offsets: np.ndarray, config: MeasureConfig

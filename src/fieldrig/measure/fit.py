@@ -15,7 +15,7 @@ from functools import cached_property
 
 import numpy as np
 
-from fieldrig.measure import _kernels
+from fieldrig.measure import _fit_kernels
 
 P = np.polynomial.polynomial
 
@@ -53,7 +53,7 @@ class Psi:
 
     def time_at(self, radius_m: float) -> float | None:
         """The time in [t_lo, t_hi] at which Psi first reaches ``radius_m`` (None if it does not)."""
-        t = _kernels.polynomial_time_at(self.coefficient_array, self.derivative_array,
+        t = _fit_kernels.polynomial_time_at(self.coefficient_array, self.derivative_array,
                                         self.t_mid_us,
                                         self.t_scale_us, self.t_lo_us, self.t_hi_us,
                                         float(radius_m))
@@ -88,7 +88,7 @@ def robust_polyfit(t_us: np.ndarray, r_m: np.ndarray, degree: int, outlier_sigma
     # The kernel sees only the chosen points: masks would still cost a pass each.
     t_fit = np.ascontiguousarray(t if chosen is None else t[chosen])
     r_fit = np.ascontiguousarray(r if chosen is None else r[chosen])
-    coefficients, kept, t_mid, t_scale, t_lo, t_hi, rms, count = _kernels.scaled_robust_polyfit(
+    coefficients, kept, t_mid, t_scale, t_lo, t_hi, rms, count = _fit_kernels.scaled_robust_polyfit(
         t_fit, r_fit, degree, outlier_sigma, iterations, quantile, quantile_iterations)
     if chosen is None:
         inlier = kept
@@ -113,7 +113,7 @@ def velocity_at(psi: Psi, t_us: np.ndarray, r_m: np.ndarray, radius_m: float, de
     ``check_coverage=False`` skips that (for the Eq. 21 bounds, whose radii are
     shifted by design).
     """
-    v, t_at = _kernels.local_velocity(
+    v, t_at = _fit_kernels.local_velocity(
         psi.coefficient_array, psi.derivative_array, psi.t_mid_us, psi.t_scale_us, psi.t_lo_us,
         psi.t_hi_us, np.asarray(t_us, float), np.asarray(r_m, float), float(radius_m),
         float(half_width_m), int(degree), float(outlier_sigma), int(iterations),

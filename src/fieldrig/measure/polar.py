@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fieldrig.measure import _kernels
+from fieldrig.measure import _polar_kernels
 from fieldrig.measure.config import MeasureConfig
 from fieldrig.station import Camera, Station
 
@@ -94,7 +94,7 @@ class PolarMap:
             cam = self.camera
             alpha = self._alpha_rad.copy()
             xb, yb, xo, yo, focal, zeta = self.limb_parameters
-            distance, radius, visible = _kernels.polar_tables(
+            distance, radius, visible = _polar_kernels.polar_tables(
                 alpha, xb, yb, xo, yo, focal, zeta, np.ascontiguousarray(cam.R.T),
                 cam.position, np.asarray(self.blast_centre_m), self.ground_z_m)
             tables.update(distance=distance, alpha=alpha, radius=radius, visible=visible)
@@ -122,7 +122,7 @@ class PolarMap:
         xo, yo = camera.principal_px
         alpha = np.arctan2(np.arange(camera.height, dtype=float)[:, None] - yb,
                            np.arange(camera.width, dtype=float) - xb)
-        sector = _kernels.sector_table(
+        sector = _polar_kernels.sector_table(
             alpha, xb, yb, float(xo), float(yo), camera.focal_px,
             np.ascontiguousarray(camera.R.T), camera.position, centre, station.blast.ground_z_m,
             config.first_sector_deg, config.sector_count, config.sector_width_deg)
@@ -155,7 +155,7 @@ class PolarMap:
     def distances_at_radii(self, sectors: np.ndarray, radii_m: np.ndarray) -> np.ndarray:
         """:meth:`distance_at_radius` of each (sector, radius) pair, in one call."""
         lines = self._centre_lines()
-        return _kernels.interp_rows(np.asarray(radii_m, float), np.asarray(sectors, np.int64),
+        return _polar_kernels.interp_rows(np.asarray(radii_m, float), np.asarray(sectors, np.int64),
                                     lines["r"], lines["d"])
 
     def _profile(self, sector: int) -> tuple[np.ndarray, np.ndarray]:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fieldrig.measure import _kernels
+from fieldrig.measure import _uncertainty_kernels
 from fieldrig.measure.config import MeasureConfig
 from fieldrig.measure.fit import Psi
 from fieldrig.measure.polar import PolarMap
@@ -26,7 +26,7 @@ def sector_bounds_table(polar: PolarMap, sector: int, config: MeasureConfig,
     cam = polar.camera
     xo, yo = cam.principal_px
     r = polar.radius_along(sector, d)
-    lo, hi = _kernels.radius_bounds(x, y, *polar.centre_px, xo, yo, cam.focal_px, polar.zeta_m,
+    lo, hi = _uncertainty_kernels.radius_bounds(x, y, *polar.centre_px, xo, yo, cam.focal_px, polar.zeta_m,
                                     config.err_focal_px, config.err_principal_px,
                                     config.err_extraction_px, config.err_reprojection_px,
                                     config.err_zeta_m)
@@ -49,7 +49,7 @@ def velocity_bound(bound: np.ndarray, bound_slope: np.ndarray, table_r: np.ndarr
     g'(r*) v(r*). v(r*) is the measured ``velocity_mps`` (at ``t_us``) scaled by
     the sector's Psi from there to r* (the two radii are a few percent apart).
     """
-    return float(_kernels.bound_velocity(
+    return float(_uncertainty_kernels.bound_velocity(
         np.asarray(bound, float), np.asarray(bound_slope, float), np.asarray(table_r, float),
         float(distance_m), psi.coefficient_array, psi.derivative_array, psi.t_mid_us,
         psi.t_scale_us,
@@ -58,4 +58,4 @@ def velocity_bound(bound: np.ndarray, bound_slope: np.ndarray, table_r: np.ndarr
 
 def bound_slope(bound: np.ndarray, table_r: np.ndarray) -> np.ndarray:
     """g'(r) of one column of a sector's table (once per sector, not per distance)."""
-    return _kernels.gradient(np.asarray(bound, float), np.asarray(table_r, float))
+    return _uncertainty_kernels.gradient(np.asarray(bound, float), np.asarray(table_r, float))
