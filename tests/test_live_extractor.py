@@ -10,14 +10,14 @@ import pytest
 from fieldrig import physics
 from fieldrig.events import Packet
 from fieldrig.live.bus import PacketBus
-from fieldrig.live.extractor import FrontState, LiveExtractor
+from fieldrig.live.extractor import LiveExtractor
 from fieldrig.live.rig import RigSettings
 from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow
 from fieldrig.sim import SimConfig, SimRig
 
 FIRE_US = 50_000
 PACKET_US = 5000
-# The products cloud stays (it is what the leading edge fell back to); fewer events elsewhere.
+# The products cloud stays (it trails the front in the d-t diagram); fewer events elsewhere.
 SCENE = {"flash": False, "front_events_per_pixel": 2.0, "hot_pixels": 5, "background_hz": 0.2}
 
 
@@ -41,34 +41,50 @@ def extractor(station, tmp_path):
     live.stop()
 
 
-def test_estimate_after_the_front_left_the_frame_holds_its_last_valid_value(extractor, station):
+def test_fed_the_whole_shot_the_live_result_is_the_offline_result(extractor, station):
+    """One extraction: the live path runs measure's chain on the first events it gathered;
+    read in full (no thinning, nothing skipped), its result is the offline one."""
+    import numpy as np
+
+    from fieldrig.measure.analysis import analyze
+
     live, rig = extractor
     sim = SimRig(station, SimConfig(**SCENE))
     sim.detonate(FIRE_US)
-    rig.machine.begin("s1", ShotWindow(post_trigger_ms=80), "test", "armed")
+    rig.machine.begin("s1", ShotWindow(post_trigger_ms=60), "test", "armed")
+    wait_for(lambda: (live.latest() or {}).get("shot_id") == "s1", what="the armed shot's estimate")
     rig.machine.fire_time_us = FIRE_US
     rig.machine.transition(ShotState.TRIGGERED, "controller", "fire")
-    seen = []
-    for t0 in range(FIRE_US, FIRE_US + 80_000, PACKET_US):
+    parts, revisions = [], []
+    for t0 in range(FIRE_US - 5000, FIRE_US + 60_000, PACKET_US):
         events, triggers = sim.window("middle", t0, t0 + PACKET_US)
+        parts.append(events)
         rig.bus.publish(Packet("middle", events, triggers, t0, t0 + PACKET_US))
-
-        def caught_up(end=t0 + PACKET_US) -> bool:
-            latest = live.latest()
-            return latest is not None and \
-                latest["cameras"]["middle"]["t_after_fire_ms"] == (end - FIRE_US) / 1000
-        wait_for(caught_up, what=f"the estimate at {t0 + PACKET_US} us")
-        seen.append(live.latest()["cameras"]["middle"])
-    # The default scene's front leaves the middle camera's view near 14 m, ~36 ms after fire.
-    gone = [c for c in seen if c["t_after_fire_ms"] >= 45]
-    assert gone and all(c["front"] == FrontState.LEFT_VIEW for c in gone)
-    reached = max(c["radius_m"] for c in seen if c["radius_m"] is not None)
-    assert reached > 12.0
-    for camera in gone:
-        assert camera["radius_m"] >= reached
-        expected = float(physics.empirical_velocity(camera["radius_m"], station.blast.charge_kg))
-        assert camera["velocity_mps"] == pytest.approx(expected, rel=0.03)
-        assert camera["sectors_left_view"] > 0
+        wait_for(lambda end=t0 + PACKET_US: live._track is not None and
+                 live._track.census["middle"].newest_us >= end and not live._track.dirty,
+                 what=f"the estimate at {t0 + PACKET_US} us")
+        revisions.append(live.tracks()["revision"])
+    tracks = live.tracks()
+    assert tracks["shot_id"] == "s1" and revisions == sorted(revisions)
+    tracked = [s for s in tracks["cameras"]["middle"] if s["status"] == "ok"]
+    assert len(tracked) > 10
+    for sector in tracked:  # the whole track so far, in time order
+        assert sector["t_us"] == sorted(sector["t_us"]) and len(sector["t_us"]) >= 5
+    rig.machine.transition(ShotState.RECORDING, "recorder", "recording")
+    rig.machine.transition(ShotState.FINALIZING, "recorder", "window complete")
+    result = live.shot_summary("s1")
+    assert result["thinned_events"] == 0 and result["skipped_events"] == 0
+    offline = analyze(station, {"middle": np.concatenate(parts)}, detonation_hint_us=FIRE_US,
+                      motion_field=False).result
+    for row, expected in zip(result["velocity_at"], offline.velocity_at, strict=True):
+        assert expected.velocity_mps is not None
+        assert row["velocity_mps"] == pytest.approx(expected.velocity_mps, rel=1e-3), row
+        assert row["count"] == pytest.approx(expected.count, abs=2)
+    # A new shot starts empty: nothing of s1 under its id.
+    rig.machine.transition(ShotState.IDLE, "recorder", "closed")
+    rig.machine.begin("s2", ShotWindow(post_trigger_ms=60), "test", "armed")
+    wait_for(lambda: (live.latest() or {}).get("shot_id") == "s2", what="the new shot's estimate")
+    assert live.latest()["cameras"] == {} and live.tracks()["cameras"] == {}
 
 
 def test_a_shot_counts_only_the_skipped_events_of_its_window(station, tmp_path):
@@ -98,7 +114,9 @@ def test_a_shot_counts_only_the_skipped_events_of_its_window(station, tmp_path):
     machine.transition(ShotState.RECORDING, "recorder", "recording")
     machine.transition(ShotState.FINALIZING, "recorder", "window complete")
     live._sync_shot()
-    assert live.stats()["skipped_events"] == 9  # since start
+    # Only the window's events count as skipped; the rest were not needed (not drops).
+    assert live.stats()["skipped_events"] == 4
+    assert live.stats()["not_needed_events"] == 9 - 4
     assert live.shot_summary("s1", timeout_s=0)["skipped_events"] == 4
 
 
@@ -156,10 +174,10 @@ def test_a_packet_gone_stale_while_newer_ones_wait_is_left_for_them(station, tmp
     live._consume(Delivery(packet(FIRE_US + 1000), time.monotonic_ns() - 50_000_000))
     assert live.stats()["skipped_events"] == 3000
     assert live.stats()["skipped_by_camera"] == {"middle": 3000}
-    assert live._track.newest_us["middle"] == FIRE_US + 4000  # its columns count as done
-    assert live._track.events["middle"] == 0
+    assert live._track.census["middle"].newest_us == FIRE_US + 4000  # taken as passed
+    assert live._track.census["middle"].n == 0
     live._consume(live.subscription.get(0))
-    assert live._track.events["middle"] > 0  # the fresh one is taken
+    assert live._track.census["middle"].n > 0  # the fresh one is taken
 
 
 def fire(live: LiveExtractor, machine: ShotMachine) -> SimRig:
@@ -186,7 +204,11 @@ def test_the_warm_up_compiles_every_kernel_layout_a_shot_uses(station, tmp_path)
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
                           settings=RigSettings(shots_dir=tmp_path))
     live = LiveExtractor(rig)  # not started: this test drives it
-    dispatchers = {name: k for name, k in vars(kernels).items()
+    from fieldrig.measure import _extract_kernels, _fit_kernels, _stats_kernels
+
+    dispatchers = {f"{module.__name__}.{name}": k
+                   for module in (kernels, _extract_kernels, _fit_kernels, _stats_kernels)
+                   for name, k in vars(module).items()
                    if isinstance(k, numba.core.registry.CPUDispatcher)}
     before = {name: len(k.signatures) for name, k in dispatchers.items()}
     sim = fire(live, machine)
@@ -194,8 +216,9 @@ def test_the_warm_up_compiles_every_kernel_layout_a_shot_uses(station, tmp_path)
         events, triggers = sim.window("middle", t0, t0 + PACKET_US)
         live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + PACKET_US),
                                time.monotonic_ns()))
-    live._refit(force=True)
-    assert live._track.events["middle"] > 0
+    live._refit(force_chain=True)
+    live._finish(live._track)
+    assert live._track.census["middle"].n > 0
     assert {name: len(k.signatures) for name, k in dispatchers.items()} == before
 
 
@@ -233,18 +256,18 @@ def test_a_backlog_is_read_thinned_and_what_was_passed_over_is_counted(station, 
     assert stats["keep_every"] == 32  # doubled on each of the packet's five 1 ms slices
     assert stats["skipped_events"] == 0
     assert 0 < stats["thinned_events"] < len(events)
-    live._refit(force=True)
-    result = live._shot_result(live._track)
+    live._refit(force_chain=True)
+    live._finish(live._track)
+    result = live._finished["s1"]
     assert result["thinned_events"] == stats["thinned_events"]
     assert result["keep_every_max"] == 32
-    assert live._track.events["middle"] > 0
+    assert live._track.census["middle"].n > 0
 
 
 @pytest.mark.parametrize("keep_every", [1, 16])
 def test_thinned_reading_keeps_the_velocity_in_a_noisy_scene(station, tmp_path, keep_every):
     """Read 1 event run in 16 throughout, with ten times the default background and hot
-    pixels: a lone noise pixel weighs 16 and must not pass for the leading edge (before
-    the 2-samples rule, the velocities were lost)."""
+    pixels: a pixel whose first events fall between the runs read enters late or not at all."""
     from fieldrig.live.bus import Delivery
 
     machine = ShotMachine(tmp_path / "audit.jsonl")
@@ -262,8 +285,9 @@ def test_thinned_reading_keeps_the_velocity_in_a_noisy_scene(station, tmp_path, 
         events, triggers = sim.window("middle", t0, t0 + 1000)
         live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000),
                                time.monotonic_ns()))
-    live._refit(force=True)
-    result = live._shot_result(live._track)
+    live._refit(force_chain=True)
+    live._finish(live._track)
+    result = live._finished["s1"]
     assert (result["thinned_events"] > 0) == (keep_every > 1)
     for row in result["velocity_at"]:
         expected = float(physics.empirical_velocity(row["distance_m"], station.blast.charge_kg))
@@ -294,7 +318,8 @@ def test_packets_past_the_fire_that_came_before_its_notice_are_taken(station, tm
             events, triggers = sim.window("middle", t0, t0 + 1000)
             live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000),
                                    time.monotonic_ns()))
-        return dict(live._track.events)
+        census = live._track.census["middle"]
+        return {"middle": census.n, "t": census.t[:census.n].tolist()}
 
     on_time, late = run(0), run(12_000)
     assert on_time["middle"] > 1000

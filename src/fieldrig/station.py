@@ -157,6 +157,10 @@ class Station(_Strict):
     camera: list[Camera] = Field(min_length=1)
     controller: Controller = Field(default_factory=Controller)
     led: Led | None = None
+    measure: dict[str, Any] | None = None
+    """Parameters of the measurement chain ([measure], fields of
+    fieldrig.measure.config.MeasureConfig) for the offline pass and the live extractor
+    alike; unset: its defaults. Checked by ``MeasureConfig.of_station``."""
     sim: dict[str, Any] = Field(default_factory=dict)
     """Settings for the simulated rig (see fieldrig.sim); ignored by real drivers."""
 

@@ -1,23 +1,27 @@
-"""The streaming extractor: radius and velocity per camera and sector while the wave runs.
+"""The streaming extractor: measure's own chain, run on the shot as it arrives.
 
-It is measure's chain cut to what can run on packets as they arrive. Built from
-the same parts: measure's polar lookup tables (d, sector per pixel) and Eq. 12-14
-radius along each sector (``PolarMap.radius_along``), measure's robust Psi fit.
-Per camera and sector a d-t histogram accumulates each pixel's first event after
-the flash, as offline (numba kernel); after each packet (at most every
-``REFIT_PERIOD_S``) each sector's front is taken as the leading edge of activity per
-time column and turned into r(t) (kernel ``advance_fronts``); a line through its newest
-points gives the live radius and velocity, and at the end of the shot a Psi fit per
-sector and measure's local fit give the velocity at 4, 6 and 8 m.
+Per camera, each in-sector pixel's first event after the flash is gathered packet by
+packet (kernel ``collect_first_events``: the census of measure's ``pixel_census`` with
+``first_events_per_pixel = 1``). At most every ``CHAIN_PERIOD_S`` while the shot runs,
+and once more when its window closes, the census so far goes through the offline
+chain's code with the offline pass's :class:`~fieldrig.measure.config.MeasureConfig`
+(``RigSettings.measure``): ``measure.extract.extract_first_events`` (the ROI of Eq. 5-7,
+the slope-iterative search of Eq. 8-11) and ``measure.analysis.sector_psi`` (Psi) give
+every sector's r(t) so far; at the close ``measure.analysis.fit_camera`` and
+``combine_cameras`` give velocity per distance with the Eq. 21 bounds and the charge,
+the offline result's own models.
 
-The difference from the offline pass is stated, not hidden: offline, the adaptive
-ROI and the slope-iterative search (Eq. 5-11) need the whole d-t diagram, so the
-live path uses the leading edge instead, which sits up to a band width ahead of the
-front's densest events; the shot summary lists live and offline velocities at the
-same distances and their difference. The extractor may thin and skip work: behind,
-it reads a sample of each packet (:class:`Thinning`), and its bus queue is bounded in
-events and in age (``RigSettings.live_max_age_s``: a live view wants the newest data,
-not a backlog); every event passed over or skipped is counted.
+Where the live pass must differ, the difference is a parameter of that code and shows
+in its output:
+
+- while the front runs, the outer monitoring window sits where the front has surely
+  passed: at ``REACH_FRACTION`` of the nominal charge's radius at the newest time
+  (``outer_window_m`` per camera); at the close it is the configured one;
+- behind, the extractor reads a sample of each packet (:class:`Thinning`,
+  ``keep_every``, ``thinned_events``), and skips packets older than
+  ``RigSettings.live_max_age_s`` (``skipped_events``);
+- hot pixels are counted over the pre-trigger data held since the arm (offline: over
+  the whole recording); the flash is taken at the fire (offline: found in the rate).
 """
 
 from __future__ import annotations
@@ -31,97 +35,49 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from fieldrig import physics
 from fieldrig.events import EVENT_DTYPE, Packet
-from fieldrig.live._kernels import accumulate_dt, advance_fronts, time_cuts
+from fieldrig.live._kernels import collect_first_events, time_cuts
 from fieldrig.live.bus import BusClosed, Delivery
 from fieldrig.live.ring import PreTriggerRing
 from fieldrig.live.shot import ShotState, ShotWindow
 
 if TYPE_CHECKING:
     from fieldrig.live.rig import LiveRig
+    from fieldrig.measure.config import MeasureConfig
+    from fieldrig.measure.polar import PolarMap
 
 log = logging.getLogger(__name__)
 
-D_BIN_PX = 2.0
-T_BIN_US = 200
-MIN_CELL_EVENTS = 4
-MIN_CELL_SAMPLES = 2
-"""Thinned, a leading edge needs at least this many pixels read in its bin: each weighs
-``keep_every``, and one would let a lone noise pixel pass for the front."""
-EDGE_FRACTION = 0.2
-MIN_POINTS = 8
-"""Fewest leading-edge points (time columns) before a sector gets a fit."""
-FIT_MIN_RADIUS_M = 2.0
-"""Below this the front is inside the products cloud: not fitted (offline starts at 3 m)."""
-PSI_DEGREE = 3
-RECENT_POINTS = 10
-"""Leading-edge points (2 ms) of the local line that gives the current velocity."""
-MAX_PLAUSIBLE_MPS = 3000.0
-EXIT_MARGIN_BINS = 3
-"""A sector's front this close (d bins) to the end of its view has left it: beyond, the
-leading edge would be the frame border or the products cloud, not the front."""
-BEHIND_BINS = 4
-"""A leading-edge point this far (d bins) behind the front already reached is not the front."""
-FLOOR_POINTS = 5
-"""The radius reached is the running maximum of the median of this many newest points
-(one noise point ahead of the front cannot raise it)."""
-STALL_COLUMNS = 10
-"""A sector without a new front point for this many time bins (2 ms) is stalled."""
+CHAIN_PERIOD_S = 0.02
+"""While a shot runs, the chain is rerun on the census at most this often."""
+REACH_FRACTION = 0.7
+"""While the front runs, the outer monitoring window is placed at this fraction of the
+nominal charge's radius at the newest time: behind the front for any charge above a
+third of the nominal (radius scales with its cube root), so the window has seen the
+front pass."""
+TRACK_BIN_US = 250
+"""The r(t) track streamed per sector: the median of its front points per bin this long."""
 SLICE_US = 1000
-"""Packets are accumulated in slices of this span (a multiple of ``T_BIN_US``, so a slice
-ends on complete columns): a catch-up packet of 20 ms does not hold back the estimate
-of its first millisecond."""
-RING_COLUMNS = 256
-"""Time columns (51 ms) of the d-t histogram kept at once: a column is taken into the
-fronts once the camera has passed it, and its row reused; a long shot window costs no
-more memory than a short one."""
-REFIT_PERIOD_S = 0.01
-"""An estimate follows each packet, but at most this often, behind or not (one refit of a
-camera costs about 0.3 ms; refitting every 20 ms while behind raised the simulated
-shot's latency p99 by a few ms and saved nothing measurable)."""
+"""Packets are taken in slices of this span: a catch-up packet of 20 ms does not hold
+back the estimate of its first millisecond, and the thinning follows the backlog."""
 THIN_BLOCK = 64
-"""Thinned, the extractor reads runs of this many events (a cache line holds four) and
-passes over the runs between them."""
+"""Thinned, the extractor reads runs of this many events and passes over the runs between."""
 LATENCY_SAMPLES = 20_000
 DISTANCES_M = (4.0, 6.0, 8.0)
-"""Where the summary compares live and offline velocity (``fieldrig analyze``'s default)."""
-
-
-class _CameraTables:
-    """What the extractor needs of measure's PolarMap for one camera.
-
-    ``cells[y, x]`` is the pixel's histogram column, ``sector * n_d + distance bin``, or
-    the dtype's maximum outside every sector: a pixel's first event costs one lookup in
-    a table of 2 bytes per pixel (4 where the columns need it).
-    """
-
-    def __init__(self, polar: Any, sector_count: int) -> None:
-        self.polar = polar
-        self.sector_count = sector_count
-        inside = polar.sector >= 0
-        self.n_d = int(np.ceil(float(polar.distance_px[inside].max(initial=0.0)) / D_BIN_PX)) + 1
-        kd = (polar.distance_px / D_BIN_PX).astype(np.int64)
-        dtype = np.uint16 if sector_count * self.n_d < np.iinfo(np.uint16).max else np.uint32
-        self.cells = np.ascontiguousarray(np.where(inside, polar.sector.astype(np.int64) * self.n_d + kd,
-                                                   np.iinfo(dtype).max).astype(dtype))
-        self.radius_of_bin = np.ascontiguousarray(np.stack(
-            [polar.radius_along(s, (np.arange(self.n_d) + 0.5) * D_BIN_PX)
-             for s in range(sector_count)]).astype(np.float64))
-        """Eq. 12-14 radius (m) at each distance bin's centre, per sector."""
-        self.exit_bin = np.array([int(polar.visible_extent_px(s) // D_BIN_PX) - EXIT_MARGIN_BINS
-                                  for s in range(sector_count)], np.int64)
+"""Where the shot's live result gives velocity (``fieldrig analyze``'s default)."""
 
 
 class Thinning:
     """How much of the stream the extractor reads: all of it while it keeps up.
 
     A blast is a burst of several times what one core can take (ADR 0004). Skipping
-    whole packets would leave holes in time, and a hole at the wrong moment loses the
-    velocity at a distance; reading a sample of every packet keeps each time column's
-    leading edge, with counts that are noisier but still estimate the full ones. The
-    share is set from how long the slice about to be read has waited since it arrived:
-    past a third of the age bound with more waiting, half as much is read (down to
-    1 / ``max_keep_every``); under an eighth, twice as much, up to everything.
+    whole packets would leave holes in time; reading a sample of every packet keeps
+    each pixel's first events along the whole front (a pixel fires several times as the
+    front passes, so most pixels are still seen within microseconds of their first
+    event). The share is set from how long the slice about to be read has waited since
+    it arrived: past a third of the age bound with more waiting, half as much is read
+    (down to 1 / ``max_keep_every``); under an eighth, twice as much, up to everything.
     """
 
     def __init__(self, max_age_ns: int, max_keep_every: int) -> None:
@@ -138,111 +94,53 @@ class Thinning:
         return self.keep_every
 
 
-class FrontState:
-    WAITING = "waiting"
-    """No leading edge beyond the products cloud yet."""
-    TRACKING = "tracking"
-    STALLED = "stalled"
-    """No new front point for ``STALL_COLUMNS`` time bins."""
-    LEFT_VIEW = "left_view"
-    """The front reached the end of the sector's view (frame border or horizon)."""
+class _Census:
+    """One camera's first events of one shot, as measure's pixel census gives them."""
 
-
-class _CameraFronts:
-    """Every sector's front of one camera as it grows: the leading-edge points accepted
-    as the front, at most one per time column (kernel ``advance_fronts``).
-
-    A front only grows. Points behind the radius already reached (the products
-    cloud once the front has passed, a reflection) are rejected, and once the edge
-    reaches the end of the sector's view the sector stops: its last estimate stands.
-    The radius reached (``floor_bin``, that points may fall behind by at most
-    BEHIND_BINS) is the running maximum of the median of the newest FLOOR_POINTS points.
-    """
-
-    def __init__(self, sector_count: int, n_t: int) -> None:
-        self.bins = np.zeros((sector_count, n_t), np.int64)
-        self.t = np.zeros((sector_count, n_t))
-        """Per sector, the points' times (us, master), ``count`` of them."""
-        self.r = np.zeros((sector_count, n_t))
-        self.count = np.zeros(sector_count, np.int64)
-        self.floor_bin = np.full(sector_count, -1, np.int64)
-        self.left = np.zeros(sector_count, np.bool_)
-        self.last_column = np.full(sector_count, -1, np.int64)
-        self.estimate = np.zeros((sector_count, 4))
-        """Per sector, the newest plausible line through its recent points:
-        radius (m), speed (m/s), time (us), points."""
-        self.has_estimate = np.zeros(sector_count, np.bool_)
-
-    def advance(self, tab: _CameraTables, track: _ShotTrack, name: str, done: int, n_t: int) -> None:
-        """Take the camera's new complete time columns ``done`` to ``n_t``."""
-        advance_fronts(track.hist[name], track.peak[name], track.outer[name],
-                       track.column_weight[name], done, n_t - done, tab.n_d, tab.radius_of_bin,
-                       tab.exit_bin, float(track.start_us), float(T_BIN_US), MIN_CELL_EVENTS,
-                       MIN_CELL_SAMPLES, EDGE_FRACTION, BEHIND_BINS, FLOOR_POINTS,
-                       FIT_MIN_RADIUS_M, RECENT_POINTS, MIN_POINTS, MAX_PLAUSIBLE_MPS,
-                       self.bins, self.t, self.r, self.count, self.floor_bin, self.left,
-                       self.last_column, self.estimate, self.has_estimate)
-
-    def states(self, columns_done: int) -> list[str]:
-        stalled = (columns_done - 1 - self.last_column > STALL_COLUMNS).tolist()
-        return [FrontState.LEFT_VIEW if left else FrontState.WAITING if not n else
-                FrontState.STALLED if late else FrontState.TRACKING
-                for left, n, late in zip(self.left.tolist(), self.count.tolist(), stalled,
-                                         strict=True)]
+    def __init__(self, polar: PolarMap) -> None:
+        height, width = polar.sector.shape
+        capacity = int((polar.sector >= 0).sum()) + 1
+        self.seen = np.zeros((height, -(-width // 64)), np.uint64)
+        """A bit per pixel: its first event since the flash is taken."""
+        self.pixel = np.empty(capacity, np.int32)
+        self.t = np.empty(capacity, np.int64)
+        self.sector = np.empty(capacity, np.int16)
+        self.n = 0
+        self.hot = np.zeros((height, width), np.bool_)
+        self.thinned = 0
+        self.newest_us = 0
+        self.chained_n = -1
+        """``n`` at the last chain run (-1: none yet)."""
 
 
 class _ShotTrack:
-    """The histograms and latest fits of one shot.
+    """The census and the latest chain results of one shot.
 
-    Made when the shot is armed, so that allocating and first touching its tens of MB
-    happens then and not at the flash, when the extractor is furthest behind; the fire
-    time comes with :meth:`begin`.
+    Made when the shot is armed, so that allocating its arrays happens then and not at
+    the flash, when the extractor is furthest behind; the fire time comes with :meth:`begin`.
     """
 
-    def __init__(self, shot_id: str, n_t: int, tables: dict[str, _CameraTables]) -> None:
+    def __init__(self, shot_id: str, window: ShotWindow, polars: dict[str, PolarMap]) -> None:
         self.shot_id = shot_id
-        self.fire_us = self.start_us = 0
-        self.n_t = n_t
-        ring = min(n_t, RING_COLUMNS)
-        self.hist = {name: np.empty((ring, tab.sector_count * tab.n_d), np.uint16)
-                     for name, tab in tables.items()}
-        """Per camera, the d-t histograms of every sector: a ring of time columns."""
-        for hist in self.hist.values():
-            hist.fill(0)  # written now: np.zeros would leave the pages to be faulted in later
-        self.peak = {name: np.zeros((ring, tab.sector_count), np.uint16) for name, tab in tables.items()}
-        """Per camera, time column and sector: the column's largest count."""
-        self.outer = {name: np.full((ring, tab.sector_count), -1, np.int32)
-                      for name, tab in tables.items()}
-        """Per camera, time column and sector: the column's outermost non-empty distance bin."""
-        self.column_weight = {name: np.zeros(ring, np.uint16) for name in tables}
-        """Per camera and time column: the largest weight of a pixel counted in it."""
-        self.seen = {name: np.zeros((tab.cells.shape[0], -(-tab.cells.shape[1] // 64)), np.uint64)
-                     for name, tab in tables.items()}
-        """Per camera, a bit per pixel: its first event since the flash is counted."""
-        self.fronts = {name: _CameraFronts(tab.sector_count, n_t) for name, tab in tables.items()}
-        self.last_valid: dict[str, dict[str, Any]] = {}
-        """Per camera, the newest estimate made from tracking sectors (held once none is)."""
-        self.columns_done = dict.fromkeys(tables, 0)
-        self.newest_us = dict.fromkeys(tables, 0)
-        self.events = dict.fromkeys(tables, 0)
-        self.thinned = dict.fromkeys(tables, 0)
-        """Per camera, events inside the shot's window that thinning passed over."""
-        self.keep_every_max = 1
-        self.estimate: dict[str, Any] | None = None
+        self.window = window
+        self.fire_us = self.start_us = self.end_us = 0
+        self.census = {name: _Census(polar) for name, polar in polars.items()}
         self.cameras: dict[str, dict[str, Any]] = {}
-        """Each camera's newest estimate; a refit redoes only the cameras with new data."""
-        self.dirty = False
-        self.dirty_cameras: set[str] = set()
+        """Per camera, the newest estimate (light: radius, velocity, counts)."""
+        self.tracks: dict[str, list[dict[str, Any]]] = {}
+        """Per camera, every sector's r(t) and v so far (the whole track, not a sample)."""
+        self.fronts: dict[str, Any] = {}
+        """Per camera, the newest CameraFronts."""
+        self.revision = 0
+        self.keep_every_max = 1
+        self.dirty: set[str] = set()
 
     def begin(self, fire_us: int, start_us: int) -> None:
         """The fire: events from ``start_us`` (after the flash) on are the shot's."""
         self.fire_us, self.start_us = fire_us, start_us
-        self.newest_us = dict.fromkeys(self.hist, start_us)
-
-
-def _columns(window: ShotWindow) -> int:
-    """Time columns of a shot's d-t histograms: its post-trigger window."""
-    return max(1, int(window.post_trigger_ms * 1000) // T_BIN_US + 1)
+        self.end_us = fire_us + int(self.window.post_trigger_ms * 1000)
+        for census in self.census.values():
+            census.newest_us = start_us
 
 
 def _event_percentile(samples: np.ndarray, q: float) -> float | None:
@@ -255,72 +153,91 @@ def _event_percentile(samples: np.ndarray, q: float) -> float | None:
     return float(samples[order[np.searchsorted(cumulative, q / 100 * cumulative[-1])], 0])
 
 
-class LiveExtractor:
-    """A bus consumer in its own thread; :meth:`latest` is what the HTTP stream shows."""
+def _binned_track(t: np.ndarray, r: np.ndarray, psi: Any) -> dict[str, list[float]]:
+    """A sector's front points as one (t, r) per TRACK_BIN_US bin (medians), and Psi's
+    velocity there."""
+    if not t.size:
+        return {"t_us": [], "r_m": [], "v_mps": []}
+    bins = ((t - t[0]) // TRACK_BIN_US).astype(np.int64)
+    edges = np.flatnonzero(np.diff(bins)) + 1
+    starts = np.concatenate(([0], edges))
+    stops = np.concatenate((edges, [t.size]))
+    tb = np.array([np.median(t[a:b]) for a, b in zip(starts, stops, strict=True)])
+    rb = np.array([np.median(r[a:b]) for a, b in zip(starts, stops, strict=True)])
+    return {"t_us": np.round(tb).tolist(), "r_m": np.round(rb, 4).tolist(),
+            "v_mps": np.round(psi.velocity(tb), 1).tolist()}
 
-    def __init__(self, rig: LiveRig, queue_events: int | None = None) -> None:
+
+class LiveExtractor:
+    """A bus consumer in its own thread; :meth:`latest` and :meth:`tracks` are what the
+    HTTP stream shows."""
+
+    def __init__(self, rig: LiveRig, queue_events: int | None = None,
+                 config: MeasureConfig | None = None) -> None:
         from fieldrig.measure.config import MeasureConfig
         from fieldrig.measure.polar import PolarMap
 
         self.rig = rig
-        self.config = MeasureConfig()
+        self.machine = rig.machine
+        self.station = rig.station
+        settings = rig.settings
+        self.config = config or MeasureConfig.of_station(rig.station)
         self.subscription = rig.bus.subscribe(
-            "live", queue_events or rig.settings.live_queue_events, lossless=False,
-            max_age_s=rig.settings.live_max_age_s)
-        self.tables = {cam.name: _CameraTables(PolarMap.build(rig.station, cam, self.config),
-                                               self.config.sector_count)
+            "live", queue_events or settings.live_queue_events, lossless=False,
+            max_age_s=settings.live_max_age_s)
+        self.ring_margin_us = int(settings.ring_margin_ms * 1000)
+        self.polars = {cam.name: PolarMap.cached(rig.station, cam, self.config)
                        for cam in rig.station.camera}
         self._track: _ShotTrack | None = None
         self._armed: _ShotTrack | None = None
         """The armed shot's track, made before its fire."""
         self._held: PreTriggerRing[Delivery] | None = None
-        """While armed, the newest packets (``ring_margin_ms``), for when the fire is
-        known."""
+        """While armed, the newest packets (``ring_margin_ms``): the fire is known some time
+        after the cameras streamed past it, and the hot pixels are counted over them."""
         self._finished: dict[str, dict[str, Any]] = {}
         self._started: set[str] = set()
         self._synced_ns = 0
         self._lock = threading.Lock()
         self._latest: dict[str, Any] | None = None
+        self._tracks: dict[str, Any] | None = None
         self._pending: list[tuple[int, int]] = []
-        """(arrival ns, events) of slices accumulated since the last published estimate."""
+        """(arrival ns, events) of slices taken since the last published estimate."""
         self._latency: deque[tuple[float, int]] = deque(maxlen=LATENCY_SAMPLES)
         self._skipped_in_shot: dict[str, int] = {}
         """Per shot, the events of its window (after the flash) that the queue skipped."""
+        self._skipped_total = 0
+        self._skipped_by_camera: dict[str, int] = {}
         self.subscription.on_drop = self._count_skipped
-        self._skipped_partial = 0
-        """Events of packets this thread stopped on part-way (too old by then)."""
-        self._skipped_partial_by_camera: dict[str, int] = {}
-        self.thinning = Thinning(int(rig.settings.live_max_age_s * 1e9),
-                                 rig.settings.live_max_keep_every)
+        self.thinning = Thinning(int(settings.live_max_age_s * 1e9), settings.live_max_keep_every)
         self._thinned = 0
-        """Events passed over by thinning, since start."""
-        self._last_fit = 0.0
+        """Events of shot windows passed over by thinning, since start."""
+        self._last_chain = 0.0
         self.fits = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="live-extractor", daemon=True)
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """Compile (or load from cache) the kernels before any shot can be armed."""
-        # Through the shot's own code, so the array layouts are the shot's: a field of one
-        # event is contiguous, of two strided, as in a packet.
-        track = _ShotTrack("warm-up", 2, self.tables)
+        """Compile (or load from cache) the kernels before any shot can be armed: through
+        the shot's own code on a synthetic front, so every kernel of the chain runs."""
+        name, polar = next(iter(self.polars.items()))
+        track = _ShotTrack("warm-up", ShotWindow(post_trigger_ms=40), {name: polar})
         track.begin(0, 0)
-        name = next(iter(self.tables))
         events = np.zeros(2, EVENT_DTYPE)
-        self._accumulate(track, name, events, keep_every=1)
-        track.newest_us[name] = T_BIN_US
-        self._camera_estimate(track, name)
+        self._take(track, name, events, keep_every=1)
         time_cuts(events["t"], np.zeros(1, np.int64))
-        # measure's fit kernels too: compiled mid-shot on a cold cache they stalled a first shot.
-        from fieldrig.measure.fit import robust_polyfit
-        from fieldrig.measure.fit import velocity_at as local_velocity
-
-        t = np.linspace(0.0, 20_000.0, 64)
-        r = 2.0 + 4e-4 * t
-        psi, _ = robust_polyfit(t, r, PSI_DEGREE, self.config.outlier_sigma)
-        local_velocity(psi, t, r, 6.0, self.config.local_degree, self.config.local_half_width_m,
-                       self.config.outlier_sigma)
+        height, width = polar.sector.shape
+        y, x = np.mgrid[0:height:2, 0:width:2]
+        d = polar.distance_px[y, x]
+        front = np.zeros(x.size, EVENT_DTYPE)
+        front["x"], front["y"] = x.ravel(), y.ravel()
+        front["t"] = (d.ravel() * 20.0).astype(np.int64)  # a front at 0.05 px/us
+        front.sort(order="t")
+        self._take(track, name, front, keep_every=1)
+        track.census[name].newest_us = int(front["t"][-1])
+        self._finish(track)
+        self._finished.clear()
+        self._latest = self._tracks = None
 
     def start(self) -> None:
         self._thread.start()
@@ -333,10 +250,9 @@ class LiveExtractor:
     def _count_skipped(self, packet: Any) -> None:
         """(On a drop, in the producer's or this thread) count the packet's events inside the
         current shot's window, from the machine's fire time: the extractor may not have
-        seen the fire yet."""
-        machine = self.rig.machine
-        with machine.lock:
-            shot_id, fire, window = machine.shot_id, machine.fire_time_us, machine.window
+        seen the fire yet. Events outside every shot's window are not needed: not counted."""
+        with self.machine.lock:
+            shot_id, fire, window = self.machine.shot_id, self.machine.fire_time_us, self.machine.window
         if shot_id is None or fire is None or window is None:
             return
         t = packet.events["t"]
@@ -345,6 +261,9 @@ class LiveExtractor:
         if hi > lo:
             with self._lock:
                 self._skipped_in_shot[shot_id] = self._skipped_in_shot.get(shot_id, 0) + hi - lo
+                self._skipped_total += hi - lo
+                self._skipped_by_camera[packet.camera] = \
+                    self._skipped_by_camera.get(packet.camera, 0) + hi - lo
 
     # --- the loop -------------------------------------------------------------------
     def _run(self) -> None:
@@ -356,62 +275,70 @@ class LiveExtractor:
             self._sync_shot()
             if delivery is not None:
                 self._consume(delivery)
-            else:  # idle: publish what the last packets added (held back by REFIT_PERIOD_S)
-                self._refit()
+            else:  # idle: run the chain on what the last packets added
+                self._refit(force_chain=True)
 
     def _sync_shot(self) -> None:
         self._synced_ns = time.monotonic_ns()
-        machine = self.rig.machine
+        machine = self.machine
         with machine.lock:
             state, shot_id, fire, window = (machine.state, machine.shot_id, machine.fire_time_us,
                                             machine.window)
         track = self._track
         if track is not None and (shot_id != track.shot_id or state in (ShotState.IDLE,
                                                                          ShotState.FINALIZING)):
-            self._refit(force=True)
-            with self._lock:
-                skipped = self._skipped_in_shot.pop(track.shot_id, 0)
-            self._finished[track.shot_id] = {**self._shot_result(track), "skipped_events": skipped}
+            self._finish(track)
             self._track = None
         if state == ShotState.ARMED and window is not None and \
                 (self._armed is None or self._armed.shot_id != shot_id):
             assert shot_id is not None
-            self._armed = _ShotTrack(shot_id, _columns(window), self.tables)
-            self._held = PreTriggerRing(int(self.rig.settings.ring_margin_ms * 1000),
-                                        packet_of=lambda delivery: delivery.packet)
+            self._armed = _ShotTrack(shot_id, window, self.polars)
+            self._held = PreTriggerRing(self.ring_margin_us, packet_of=lambda d: d.packet)
+            self._publish(self._armed)  # nothing of the last shot under the new one's id
         elif state == ShotState.IDLE:
             self._armed = self._held = None
         if self._track is None and fire is not None and state in (ShotState.TRIGGERED,
                                                                    ShotState.RECORDING):
             assert shot_id is not None and window is not None
             armed = self._armed if self._armed is not None and self._armed.shot_id == shot_id \
-                else _ShotTrack(shot_id, _columns(window), self.tables)  # the arm went by unseen
+                else _ShotTrack(shot_id, window, self.polars)  # the arm went by unseen
             self._track, self._armed = armed, None
-            self._track.begin(fire, fire + self.config.flash_skip_us)
+            armed.begin(fire, fire + self.config.flash_skip_us)
             self._started.add(shot_id)
             with self._lock:  # latency is reported per shot
                 self._latency.clear()
             self._pending = []
-            # The fire is known some time after the cameras streamed past it: take what
-            # came meanwhile (without it, the first milliseconds of the front were lost,
-            # uncounted, whenever the notice was late).
             held, self._held = self._held, None
-            for deliveries in (held.since(fire) if held is not None else {}).values():
-                for delivery in deliveries:
-                    self._consume(delivery)
+            if held is not None:
+                self._count_hot(armed, held, fire)
+                for deliveries in held.since(fire).values():
+                    for delivery in deliveries:
+                        self._consume(delivery)
+
+    def _count_hot(self, track: _ShotTrack, held: PreTriggerRing[Delivery], fire_us: int) -> None:
+        """Hot pixels of each camera over the held pre-trigger data (measure's census rule)."""
+        from fieldrig.measure.extract import hot_pixels
+
+        for name, deliveries in held.since(-1).items():
+            if name not in track.census or not deliveries:
+                continue
+            events = np.concatenate([d.packet.events for d in deliveries])
+            events = events[events["t"] < fire_us]
+            track.census[name].hot = hot_pixels(events, self.polars[name], self.config)
 
     def _consume(self, delivery: Delivery) -> None:
         track, packet = self._track, delivery.packet
-        if track is None or packet.camera not in track.hist:
+        if track is None or packet.camera not in track.census:
             if self._held is not None:  # armed: the fire may already be behind this packet
                 self._held.push(delivery)
             return
         events, name = packet.events, packet.camera
+        census = track.census[name]
+        if packet.t_end <= track.start_us or packet.t_start >= track.end_us:
+            return  # before the flash or after the window: not needed
         t = events["t"]
-        # Slice ends on the SLICE_US grid (events are time-sorted), the last one at the packet's end.
         first = (int(t[0]) // SLICE_US + 1) * SLICE_US if len(t) else packet.t_end
         ends = [*range(first, packet.t_end, SLICE_US), packet.t_end]
-        # (np.searchsorted would first copy the strided time field of the whole packet.)
         cuts = [*time_cuts(t, np.array(ends[:-1], np.int64)).tolist(), len(t)]
         start = 0
         max_age_ns = self.subscription.max_age_ns
@@ -419,154 +346,166 @@ class LiveExtractor:
             waited_ns = time.monotonic_ns() - delivery.arrived_ns
             more_waiting = self.subscription.queued() > 0
             if max_age_ns is not None and start < len(t) and more_waiting and waited_ns > max_age_ns:
-                # Starved mid-packet (a burst, a busy CPU) even thinned: newer packets wait;
-                # skip to them.
-                self._skip_rest(packet, start)
-                track.newest_us[name] = max(track.newest_us[name], packet.t_end)
+                # Starved mid-packet (a burst, a busy CPU) even thinned: skip to newer packets.
+                self._count_skipped(Packet(packet.camera, events[start:], packet.triggers[:0],
+                                           packet.t_start, packet.t_end, packet.status))
+                census.newest_us = max(census.newest_us, packet.t_end)
                 break
             if cut > start:
-                if (end - track.start_us) // T_BIN_US - track.columns_done[name] >= \
-                        len(track.hist[name]) - 1:
-                    self._advance(track, name)  # before the slice reuses rows not taken yet
-                self._accumulate(track, name, events[start:cut],
-                                 self.thinning.update(waited_ns, more_waiting))
+                self._take(track, name, events[start:cut],
+                           self.thinning.update(waited_ns, more_waiting))
                 self._pending.append((delivery.arrived_ns, cut - start))
             start = cut
-            track.newest_us[name] = max(track.newest_us[name], end)
-            track.dirty = True
-            track.dirty_cameras.add(name)
-            if time.monotonic() - self._last_fit >= REFIT_PERIOD_S:
-                self._refit()
+            census.newest_us = max(census.newest_us, end)
+            track.dirty.add(name)
+        self._refit()
 
-    def _accumulate(self, track: _ShotTrack, name: str, events: np.ndarray, keep_every: int) -> None:
-        tab = self.tables[name]
-        added, passed_over = accumulate_dt(
-            track.hist[name], track.peak[name], track.outer[name], track.column_weight[name],
-            track.seen[name], tab.cells, events["x"], events["y"], events["t"],
-            np.int64(track.start_us), np.int64(T_BIN_US), np.int64(track.n_t), np.int64(tab.n_d),
-            np.int64(keep_every), np.int64(THIN_BLOCK))
-        track.events[name] += added
-        track.thinned[name] += passed_over
-        track.keep_every_max = max(track.keep_every_max, keep_every)
+    def _take(self, track: _ShotTrack, name: str, events: np.ndarray, keep_every: int) -> None:
+        census = track.census[name]
+        census.n, passed_over = collect_first_events(
+            census.seen, self.polars[name].sector, events["x"], events["y"], events["t"],
+            np.int64(track.start_us), np.int64(track.end_us), np.int64(keep_every),
+            np.int64(THIN_BLOCK), census.pixel, census.t, census.sector, np.int64(census.n))
+        census.thinned += passed_over
         self._thinned += passed_over
+        track.keep_every_max = max(track.keep_every_max, keep_every)
 
-    def _skip_rest(self, packet: Packet, start: int) -> None:
-        rest = Packet(packet.camera, packet.events[start:], packet.triggers[:0], packet.t_start,
-                      packet.t_end, packet.status)
-        n = len(rest.events)
-        with self._lock:
-            self._skipped_partial += n
-            self._skipped_partial_by_camera[packet.camera] = \
-                self._skipped_partial_by_camera.get(packet.camera, 0) + n
-        self._count_skipped(rest)
+    # --- the chain --------------------------------------------------------------------
+    def outer_window_m(self, track: _ShotTrack, name: str) -> float:
+        """Where the outer monitoring window goes now (the configured one at the close)."""
+        charge = self.station.blast.charge_kg
+        elapsed_s = max(track.census[name].newest_us - track.fire_us, 0) / 1e6
+        return min(self.config.window_radius_m[1],
+                   REACH_FRACTION * float(physics.radius_at(elapsed_s, charge)))
 
-    # --- fits -------------------------------------------------------------------------
-    def _advance(self, track: _ShotTrack, name: str) -> None:
-        """Grow the camera's fronts up to its newest complete time column (a column is
-        final once the camera has passed it)."""
-        n_t = int(min(track.n_t, max(0, track.newest_us[name] - track.start_us) // T_BIN_US))
-        done = track.columns_done[name]
-        if n_t > done:
-            track.fronts[name].advance(self.tables[name], track, name, done, n_t)
-            track.columns_done[name] = n_t
+    def _chain(self, track: _ShotTrack, name: str, final: bool = False) -> None:
+        """Measure's chain on the camera's census so far."""
+        from fieldrig.measure.analysis import sector_psi
+        from fieldrig.measure.extract import extract_first_events
 
-    def _camera_estimate(self, track: _ShotTrack, name: str) -> dict[str, Any]:
-        tab, fronts = self.tables[name], track.fronts[name]
-        self._advance(track, name)
-        states = fronts.states(track.columns_done[name])
-        sectors = [{"sector": s, "alpha_deg": float(tab.polar.sector_centres_deg[s]), "r_m": r_m,
-                    "v_mps": v_mps, "t_us": t_us, "points": int(points), "state": states[s]}
-                   for s in np.flatnonzero(fronts.has_estimate).tolist()
-                   for r_m, v_mps, t_us, points in [fronts.estimate[s].tolist()]]
-        tracking = [x for x in sectors if x["state"] == FrontState.TRACKING]
-        if tracking:
-            # (statistics.median: a tenth of np.median's cost on a few dozen values)
-            track.last_valid[name] = {
-                "radius_m": float(median([x["r_m"] for x in tracking])),
-                "velocity_mps": float(median([x["v_mps"] for x in tracking])),
-                "estimate_t_after_fire_ms": (float(median([x["t_us"] for x in tracking]))
-                                             - track.fire_us) / 1000}
-            front_state = FrontState.TRACKING
-        elif FrontState.LEFT_VIEW in states:
-            front_state = FrontState.LEFT_VIEW
-        elif FrontState.STALLED in states:
-            front_state = FrontState.STALLED
-        else:
-            front_state = FrontState.WAITING
-        held = track.last_valid.get(name, {"radius_m": None, "velocity_mps": None,
-                                           "estimate_t_after_fire_ms": None})
-        return {**held, "front": front_state, "events": track.events[name],
-                "t_after_fire_ms": (track.newest_us[name] - track.fire_us) / 1000,
-                "sectors_left_view": states.count(FrontState.LEFT_VIEW), "sectors": sectors}
-
-    def _refit(self, force: bool = False) -> None:
-        track = self._track
-        if track is None or not (track.dirty or force):
+        census = track.census[name]
+        n = census.n
+        outer = self.config.window_radius_m[1] if final else self.outer_window_m(track, name)
+        if not final and outer <= self.config.window_radius_m[0] + 0.5:
+            # The front has not passed the inner window yet: counts only.
+            track.cameras[name] = {
+                "radius_m": None, "velocity_mps": None, "estimate_t_after_fire_ms": None,
+                "t_after_fire_ms": (census.newest_us - track.fire_us) / 1000,
+                "first_events": n, "hot_pixels": int(census.hot.sum()), "sectors_ok": 0,
+                "outer_window_m": outer, "thinned_events": census.thinned}
             return
-        self._last_fit = time.monotonic()
-        for name in track.hist if force else track.dirty_cameras:
-            track.cameras[name] = self._camera_estimate(track, name)
-        track.dirty_cameras.clear()
-        cameras = dict(track.cameras)
-        estimate = {"shot_id": track.shot_id, "fire_time_us": track.fire_us, "cameras": cameras,
-                    "fit": self.fits + 1}
-        track.estimate = estimate
-        track.dirty = False
+        fronts = extract_first_events(
+            np.arange(n, dtype=np.int64), census.pixel[:n], census.t[:n], census.sector[:n],
+            census.hot, self.polars[name], self.config, flash_onset_us=None,
+            t_min_us=track.start_us, t_max_us=census.newest_us, outer_radius_m=outer)
+        census.chained_n = n
+        sectors, radii, speeds, times = [], [], [], []
+        for sector in fronts.sectors:
+            row: dict[str, Any] = {"sector": sector.sector, "alpha_deg": sector.alpha_deg,
+                                   "status": sector.status}
+            if sector.ok:
+                t, r, psi, _ = sector_psi(fronts, sector, self.config)
+                row.update(_binned_track(t, r, psi))
+                t_end = psi.t_hi_us
+                radii.append(float(psi.radius(t_end)))
+                speeds.append(float(psi.velocity(t_end)))
+                times.append(t_end)
+            sectors.append(row)
+        ok = len(radii)
+        track.fronts[name] = fronts
+        track.tracks[name] = sectors
+        track.cameras[name] = {
+            "radius_m": float(median(radii)) if ok else None,
+            "velocity_mps": float(median(speeds)) if ok else None,
+            "estimate_t_after_fire_ms": (median(times) - track.fire_us) / 1000 if ok else None,
+            "t_after_fire_ms": (census.newest_us - track.fire_us) / 1000,
+            "first_events": n, "hot_pixels": int(census.hot.sum()), "sectors_ok": ok,
+            "outer_window_m": outer, "thinned_events": census.thinned}
+
+    def _refit(self, force_chain: bool = False) -> None:
+        track = self._track
+        if track is None or not track.dirty:
+            return
+        if not force_chain and time.monotonic() - self._last_chain < CHAIN_PERIOD_S:
+            return
+        self._last_chain = time.monotonic()
+        for name in sorted(track.dirty):
+            self._chain(track, name)
+        track.dirty.clear()
         self.fits += 1
+        self._publish(track)
+
+    def _publish(self, track: _ShotTrack) -> None:
+        track.revision += 1
+        estimate = {"shot_id": track.shot_id, "fire_time_us": track.fire_us or None,
+                    "cameras": dict(track.cameras), "fit": self.fits,
+                    "revision": track.revision, "keep_every_max": track.keep_every_max}
+        tracks = {"shot_id": track.shot_id, "revision": track.revision,
+                  "fire_time_us": track.fire_us or None, "cameras": dict(track.tracks)}
         now = time.monotonic_ns()
         with self._lock:
-            self._latest = estimate
+            self._latest, self._tracks = estimate, tracks
             self._latency.extend(((now - arrived) / 1e9, n) for arrived, n in self._pending)
         self._pending = []
 
-    def _shot_result(self, track: _ShotTrack) -> dict[str, Any]:
-        """Velocity at the comparison distances: Psi and measure's local fit per sector."""
-        from fieldrig.measure.fit import robust_polyfit
-        from fieldrig.measure.fit import velocity_at as local_velocity
+    def _finish(self, track: _ShotTrack) -> None:
+        """The window closed: the chain once more with the configured windows, and the
+        velocity per distance, charge and bounds of measure's analysis."""
+        from fieldrig.measure.analysis import combine_cameras, fit_camera
+        from fieldrig.measure.result import CameraResult
 
-        config = self.config
-        fronts: dict[str, list[tuple]] = {}
-        for name in track.hist:
-            fronts[name] = []
-            sector_fronts = track.fronts[name]
-            for s, n in enumerate(sector_fronts.count.tolist()):
-                if n >= MIN_POINTS:
-                    t, r = sector_fronts.t[s, :n].copy(), sector_fronts.r[s, :n].copy()
-                    psi, _ = robust_polyfit(t, r, PSI_DEGREE, config.outlier_sigma)
-                    fronts[name].append((psi, t, r))
-        velocity_at = []
-        for distance in DISTANCES_M:
-            per_camera = {}
-            every: list[float] = []
-            for name, sectors in fronts.items():
-                values = [found[0] for psi, t, r in sectors
-                          if (found := local_velocity(psi, t, r, distance, config.local_degree,
-                                                      config.local_half_width_m,
-                                                      config.outlier_sigma)) is not None
-                          and 0.0 < found[0] < MAX_PLAUSIBLE_MPS]
-                if values:
-                    per_camera[name] = float(np.median(values))
-                    every.extend(values)
-            # As offline: the median over every sector and view that reaches the distance.
-            velocity_at.append({"distance_m": distance, "per_camera": per_camera, "count": len(every),
-                                "velocity_mps": float(np.median(every)) if every else None})
-        return {"estimate": track.estimate, "velocity_at": velocity_at, "events": dict(track.events),
-                "thinned_events": sum(track.thinned.values()),
-                "thinned_by_camera": dict(track.thinned), "keep_every_max": track.keep_every_max,
-                "method": "leading edge of the per-sector d-t histogram "
-                          f"({D_BIN_PX:g} px x {T_BIN_US} us); velocity at a distance from Psi "
-                          f"(degree {PSI_DEGREE}) and measure's local fit"}
+        started = time.perf_counter()
+        cameras: dict[str, CameraResult] = {}
+        per_camera: dict[str, dict[str, Any]] = {}
+        for name in track.census:
+            self._chain(track, name, final=True)
+            fronts = track.fronts[name]
+            _, angles = fit_camera(fronts, DISTANCES_M, self.config)
+            polar = self.polars[name]
+            cameras[name] = CameraResult(blast_image_px=polar.centre_px, zeta_m=polar.zeta_m,
+                                         flash_onset_us=None, hot_pixels=fronts.hot_pixels,
+                                         events=track.census[name].n, angles=angles)
+            per_camera[name] = {"sectors": len(angles),
+                                "sectors_ok": sum(1 for a in angles if a.status == "ok"),
+                                "first_events": track.census[name].n,
+                                "thinned_events": track.census[name].thinned}
+        rows, charges, combined = combine_cameras(cameras, DISTANCES_M, self.station.blast.charge_kg)
+        self.fits += 1
+        self._publish(track)
+        with self._lock:
+            skipped = self._skipped_in_shot.pop(track.shot_id, 0)
+        self._finished[track.shot_id] = {
+            "shot_id": track.shot_id,
+            "velocity_at": [row.model_dump(mode="json") for row in rows],
+            "charge_equivalent": [row.model_dump(mode="json") for row in charges],
+            "charge_combined": combined.model_dump(mode="json"),
+            "cameras": per_camera,
+            "psi": {name: [{"alpha_deg": a.alpha_deg, "coefficients": a.psi_coefficients,
+                            "t_mid_us": a.psi_t_mid_us, "t_scale_us": a.psi_t_scale_us,
+                            "t_lo_us": a.t_us[0], "t_hi_us": a.t_us[-1]}
+                           for a in camera.angles if a.status == "ok"]
+                    for name, camera in cameras.items()},
+            "thinned_events": sum(c.thinned for c in track.census.values()),
+            "keep_every_max": track.keep_every_max, "skipped_events": skipped,
+            "final_fit_s": time.perf_counter() - started,
+            "method": "measure's chain (extract_first_events, fit_camera, combine_cameras) on "
+                      "each pixel's first event after the flash, gathered live",
+        }
 
     # --- what others read -------------------------------------------------------------
     def latest(self) -> dict[str, Any] | None:
         with self._lock:
             return self._latest
 
-    def reading(self) -> dict[str, int]:
-        """How much of the stream the extractor reads now (cheap: for every live update)."""
-        sub = self.subscription.stats()
+    def tracks(self) -> dict[str, Any] | None:
+        """The shot's whole r(t) per camera and sector so far, with its ``revision``."""
         with self._lock:
-            skipped = sub.dropped_events + self._skipped_partial
+            return self._tracks
+
+    def reading(self) -> dict[str, int]:
+        """How much of the shots' windows the extractor reads (cheap: for every live update)."""
+        with self._lock:
+            skipped = self._skipped_total
         return {"keep_every": self.thinning.keep_every, "thinned_events": self._thinned,
                 "skipped_events": skipped}
 
@@ -574,13 +513,11 @@ class LiveExtractor:
         """:meth:`reading`, and skips per camera, queue depth and latency percentiles."""
         with self._lock:
             samples = np.array(self._latency, float).reshape(-1, 2)
-            partial_by_camera = dict(self._skipped_partial_by_camera)
+            by_camera = dict(self._skipped_by_camera)
         sub = self.subscription.stats()
-        by_camera = dict(sub.dropped_by_camera)
-        for camera, n in partial_by_camera.items():
-            by_camera[camera] = by_camera.get(camera, 0) + n
         return {"fits": self.fits, **self.reading(),
                 "skipped_by_camera": by_camera, "queued_events": sub.queued_events,
+                "not_needed_events": max(0, sub.dropped_events - self._skipped_total),
                 "latency_p50_s": _event_percentile(samples, 50),
                 "latency_p99_s": _event_percentile(samples, 99),
                 "latency_samples": len(samples)}
@@ -612,4 +549,3 @@ class LiveExtractor:
                          "difference_mps": None if lv is None or ov is None else lv - ov,
                          "difference_pct": None if lv is None or not ov else 100 * (lv - ov) / ov})
         return rows
-

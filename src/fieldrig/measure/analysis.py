@@ -82,7 +82,7 @@ def analyze(station: Station, events: Mapping[str, np.ndarray], *,
     ``detonation_hint_us`` (the fire pulse, say) bounds the search for the flash and
     stands in for it when there is none; velocities never depend on it.
     """
-    config = config or MeasureConfig()
+    config = config or MeasureConfig.of_station(station)
     cameras = station.cameras
     unknown = sorted(set(events) - set(cameras))
     if unknown:
@@ -104,7 +104,7 @@ def analyze(station: Station, events: Mapping[str, np.ndarray], *,
         timings[f"extract[{name}]"] = time.perf_counter() - start
         camera_events = measurement.events[name] = fronts.events  # in time order
         start = time.perf_counter()
-        fits, angles = _fit_camera(fronts, distances_m, config)
+        fits, angles = fit_camera(fronts, distances_m, config)
         timings[f"fit[{name}]"] = time.perf_counter() - start
         measurement.fronts[name] = fronts
         measurement.fits[name] = fits
@@ -113,9 +113,7 @@ def analyze(station: Station, events: Mapping[str, np.ndarray], *,
             flash_onset_us=fronts.flash_onset_us, hot_pixels=fronts.hot_pixels,
             events=int(camera_events.size), angles=angles)
     nominal = station.blast.charge_kg
-    velocity_rows = [_combine(camera_results, d, nominal) for d in distances_m]
-    charges = [_charge_at(row) for row in velocity_rows]
-    combined = _combine_charges(velocity_rows, charges)
+    velocity_rows, charges, combined = combine_cameras(camera_results, distances_m, nominal)
     flashes = [c.flash_onset_us for c in camera_results.values() if c.flash_onset_us is not None]
     if flashes:
         detonation, source = float(np.median(flashes)), "flash"
@@ -141,8 +139,32 @@ def analyze(station: Station, events: Mapping[str, np.ndarray], *,
     return measurement
 
 
-def _fit_camera(fronts: CameraFronts, distances_m: Sequence[float], config: MeasureConfig
-                ) -> tuple[list[SectorFit], list[AngleResult]]:
+def combine_cameras(cameras: Mapping[str, CameraResult], distances_m: Sequence[float],
+                    nominal_kg: float | None
+                    ) -> tuple[list[VelocityAt], list[ChargeAt], CombinedCharge]:
+    """Table II (velocity per distance over every sector and view, with bounds) and
+    Table III (charge per distance, combined) of the cameras' results."""
+    rows = [_combine(cameras, d, nominal_kg) for d in distances_m]
+    charges = [_charge_at(row) for row in rows]
+    return rows, charges, _combine_charges(rows, charges)
+
+
+def sector_psi(fronts: CameraFronts, sector: SectorFront, config: MeasureConfig
+               ) -> tuple[np.ndarray, np.ndarray, Psi, np.ndarray]:
+    """A sector's front points (t us, r m; Eq. 12-14) and its global Psi with the inliers."""
+    polar = fronts.polar
+    t, r = _extract_kernels.front_points(sector.pixel, sector.front, sector.t_us,
+                                         polar.camera.width, *polar.limb_parameters)
+    # The global Psi draws the curves; a thousand or two events pin a quintic.
+    psi, inlier = robust_polyfit(t, r, config.psi_degree, config.outlier_sigma,
+                                 max_points=config.psi_max_points, quantile=config.front_quantile,
+                                 quantile_iterations=config.quantile_iterations)
+    return t, r, psi, inlier
+
+
+def fit_camera(fronts: CameraFronts, distances_m: Sequence[float], config: MeasureConfig
+               ) -> tuple[list[SectorFit], list[AngleResult]]:
+    """Psi, the curves and the velocity (with Eq. 21 bounds) at each distance, per sector."""
     polar = fronts.polar
     fits: list[SectorFit] = []
     angles: list[AngleResult] = []
@@ -152,13 +174,9 @@ def _fit_camera(fronts: CameraFronts, distances_m: Sequence[float], config: Meas
         angles.append(angle)
         if not sector.ok:
             continue
-        t, r = _extract_kernels.front_points(sector.pixel, sector.front, sector.t_us,
-                                     polar.camera.width, *polar.limb_parameters)
+        t, r, psi, inlier = sector_psi(fronts, sector, config)
         quantile = {"quantile": config.front_quantile,
                     "quantile_iterations": config.quantile_iterations}
-        # The global Psi draws the curves; a thousand or two events pin a quintic.
-        psi, inlier = robust_polyfit(t, r, config.psi_degree, config.outlier_sigma,
-                                     max_points=config.psi_max_points, **quantile)
         table = sector_bounds_table(polar, sector.sector, config, float(sector.d_px.max()) + 2)
         fits.append(SectorFit(sector, t, r, inlier, psi, table))
         grid = np.linspace(psi.t_lo_us, psi.t_hi_us, CURVE_SAMPLES)

@@ -6,7 +6,14 @@ and docs/measurement.md says why it has its value.
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from typing import TYPE_CHECKING
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from fieldrig.errors import FieldrigError
+
+if TYPE_CHECKING:
+    from fieldrig.station import Station
 
 
 class MeasureConfig(BaseModel):
@@ -117,3 +124,13 @@ class MeasureConfig(BaseModel):
     def sector_centres_deg(self) -> list[float]:
         spacing = 360.0 / self.sector_count
         return [(self.first_sector_deg + i * spacing) % 360.0 for i in range(self.sector_count)]
+
+    @classmethod
+    def of_station(cls, station: Station) -> MeasureConfig:
+        """The station file's [measure] parameters over the defaults (a bad one named)."""
+        try:
+            return cls.model_validate(station.measure or {})
+        except ValidationError as error:
+            first = error.errors()[0]
+            where = ".".join(str(part) for part in first["loc"])
+            raise FieldrigError(f"station {station.name!r}: [measure] {where}: {first['msg']}") from None

@@ -84,9 +84,9 @@ class CameraFronts:
     t_min_us: int
     t_max_us: int
     hot_pixels: int
-    events: np.ndarray
+    events: np.ndarray | None
     """The events that ``SectorFront.event_index`` points into: those given, or a copy
-    sorted by time if they were not in time order."""
+    sorted by time if they were not in time order (None for fronts from a census alone)."""
     sectors: list[SectorFront] = field(default_factory=list)
 
 
@@ -145,19 +145,49 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
         return extract_camera(events[np.argsort(t, kind="stable")], polar, config,
                               detonation_hint_us)
     if config.first_events_per_pixel > 0:
-        offsets, index, pixel_all, d_all, t_all = _extract_kernels.group_by_sector(
-            first_events, first_pixels, first_t, first_sectors, hot, *polar.centre_px,
-            config.sector_count)
-    else:
-        sector_lut = np.where(hot, -1, polar.sector).astype(np.int16)
-        offsets, index = _extract_kernels.sector_split(x[first:], y[first:], t[first:], sector_lut,
-                                               t_min, t_max, config.sector_count, 0)
-        index += first
-        d_all, t_all = polar.distance_px[y[index], x[index]], t[index]
-        pixel_all = y[index].astype(np.int32) * cam.width + x[index]
+        return extract_first_events(first_events, first_pixels, first_t, first_sectors, hot, polar,
+                                    config, flash_onset_us=flash, t_min_us=t_min, t_max_us=t_max,
+                                    events=events)
+    sector_lut = np.where(hot, -1, polar.sector).astype(np.int16)
+    offsets, index = _extract_kernels.sector_split(x[first:], y[first:], t[first:], sector_lut,
+                                                   t_min, t_max, config.sector_count, 0)
+    index += first
+    d_all, t_all = polar.distance_px[y[index], x[index]], t[index]
+    pixel_all = y[index].astype(np.int32) * cam.width + x[index]
     result = CameraFronts(camera=cam.name, polar=polar, flash_onset_us=flash, t_min_us=t_min,
                           t_max_us=t_max, hot_pixels=int(hot.sum()), events=events)
-    todo, d_start, d_end, reasons = sector_windows(polar, offsets, config)
+    return _search_sectors(result, offsets, index, pixel_all, d_all, t_all, config)
+
+
+def extract_first_events(index: np.ndarray, pixel: np.ndarray, t: np.ndarray, sector: np.ndarray,
+                         hot: np.ndarray, polar: PolarMap, config: MeasureConfig, *,
+                         flash_onset_us: int | None, t_min_us: int, t_max_us: int,
+                         events: np.ndarray | None = None,
+                         outer_radius_m: float | None = None) -> CameraFronts:
+    """The fronts of every sector from each pixel's first events after the flash (as
+    :func:`_extract_kernels.pixel_census` gives them, in time order: ``index`` into
+    ``events``, ``pixel`` = y width + x, ``t``, ``sector``); ``hot`` pixels are dropped.
+
+    :func:`extract_camera` runs it on a whole recording; the live extractor on the first
+    events it has gathered so far, with ``outer_radius_m`` (below
+    ``config.window_radius_m[1]``) where the front has already passed: the ROI then
+    ends there. ``events`` is what ``index`` points into (None: the census alone).
+    """
+    offsets, grouped, pixel_all, d_all, t_all = _extract_kernels.group_by_sector(
+        index, pixel, t, sector, hot, *polar.centre_px, config.sector_count)
+    result = CameraFronts(camera=polar.camera.name, polar=polar, flash_onset_us=flash_onset_us,
+                          t_min_us=t_min_us, t_max_us=t_max_us, hot_pixels=int(hot.sum()),
+                          events=events)
+    return _search_sectors(result, offsets, grouped, pixel_all, d_all, t_all, config,
+                           outer_radius_m)
+
+
+def _search_sectors(result: CameraFronts, offsets: np.ndarray, index: np.ndarray,
+                    pixel_all: np.ndarray, d_all: np.ndarray, t_all: np.ndarray,
+                    config: MeasureConfig, outer_radius_m: float | None = None) -> CameraFronts:
+    """The ROI and front S' of every sector (Eq. 5-11) from its events, grouped by sector."""
+    polar = result.polar
+    todo, d_start, d_end, reasons = sector_windows(polar, offsets, config, outer_radius_m)
     w = config.window_width_px
     status, rois, seeds, front = _extract_kernels.extract_fronts(
         d_all, t_all, offsets, todo, d_start, d_end, w, config.t_bin_us, config.window_time_us,
@@ -185,17 +215,27 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
     return result
 
 
+def hot_pixels(events: np.ndarray, polar: PolarMap, config: MeasureConfig) -> np.ndarray:
+    """(height, width) bool: the pixels with more than ``config.hot_pixel_events`` of
+    ``events``, as :func:`extract_camera` counts them (the live path: over the pre-trigger data)."""
+    state = np.empty(polar.sector.size, census_state_dtype(config.sector_count))
+    hot, *_ = _extract_kernels.pixel_census(events["x"], events["y"], events["t"], polar.sector,
+                                            state, events.size, 0, config.hot_pixel_events)
+    return hot
+
+
 def census_state_dtype(n_sectors: int) -> type[np.unsignedinteger]:
     """The narrowest word that holds :func:`_extract_kernels.pixel_census`'s per-pixel state
     (sector + 1 above the count bits) for ``n_sectors`` sectors."""
     return np.uint16 if (n_sectors + 1) << _extract_kernels.COUNT_BITS <= 0xFFFF else np.uint32
 
 
-def sector_windows(polar: PolarMap, offsets: np.ndarray, config: MeasureConfig
+def sector_windows(polar: PolarMap, offsets: np.ndarray, config: MeasureConfig,
+                   outer_radius_m: float | None = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
     """Which sectors to search, and where their monitoring windows start and end (d,
     pixels): from ``window_radius_m`` on the sector's centre line, the outer one
-    clipped to its visible extent. Sector s has ``offsets[s + 1] - offsets[s]``
+    clipped to its visible extent (and to ``outer_radius_m`` when given). Sector s has ``offsets[s + 1] - offsets[s]``
     events; the reasons say why a sector is not searched."""
     n = offsets.size - 1
     todo = np.zeros(n, np.bool_)
@@ -207,7 +247,10 @@ def sector_windows(polar: PolarMap, offsets: np.ndarray, config: MeasureConfig
             reasons[s] = "too few events"
             continue
         extent = polar.visible_extent_px(s) - 2.0
-        start, far = polar.distance_at_radius(s, np.asarray(config.window_radius_m))
+        inner, outer = config.window_radius_m
+        if outer_radius_m is not None:
+            outer = min(outer, outer_radius_m)
+        start, far = polar.distance_at_radius(s, np.asarray((inner, outer)))
         d_start[s], d_end[s] = float(start), min(float(far), extent)
         if d_end[s] - d_start[s] < 4 * config.window_width_px:
             reasons[s] = "sector too short in view"
