@@ -70,3 +70,14 @@ def test_every_package_is_shipped():
             parts = init.parent.relative_to(root).parts
             found.add(".".join([name, *parts]))
     assert found == listed, f"unlisted: {sorted(found - listed)}, missing: {sorted(listed - found)}"
+
+
+def test_the_readmes_test_command_is_what_ci_runs():
+    """README: "this is exactly what `.ci/run` does"; .ci/run's last line is that command."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text()
+    section = readme[readme.index("Run the tests"):]
+    command = section.split("```")[1].strip()
+    assert (root / ".ci" / "run").read_text().strip().splitlines()[-1] == command

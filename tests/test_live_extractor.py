@@ -113,6 +113,7 @@ def test_a_shot_counts_only_the_skipped_events_of_its_window(station, tmp_path):
     publish(FIRE_US + 5_000, FIRE_US + 5_001)
     machine.transition(ShotState.RECORDING, "recorder", "recording")
     machine.transition(ShotState.FINALIZING, "recorder", "window complete")
+    live.subscription.drain()  # what the thread would have taken: the shot ends once it has
     live._sync_shot()
     # Only the window's events count as skipped; the rest were not needed (not drops).
     assert live.stats()["skipped_events"] == 4
@@ -157,8 +158,9 @@ def test_a_packet_gone_stale_while_newer_ones_wait_is_left_for_them(station, tmp
 
     machine = ShotMachine(tmp_path / "audit.jsonl")
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
-                          settings=RigSettings(shots_dir=tmp_path, live_max_age_s=0.005))
-    live = LiveExtractor(rig)  # not started: this test drives it
+                          settings=RigSettings(shots_dir=tmp_path, live_max_age_s=0.005,
+                                            live_max_keep_every=1))
+    live = LiveExtractor(rig)  # not started: this test drives it; it may not thin, so it skips
     machine.begin("s1", ShotWindow(post_trigger_ms=10), "test", "armed")
     machine.fire_time_us = FIRE_US
     machine.transition(ShotState.TRIGGERED, "controller", "fire")
@@ -243,7 +245,7 @@ def test_a_backlog_is_read_thinned_and_what_was_passed_over_is_counted(station, 
 
     machine = ShotMachine(tmp_path / "audit.jsonl")
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
-                          settings=RigSettings(shots_dir=tmp_path))
+                          settings=RigSettings(shots_dir=tmp_path, live_max_age_s=0.015))
     live = LiveExtractor(rig)  # not started: this test drives it
     sim = fire(live, machine)
     t0 = FIRE_US + 8000  # the front is in view

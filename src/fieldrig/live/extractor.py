@@ -51,6 +51,10 @@ log = logging.getLogger(__name__)
 
 CHAIN_PERIOD_S = 0.02
 """While a shot runs, the chain is rerun on the census at most this often."""
+CAUGHT_UP_EVENTS = 200_000
+"""The chain runs only with fewer events than this waiting: taking every packet into the
+census (a bit test per event) goes first; the chain (tens of ms a camera) waits for a gap,
+else its time would be paid in skipped packets."""
 REACH_FRACTION = 0.7
 """While the front runs, the outer monitoring window is placed at this fraction of the
 nominal charge's radius at the newest time: behind the front for any charge above a
@@ -154,16 +158,16 @@ def _event_percentile(samples: np.ndarray, q: float) -> float | None:
 
 
 def _binned_track(t: np.ndarray, r: np.ndarray, psi: Any) -> dict[str, list[float]]:
-    """A sector's front points as one (t, r) per TRACK_BIN_US bin (medians), and Psi's
-    velocity there."""
+    """A sector's front points (in time order) as one point per TRACK_BIN_US bin: the
+    mean time and the (lower) median radius of the bin's points, and Psi's velocity there."""
     if not t.size:
         return {"t_us": [], "r_m": [], "v_mps": []}
     bins = ((t - t[0]) // TRACK_BIN_US).astype(np.int64)
-    edges = np.flatnonzero(np.diff(bins)) + 1
-    starts = np.concatenate(([0], edges))
-    stops = np.concatenate((edges, [t.size]))
-    tb = np.array([np.median(t[a:b]) for a, b in zip(starts, stops, strict=True)])
-    rb = np.array([np.median(r[a:b]) for a, b in zip(starts, stops, strict=True)])
+    starts = np.flatnonzero(np.concatenate(([True], bins[1:] != bins[:-1])))
+    counts = np.diff(np.append(starts, t.size))
+    by_radius = np.lexsort((r, bins))  # within each bin (bins never decrease), by radius
+    rb = r[by_radius[starts + (counts - 1) // 2]]
+    tb = np.add.reduceat(t, starts) / counts
     return {"t_us": np.round(tb).tolist(), "r_m": np.round(rb, 4).tolist(),
             "v_mps": np.round(psi.velocity(tb), 1).tolist()}
 
@@ -200,8 +204,8 @@ class LiveExtractor:
         self._lock = threading.Lock()
         self._latest: dict[str, Any] | None = None
         self._tracks: dict[str, Any] | None = None
-        self._pending: list[tuple[int, int]] = []
-        """(arrival ns, events) of slices taken since the last published estimate."""
+        self._pending: dict[str, list[tuple[int, int]]] = {}
+        """Per camera, (arrival ns, events) of slices taken since its last published estimate."""
         self._latency: deque[tuple[float, int]] = deque(maxlen=LATENCY_SAMPLES)
         self._skipped_in_shot: dict[str, int] = {}
         """Per shot, the events of its window (after the flash) that the queue skipped."""
@@ -211,6 +215,7 @@ class LiveExtractor:
         self.thinning = Thinning(int(settings.live_max_age_s * 1e9), settings.live_max_keep_every)
         self._thinned = 0
         """Events of shot windows passed over by thinning, since start."""
+        self._thinned_by_camera: dict[str, int] = {}
         self._last_chain = 0.0
         self.fits = 0
         self._stop = threading.Event()
@@ -285,8 +290,8 @@ class LiveExtractor:
             state, shot_id, fire, window = (machine.state, machine.shot_id, machine.fire_time_us,
                                             machine.window)
         track = self._track
-        if track is not None and (shot_id != track.shot_id or state in (ShotState.IDLE,
-                                                                         ShotState.FINALIZING)):
+        if track is not None and (shot_id != track.shot_id or (
+                state in (ShotState.IDLE, ShotState.FINALIZING) and self._caught_up(track))):
             self._finish(track)
             self._track = None
         if state == ShotState.ARMED and window is not None and \
@@ -307,13 +312,19 @@ class LiveExtractor:
             self._started.add(shot_id)
             with self._lock:  # latency is reported per shot
                 self._latency.clear()
-            self._pending = []
+            self._pending = {}
             held, self._held = self._held, None
             if held is not None:
                 self._count_hot(armed, held, fire)
                 for deliveries in held.since(fire).values():
                     for delivery in deliveries:
                         self._consume(delivery)
+
+    def _caught_up(self, track: _ShotTrack) -> bool:
+        """The window closed and the extractor has taken all of it that will come: every
+        camera's stream has passed its end, or nothing waits in the queue."""
+        return all(c.newest_us >= track.end_us for c in track.census.values()) or \
+            self.subscription.queued() == 0
 
     def _count_hot(self, track: _ShotTrack, held: PreTriggerRing[Delivery], fire_us: int) -> None:
         """Hot pixels of each camera over the held pre-trigger data (measure's census rule)."""
@@ -345,8 +356,10 @@ class LiveExtractor:
         for end, cut in zip(ends, cuts, strict=True):
             waited_ns = time.monotonic_ns() - delivery.arrived_ns
             more_waiting = self.subscription.queued() > 0
-            if max_age_ns is not None and start < len(t) and more_waiting and waited_ns > max_age_ns:
-                # Starved mid-packet (a burst, a busy CPU) even thinned: skip to newer packets.
+            if max_age_ns is not None and start < len(t) and more_waiting and \
+                    waited_ns > max_age_ns and self.thinning.keep_every >= self.thinning.max_keep_every:
+                # Starved mid-packet (a burst, a busy CPU) even thinned all it may: skip to
+                # newer packets.
                 self._count_skipped(Packet(packet.camera, events[start:], packet.triggers[:0],
                                            packet.t_start, packet.t_end, packet.status))
                 census.newest_us = max(census.newest_us, packet.t_end)
@@ -354,11 +367,12 @@ class LiveExtractor:
             if cut > start:
                 self._take(track, name, events[start:cut],
                            self.thinning.update(waited_ns, more_waiting))
-                self._pending.append((delivery.arrived_ns, cut - start))
+                self._pending.setdefault(name, []).append((delivery.arrived_ns, cut - start))
             start = cut
             census.newest_us = max(census.newest_us, end)
             track.dirty.add(name)
-        self._refit()
+        if self.subscription.queued() < CAUGHT_UP_EVENTS:
+            self._refit()
 
     def _take(self, track: _ShotTrack, name: str, events: np.ndarray, keep_every: int) -> None:
         census = track.census[name]
@@ -368,6 +382,8 @@ class LiveExtractor:
             np.int64(THIN_BLOCK), census.pixel, census.t, census.sector, np.int64(census.n))
         census.thinned += passed_over
         self._thinned += passed_over
+        if passed_over:
+            self._thinned_by_camera[name] = self._thinned_by_camera.get(name, 0) + passed_over
         track.keep_every_max = max(track.keep_every_max, keep_every)
 
     # --- the chain --------------------------------------------------------------------
@@ -429,13 +445,17 @@ class LiveExtractor:
         if not force_chain and time.monotonic() - self._last_chain < CHAIN_PERIOD_S:
             return
         self._last_chain = time.monotonic()
-        for name in sorted(track.dirty):
-            self._chain(track, name)
-        track.dirty.clear()
+        # One camera per run, the one whose census grew most since its last run: a run
+        # costs tens of ms a camera, and the census waits meanwhile.
+        name = max(track.dirty, key=lambda n: track.census[n].n - track.census[n].chained_n)
+        self._chain(track, name)
+        track.dirty.discard(name)
         self.fits += 1
-        self._publish(track)
+        self._publish(track, name)
 
-    def _publish(self, track: _ShotTrack) -> None:
+    def _publish(self, track: _ShotTrack, camera: str | None = None) -> None:
+        """Publish the track's estimates; the slices taken of ``camera`` (None: every
+        camera) are now in them (their latency is measured to here)."""
         track.revision += 1
         estimate = {"shot_id": track.shot_id, "fire_time_us": track.fire_us or None,
                     "cameras": dict(track.cameras), "fit": self.fits,
@@ -443,10 +463,13 @@ class LiveExtractor:
         tracks = {"shot_id": track.shot_id, "revision": track.revision,
                   "fire_time_us": track.fire_us or None, "cameras": dict(track.tracks)}
         now = time.monotonic_ns()
+        done = [self._pending.pop(camera, [])] if camera is not None else list(self._pending.values())
+        if camera is None:
+            self._pending = {}
         with self._lock:
             self._latest, self._tracks = estimate, tracks
-            self._latency.extend(((now - arrived) / 1e9, n) for arrived, n in self._pending)
-        self._pending = []
+            for slices in done:
+                self._latency.extend(((now - arrived) / 1e9, n) for arrived, n in slices)
 
     def _finish(self, track: _ShotTrack) -> None:
         """The window closed: the chain once more with the configured windows, and the
@@ -516,7 +539,7 @@ class LiveExtractor:
             by_camera = dict(self._skipped_by_camera)
         sub = self.subscription.stats()
         return {"fits": self.fits, **self.reading(),
-                "skipped_by_camera": by_camera, "queued_events": sub.queued_events,
+                "skipped_by_camera": by_camera, "thinned_by_camera": dict(self._thinned_by_camera), "queued_events": sub.queued_events,
                 "not_needed_events": max(0, sub.dropped_events - self._skipped_total),
                 "latency_p50_s": _event_percentile(samples, 50),
                 "latency_p99_s": _event_percentile(samples, 99),

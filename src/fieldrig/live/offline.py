@@ -24,7 +24,7 @@ ANALYSIS_NICE = 10
 
 def analyze_shot_file(path: Path) -> dict[str, Any]:
     """Analyse a shot file; the summary's ``offline`` block."""
-    from fieldrig.measure.analysis import analyze
+    from fieldrig.measure.analysis import analyze, charge_of
     from fieldrig.recording import ShotReader
 
     with ShotReader(path) as reader:
@@ -41,6 +41,10 @@ def analyze_shot_file(path: Path) -> dict[str, Any]:
         "velocity_at": [row.model_dump(mode="json") for row in result.velocity_at],
         "charge_equivalent": [row.model_dump(mode="json") for row in result.charge_equivalent],
         "charge_combined": result.charge_combined.model_dump(mode="json"),
+        "charge_per_camera": [{"distance_m": row.distance_m,
+                               "per_camera": {name: charge_of(row.distance_m, v)
+                                              for name, v in row.per_camera.items()}}
+                              for row in result.velocity_at],
         "cameras": {name: {"events": cam.events, "sectors": len(cam.angles),
                            "sectors_ok": sum(1 for a in cam.angles if a.status == "ok")}
                     for name, cam in result.cameras.items()},

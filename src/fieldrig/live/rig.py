@@ -65,13 +65,11 @@ class RigSettings(BaseModel):
     default simulated shot brings 21 M events (340 MB) in 45 ms, which the recorder
     writes over about half a second; the queue holds the difference."""
     live_queue_events: int = Field(default=4_000_000, gt=0)
-    live_max_age_s: float = Field(default=0.015, gt=0)
-    """The live extractor skips (and counts) packets that waited longer than this: it
-    shows the newest data; the offline pass at the end of the shot sees everything.
-    Before that it thins (``live_max_keep_every``): past a third of this wait it reads
-    less of each packet. Measured on 2 cores (docs/benchmarks.md): the default simulated
-    shot's burst (600 M events/s over three cameras) skips 0-2.2 M of 21 M events,
-    latency p99 22-41 ms."""
+    live_max_age_s: float = Field(default=0.25, gt=0)
+    """The live extractor skips (and counts) packets that waited longer than this, once it
+    already thins all it may: it tracks the whole shot, so it first reads less of each packet
+    (``live_max_keep_every``, past a third of this wait) and skips only beyond. A skipped
+    packet is a hole in every sector's track; a thinned one is not."""
     live_max_keep_every: int = Field(default=64, ge=1, le=1024)
     """While behind, the live extractor reads at least one run of events in this many (1:
     it never thins, and skips instead). Every event of the simulated shot thinned 1/64:
@@ -219,6 +217,9 @@ class LiveRig:
             for name, adapter in adapters.items()}
         self.open_errors: dict[str, str] = {}
         self.shots_finalized = 0
+        self.latest_result: dict[str, Any] | None = None
+        """The newest closed shot's result as the live page shows it: the live side at once,
+        the offline analysis when it is done (``offline_pending`` until then)."""
         self.faults: list[str] = []
         self._armed_at = 0.0
         self._stop = threading.Event()
@@ -438,7 +439,9 @@ class LiveRig:
         }
         if self.extractor is not None:
             summary["live"] = self.extractor.shot_summary(outcome.shot_id)
-        if self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None:
+        analyse = self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None
+        self.latest_result = {**summary, "offline_pending": analyse}
+        if analyse:
             try:
                 offline = self.analyzer(outcome.path)
                 summary["offline"] = offline
@@ -447,6 +450,8 @@ class LiveRig:
             except Exception as error:  # the file stays; the summary says why there is no analysis
                 log.exception("shot %s: offline analysis failed", outcome.shot_id)
                 summary["offline_error"] = f"{type(error).__name__}: {error}"
+            summary["analysed_at"] = _now()
+        self.latest_result = {**summary, "offline_pending": False}
         path = self.settings.shots_dir / f"{outcome.shot_id}.json"
         try:
             partial = path.with_suffix(".json.partial")  # readers never see half a summary

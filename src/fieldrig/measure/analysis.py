@@ -229,16 +229,18 @@ def _combine(cameras: Mapping[str, CameraResult], distance: float,
         per_camera=per_camera, empirical_mps=empirical)
 
 
-def _charge(distance: float, velocity: float | None) -> float | None:
+def charge_of(distance: float, velocity: float | None) -> float | None:
+    """Eq. 19-20 inverted: the charge (kg TNT) a velocity at a distance means (None at or
+    below the speed of sound)."""
     if velocity is None or velocity <= physics.SOUND_SPEED_MPS:
         return None
     return float(physics.charge_from_velocity(distance, velocity))
 
 
 def _charge_at(row: VelocityAt) -> ChargeAt:
-    return ChargeAt(distance_m=row.distance_m, charge_kg=_charge(row.distance_m, row.velocity_mps),
-                    low_kg=_charge(row.distance_m, row.low_mps),
-                    high_kg=_charge(row.distance_m, row.high_mps))
+    return ChargeAt(distance_m=row.distance_m, charge_kg=charge_of(row.distance_m, row.velocity_mps),
+                    low_kg=charge_of(row.distance_m, row.low_mps),
+                    high_kg=charge_of(row.distance_m, row.high_mps))
 
 
 def _combine_charges(rows: Sequence[VelocityAt], charges: Sequence[ChargeAt]) -> CombinedCharge:

@@ -8,6 +8,8 @@ from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
+from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
 
 from fieldrig import __version__
 from fieldrig.live.process import live_process, settle
@@ -42,8 +44,12 @@ def create_app(build_rig: RigBuilder, settings: ServiceSettings | None = None) -
             finally:
                 await asyncio.to_thread(rig.stop)
 
-    app = FastAPI(title="fieldrig", version=__version__, lifespan=lifespan,
-                  description="Acquisition daemon of the event-camera blast rig.")
+    # Swagger UI's and ReDoc's assets come from the package (fastapi-offline), not a CDN:
+    # /docs works on a range network.
+    app = FastAPIOffline(title="fieldrig", version=__version__, lifespan=lifespan,
+                         description="Acquisition daemon of the event-camera blast rig.")
     for module in (control, shots, live, health):
         app.include_router(module.router)
+    # The live page's script and style sheet, from the package (no internet needed).
+    app.mount("/static", StaticFiles(packages=[("fieldrig.service", "static")]), name="static")
     return app
