@@ -201,7 +201,7 @@ def test_the_api_docs_load_without_the_internet(daemon, browser):
     try:
         tab.page.goto(f"{base}docs")
         tab.page.wait_for_selector(".swagger-ui .information-container")
-        tab.page.wait_for_selector("text=/api/v1/arm")
+        tab.page.get_by_text("/api/v1/arm", exact=True).first.wait_for()
         assert tab.outside == []
     finally:
         tab.close()

@@ -125,9 +125,13 @@ class LiveReader(threading.Thread):
     def run(self) -> None:
         with httpx.Client(base_url=self.base, timeout=30) as client, \
                 client.stream("GET", "/api/v1/live", headers=auth(VIEWER)) as reply:
+            kind = "live"
             for line in reply.iter_lines():
-                if line.startswith("data: "):
-                    self.updates.append((time.monotonic(), json.loads(line[6:])))
+                if line.startswith("event: "):
+                    kind = line[7:]
+                elif line.startswith("data: "):
+                    if kind == "live":  # (tracks and result events are the page's)
+                        self.updates.append((time.monotonic(), json.loads(line[6:])))
                 if self.stop.is_set():
                     return
 
@@ -170,9 +174,9 @@ def test_shot_end_to_end(daemon):
     comparison = {row["distance_m"]: row for row in summary["live_vs_offline"]}
     offline = {row["distance_m"]: row["velocity_mps"] for row in summary["offline"]["velocity_at"]}
     assert offline[4.0] == pytest.approx(398.8, rel=0.03)
-    for distance in (4.0, 6.0, 8.0):  # observed: live 0.1-0.6 % above offline
+    for distance in (4.0, 6.0, 8.0):  # the same chain on the same first events (nothing thinned)
         assert comparison[distance]["offline_mps"] == offline[distance]
-        assert comparison[distance]["live_mps"] == pytest.approx(offline[distance], rel=0.01)
+        assert comparison[distance]["live_mps"] == pytest.approx(offline[distance], rel=0.005)
     # The file is complete, valid, and served.
     from fieldrig.recording import ShotReader
 

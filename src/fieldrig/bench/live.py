@@ -124,6 +124,93 @@ def _sim_realtime(quick: bool) -> list[BenchResult]:
     ]
 
 
+def _radius_difference(live: dict, analysis: dict) -> float:
+    """Largest |live - offline| radius (%) from 3 to 11 m over the sectors both fitted:
+    the live Psi at the offline curve's times."""
+    worst = float("nan")
+    for camera, sectors in (live.get("psi") or {}).items():
+        offline = {round(a["alpha_deg"], 6): a for a in analysis["cameras"][camera]["angles"]
+                   if a["status"] == "ok"}
+        for sector in sectors:
+            angle = offline.get(round(sector["alpha_deg"], 6))
+            if angle is None:
+                continue
+            t, r = np.asarray(angle["t_us"]), np.asarray(angle["r_m"])
+            inside = (r >= 3.0) & (r <= 11.0) & (t >= sector["t_lo_us"]) & (t <= sector["t_hi_us"])
+            if not inside.any():
+                continue
+            x = (t[inside] - sector["t_mid_us"]) / sector["t_scale_us"]
+            live_r = np.polynomial.polynomial.polyval(x, sector["coefficients"])
+            difference = float(np.max(np.abs(live_r / r[inside] - 1.0)) * 100)
+            worst = difference if np.isnan(worst) else max(worst, difference)
+    return worst
+
+
+def _live_vs_offline(quick: bool) -> list[BenchResult]:
+    """The default simulated shot played in real time, several times: the live result
+    against the offline one, and when the offline result reached the stream."""
+    import json
+    from datetime import datetime
+
+    from fieldrig.commands.serve import compose_rig
+    from fieldrig.live.process import settle
+    from fieldrig.live.shot import ShotWindow
+    from fieldrig.service.settings import ServiceSettings
+    from fieldrig.sim import default_station_path
+    from fieldrig.station import load_station
+
+    runs = 2 if quick else 10
+    station = load_station(default_station_path())
+    velocity, radius, latency, result_s, within = [], [], [], [], 0
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = ServiceSettings(station=default_station_path(), shots_dir=Path(tmp), speed=1.0)
+        rig = compose_rig(station, settings)
+        rig.start()
+        settle()
+        try:
+            _wait(lambda: all(w.stats.clock_locked and w.stats.packets for w in rig.workers.values()), 60)
+            for run in range(runs):
+                _wait(lambda: rig.machine.state.value == "idle", 120)
+                shot_id = rig.arm(ShotWindow(label=f"bench{run}", post_trigger_ms=60), "bench")
+                time.sleep(0.1)
+                rig.fire("bench")
+                _wait(lambda shot=shot_id: (rig.latest_result or {}).get("shot_id") == shot
+                      and not rig.latest_result.get("offline_pending"), 300)
+                summary = rig.shot_summary(shot_id) or {}
+                live = summary.get("live") or {}
+                rows = [r["difference_pct"] for r in summary.get("live_vs_offline") or []]
+                if rows and all(v is not None and abs(v) <= 0.5 for v in rows):
+                    within += 1
+                velocity.append(max((abs(v) for v in rows if v is not None), default=float("nan"))
+                                if rows and None not in rows else float("nan"))
+                analysis = json.loads((Path(tmp) / f"{shot_id}.analysis.json").read_text())
+                radius.append(_radius_difference(live, analysis))
+                latency.append((live.get("latency_p99_s") or float("nan")) * 1000)
+                closed = datetime.fromisoformat(summary["closed_at"])
+                analysed = datetime.fromisoformat(summary["analysed_at"])
+                result_s.append((analysed - closed).total_seconds())
+        finally:
+            rig.stop()
+    spread = lambda xs, d: ", ".join(f"{x:.{d}f}" for x in xs)  # noqa: E731
+    return [
+        BenchResult(NAME, "sim shot in real time: runs with live within 0.5 % of offline at 4/6/8 m",
+                    float(within), f"of {runs}", target=float(runs),
+                    note=f"largest |live - offline| velocity per run (%): {spread(velocity, 2)}"),
+        BenchResult(NAME, "sim shot in real time: live radius vs offline, 3-11 m, largest",
+                    float(np.nanmax(radius)) if not all(np.isnan(radius)) else float("nan"), "%",
+                    target=1.0, lower_is_better=True,
+                    note=f"per run: {spread(radius, 2)} (live Psi at the offline curve's times, "
+                         "every sector both fitted)"),
+        BenchResult(NAME, "sim shot in real time: live latency p99, worst run",
+                    float(np.nanmax(latency)), "ms", target=50.0, lower_is_better=True,
+                    note=f"per run: {spread(latency, 0)}"),
+        BenchResult(NAME, "sim shot: offline result on the stream after the shot file closed, worst",
+                    float(max(result_s)), "s", target=5.0, lower_is_better=True,
+                    note=f"per run: {spread(result_s, 1)} (summary closed_at -> analysed_at; "
+                         "the stream sends it within one tick, 0.1 s)"),
+    ]
+
+
 def _largest_difference(compared: list[dict]) -> float:
     """Largest |live - offline| in % over the distances; NaN if a distance has no live value."""
     values = [row["difference_pct"] for row in compared]
@@ -335,4 +422,5 @@ def run(quick: bool) -> list[BenchResult]:
 
     # As the daemon runs (its lifespan applies the same settings to the HTTP rows too).
     with live_process(ServiceSettings().gil_switch_interval_s):
-        return _throughput(quick) + _arm_latency(quick) + _sim_realtime(quick)
+        return (_throughput(quick) + _arm_latency(quick) + _sim_realtime(quick)
+                + _live_vs_offline(quick))

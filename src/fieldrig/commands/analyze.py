@@ -115,7 +115,8 @@ def run(args: argparse.Namespace) -> int:
         raise FieldrigError("nothing to analyse: give SHOT.h5, or --station S.toml with "
                             "--raw NAME=FILE.raw per camera")
     loaded = time.perf_counter()
-    config = load_config(args.config)
+    # Without --config, the station's [measure] (as the daemon's live and offline passes).
+    config = load_config(args.config) if args.config else None
     measurement = analyze(station, events, detonation_hint_us=fire, distances_m=args.at,
                           config=config, motion_field=not args.no_motion_field)
     result = measurement.result

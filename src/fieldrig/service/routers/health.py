@@ -11,6 +11,7 @@ from fieldrig.live.acquisition import CameraState
 from fieldrig.live.rig import LiveRig
 from fieldrig.service.deps import RigDep
 from fieldrig.service.models import Health
+from fieldrig.service.routers.live import drops_by_cause
 
 router = APIRouter(tags=["health"])
 
@@ -58,8 +59,16 @@ def prometheus_text(rig: LiveRig) -> str:
     metric("fieldrig_camera_temperature_celsius", "gauge", "Sensor temperature where reported.",
            [({"camera": n}, w.stats.temperature_c) for n, w in workers if w.stats.temperature_c is not None])
     bus = rig.bus.stats()
+    # The live extractor's bus drops include what it did not need (outside every shot
+    # window): its losses are in fieldrig_dropped_events_total below, by cause.
     metric("fieldrig_bus_dropped_events_total", "counter", "Events a bus consumer lost (full queue).",
-           [({"consumer": s.name}, s.dropped_events) for s in bus])
+           [({"consumer": s.name}, s.dropped_events) for s in bus if s.name != "live"])
+    metric("fieldrig_dropped_events_total", "counter",
+           "Events lost or not read within shot windows, per camera and cause: camera (the "
+           "camera or its driver), bus (the queue to the recorder), extractor_skipped and "
+           "extractor_thinned (the live extractor; the recording has them).",
+           [({"camera": camera, "cause": cause}, n)
+            for camera, causes in drops_by_cause(rig).items() for cause, n in causes.items()])
     metric("fieldrig_bus_queued_events", "gauge", "Events waiting in a consumer's queue.",
            [({"consumer": s.name}, s.queued_events) for s in bus])
     metric("fieldrig_bus_delivered_events_total", "counter", "Events delivered to a consumer.",
@@ -80,6 +89,9 @@ def prometheus_text(rig: LiveRig) -> str:
         metric("fieldrig_live_thinned_events_total", "counter",
                "Events the live extractor passed over while it read a sample of each packet.",
                [({}, live.get("thinned_events", 0))])
+        metric("fieldrig_live_not_needed_events_total", "counter",
+               "Events outside every shot window the live extractor passed by (not drops).",
+               [({}, live.get("not_needed_events", 0))])
         metric("fieldrig_live_keep_every", "gauge",
                "The live extractor reads one run of events in this many (1: all of them).",
                [({}, live.get("keep_every", 1))])
