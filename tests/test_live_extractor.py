@@ -52,7 +52,7 @@ def test_fed_the_whole_shot_the_live_result_is_the_offline_result(extractor, sta
     sim = SimRig(station, SimConfig(**SCENE))
     sim.detonate(FIRE_US)
     rig.machine.begin("s1", ShotWindow(post_trigger_ms=60), "test", "armed")
-    wait_for(lambda: (live.latest() or {}).get("shot_id") == "s1", what="the armed shot's estimate")
+    wait_for(lambda: getattr(live.latest(), "shot_id", None) == "s1", what="the armed shot's estimate")
     rig.machine.fire_time_us = FIRE_US
     rig.machine.transition(ShotState.TRIGGERED, "controller", "fire")
     parts, revisions = [], []
@@ -63,13 +63,13 @@ def test_fed_the_whole_shot_the_live_result_is_the_offline_result(extractor, sta
         wait_for(lambda end=t0 + PACKET_US: live._track is not None and
                  live._track.census["middle"].newest_us >= end and not live._track.dirty,
                  what=f"the estimate at {t0 + PACKET_US} us")
-        revisions.append(live.tracks()["revision"])
+        revisions.append(live.tracks().revision)
     tracks = live.tracks()
-    assert tracks["shot_id"] == "s1" and revisions == sorted(revisions)
-    tracked = [s for s in tracks["cameras"]["middle"] if s["status"] == "ok"]
+    assert tracks.shot_id == "s1" and revisions == sorted(revisions)
+    tracked = [s for s in tracks.cameras["middle"] if s.status == "ok"]
     assert len(tracked) > 10
     for sector in tracked:  # the whole track so far, in time order
-        assert sector["t_us"] == sorted(sector["t_us"]) and len(sector["t_us"]) >= 5
+        assert sector.t_us == sorted(sector.t_us) and len(sector.t_us) >= 5
     rig.machine.transition(ShotState.RECORDING, "recorder", "recording")
     rig.machine.transition(ShotState.FINALIZING, "recorder", "window complete")
     result = live.shot_summary("s1")
@@ -83,8 +83,8 @@ def test_fed_the_whole_shot_the_live_result_is_the_offline_result(extractor, sta
     # A new shot starts empty: nothing of s1 under its id.
     rig.machine.transition(ShotState.IDLE, "recorder", "closed")
     rig.machine.begin("s2", ShotWindow(post_trigger_ms=60), "test", "armed")
-    wait_for(lambda: (live.latest() or {}).get("shot_id") == "s2", what="the new shot's estimate")
-    assert live.latest()["cameras"] == {} and live.tracks()["cameras"] == {}
+    wait_for(lambda: getattr(live.latest(), "shot_id", None) == "s2", what="the new shot's estimate")
+    assert live.latest().cameras == {} and live.tracks().cameras == {}
 
 
 def test_a_shot_counts_only_the_skipped_events_of_its_window(station, tmp_path):
@@ -141,7 +141,7 @@ def test_packets_that_waited_too_long_are_skipped_and_counted_in_the_shot(statio
     time.sleep(0.02)  # all three are now older than 5 ms
     live.start()
     wait_for(lambda: live.latest() is not None, what="the newest packet's estimate")
-    assert live.latest()["cameras"]["middle"]["t_after_fire_ms"] == 4.0
+    assert live.latest().cameras["middle"].t_after_fire_ms == 4.0
     machine.transition(ShotState.RECORDING, "recorder", "recording")
     machine.transition(ShotState.FINALIZING, "recorder", "window complete")
     wait_for(lambda: live.shot_summary("s1", timeout_s=0) is not None, what="the shot's live result")

@@ -182,10 +182,9 @@ def test_an_operator_arms_and_fires_and_sees_the_shot_and_its_result(daemon, bro
 def test_a_client_that_joins_late_gets_the_whole_shot(daemon, browser):
     rig, base = daemon
     tracks = rig.extractor.tracks()
-    if tracks is None or not tracks["cameras"]:
+    if tracks is None or not tracks.cameras:
         pytest.skip("runs after the operator's shot")
-    expected = sum(len(s.get("t_us", [])) for sectors in tracks["cameras"].values()
-                   for s in sectors)
+    expected = sum(len(s.t_us) for sectors in tracks.cameras.values() for s in sectors)
     tab = Page(browser, base, VIEWER)
     try:
         tab.page.wait_for_function(

@@ -103,6 +103,10 @@ def test_health_metrics_and_page(daemon):
     metrics = client.get("/metrics").text
     assert 'fieldrig_camera_events_total{camera="middle"}' in metrics
     assert 'fieldrig_bus_dropped_events_total{consumer="recorder"} 0' in metrics
+    # Drops by camera and cause; the live extractor's idle passing-by is not a drop.
+    assert 'fieldrig_dropped_events_total{camera="middle",cause="bus"} 0' in metrics
+    assert 'fieldrig_dropped_events_total{camera="middle",cause="extractor_skipped"} 0' in metrics
+    assert 'fieldrig_bus_dropped_events_total{consumer="live"}' not in metrics
     assert "fieldrig_live_keep_every 1" in metrics  # the daemon's live extractor never thins
     assert "fieldrig live" in client.get("/").text
 
@@ -129,9 +133,8 @@ class LiveReader(threading.Thread):
             for line in reply.iter_lines():
                 if line.startswith("event: "):
                     kind = line[7:]
-                elif line.startswith("data: "):
-                    if kind == "live":  # (tracks and result events are the page's)
-                        self.updates.append((time.monotonic(), json.loads(line[6:])))
+                elif line.startswith("data: ") and kind == "live":  # (tracks, result: the page's)
+                    self.updates.append((time.monotonic(), json.loads(line[6:])))
                 if self.stop.is_set():
                     return
 

@@ -39,6 +39,13 @@ from fieldrig import physics
 from fieldrig.events import EVENT_DTYPE, Packet
 from fieldrig.live._kernels import collect_first_events, time_cuts
 from fieldrig.live.bus import BusClosed, Delivery
+from fieldrig.live.estimates import (
+    CameraEstimate,
+    ExtractorReading,
+    LiveEstimate,
+    LiveTracks,
+    SectorTrack,
+)
 from fieldrig.live.ring import PreTriggerRing
 from fieldrig.live.shot import ShotState, ShotWindow
 
@@ -129,9 +136,9 @@ class _ShotTrack:
         self.window = window
         self.fire_us = self.start_us = self.end_us = 0
         self.census = {name: _Census(polar) for name, polar in polars.items()}
-        self.cameras: dict[str, dict[str, Any]] = {}
+        self.cameras: dict[str, CameraEstimate] = {}
         """Per camera, the newest estimate (light: radius, velocity, counts)."""
-        self.tracks: dict[str, list[dict[str, Any]]] = {}
+        self.tracks: dict[str, list[SectorTrack]] = {}
         """Per camera, every sector's r(t) and v so far (the whole track, not a sample)."""
         self.fronts: dict[str, Any] = {}
         """Per camera, the newest CameraFronts."""
@@ -157,19 +164,20 @@ def _event_percentile(samples: np.ndarray, q: float) -> float | None:
     return float(samples[order[np.searchsorted(cumulative, q / 100 * cumulative[-1])], 0])
 
 
-def _binned_track(t: np.ndarray, r: np.ndarray, psi: Any) -> dict[str, list[float]]:
+def _binned_track(t: np.ndarray, r: np.ndarray, psi: Any
+                  ) -> tuple[list[float], list[float], list[float]]:
     """A sector's front points (in time order) as one point per TRACK_BIN_US bin: the
     mean time and the (lower) median radius of the bin's points, and Psi's velocity there."""
     if not t.size:
-        return {"t_us": [], "r_m": [], "v_mps": []}
+        return [], [], []
     bins = ((t - t[0]) // TRACK_BIN_US).astype(np.int64)
     starts = np.flatnonzero(np.concatenate(([True], bins[1:] != bins[:-1])))
     counts = np.diff(np.append(starts, t.size))
     by_radius = np.lexsort((r, bins))  # within each bin (bins never decrease), by radius
     rb = r[by_radius[starts + (counts - 1) // 2]]
     tb = np.add.reduceat(t, starts) / counts
-    return {"t_us": np.round(tb).tolist(), "r_m": np.round(rb, 4).tolist(),
-            "v_mps": np.round(psi.velocity(tb), 1).tolist()}
+    return (np.round(tb).tolist(), np.round(rb, 4).tolist(),
+            np.round(psi.velocity(tb), 1).tolist())
 
 
 class LiveExtractor:
@@ -202,8 +210,8 @@ class LiveExtractor:
         self._started: set[str] = set()
         self._synced_ns = 0
         self._lock = threading.Lock()
-        self._latest: dict[str, Any] | None = None
-        self._tracks: dict[str, Any] | None = None
+        self._latest: LiveEstimate | None = None
+        self._tracks: LiveTracks | None = None
         self._pending: dict[str, list[tuple[int, int]]] = {}
         """Per camera, (arrival ns, events) of slices taken since its last published estimate."""
         self._latency: deque[tuple[float, int]] = deque(maxlen=LATENCY_SAMPLES)
@@ -218,6 +226,10 @@ class LiveExtractor:
         self._thinned_by_camera: dict[str, int] = {}
         self._last_chain = 0.0
         self.fits = 0
+        self._shot_changed = threading.Event()
+        """Set by the shot machine on every transition (it pushes its changes)."""
+        self._shot_changed.set()
+        self.machine.listen(lambda _transition: self._shot_changed.set())
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="live-extractor", daemon=True)
         self._warm_up()
@@ -277,7 +289,11 @@ class LiveExtractor:
                 delivery = self.subscription.get(0.01)
             except BusClosed:
                 return
-            self._sync_shot()
+            if self._shot_changed.is_set():
+                self._shot_changed.clear()
+                self._sync_shot()
+            else:  # no change since the last look: it is still current
+                self._synced_ns = time.monotonic_ns()
             if delivery is not None:
                 self._consume(delivery)
             else:  # idle: run the chain on what the last packets added
@@ -290,10 +306,14 @@ class LiveExtractor:
             state, shot_id, fire, window = (machine.state, machine.shot_id, machine.fire_time_us,
                                             machine.window)
         track = self._track
-        if track is not None and (shot_id != track.shot_id or (
-                state in (ShotState.IDLE, ShotState.FINALIZING) and self._caught_up(track))):
-            self._finish(track)
-            self._track = None
+        closed = track is not None and (shot_id != track.shot_id or
+                                        state in (ShotState.IDLE, ShotState.FINALIZING))
+        if track is not None and closed:
+            if shot_id != track.shot_id or self._caught_up(track):
+                self._finish(track)
+                self._track = None
+            else:
+                self._shot_changed.set()  # look again after the next packet
         if state == ShotState.ARMED and window is not None and \
                 (self._armed is None or self._armed.shot_id != shot_id):
             assert shot_id is not None
@@ -404,11 +424,11 @@ class LiveExtractor:
         outer = self.config.window_radius_m[1] if final else self.outer_window_m(track, name)
         if not final and outer <= self.config.window_radius_m[0] + 0.5:
             # The front has not passed the inner window yet: counts only.
-            track.cameras[name] = {
-                "radius_m": None, "velocity_mps": None, "estimate_t_after_fire_ms": None,
-                "t_after_fire_ms": (census.newest_us - track.fire_us) / 1000,
-                "first_events": n, "hot_pixels": int(census.hot.sum()), "sectors_ok": 0,
-                "outer_window_m": outer, "thinned_events": census.thinned}
+            track.cameras[name] = CameraEstimate(
+                radius_m=None, velocity_mps=None, estimate_t_after_fire_ms=None,
+                t_after_fire_ms=(census.newest_us - track.fire_us) / 1000, first_events=n,
+                hot_pixels=int(census.hot.sum()), sectors_ok=0, outer_window_m=outer,
+                thinned_events=census.thinned)
             return
         fronts = extract_first_events(
             np.arange(n, dtype=np.int64), census.pixel[:n], census.t[:n], census.sector[:n],
@@ -417,11 +437,11 @@ class LiveExtractor:
         census.chained_n = n
         sectors, radii, speeds, times = [], [], [], []
         for sector in fronts.sectors:
-            row: dict[str, Any] = {"sector": sector.sector, "alpha_deg": sector.alpha_deg,
-                                   "status": sector.status}
+            row = SectorTrack(sector=sector.sector, alpha_deg=sector.alpha_deg,
+                              status=sector.status)
             if sector.ok:
                 t, r, psi, _ = sector_psi(fronts, sector, self.config)
-                row.update(_binned_track(t, r, psi))
+                row.t_us, row.r_m, row.v_mps = _binned_track(t, r, psi)
                 t_end = psi.t_hi_us
                 radii.append(float(psi.radius(t_end)))
                 speeds.append(float(psi.velocity(t_end)))
@@ -430,13 +450,13 @@ class LiveExtractor:
         ok = len(radii)
         track.fronts[name] = fronts
         track.tracks[name] = sectors
-        track.cameras[name] = {
-            "radius_m": float(median(radii)) if ok else None,
-            "velocity_mps": float(median(speeds)) if ok else None,
-            "estimate_t_after_fire_ms": (median(times) - track.fire_us) / 1000 if ok else None,
-            "t_after_fire_ms": (census.newest_us - track.fire_us) / 1000,
-            "first_events": n, "hot_pixels": int(census.hot.sum()), "sectors_ok": ok,
-            "outer_window_m": outer, "thinned_events": census.thinned}
+        track.cameras[name] = CameraEstimate(
+            radius_m=float(median(radii)) if ok else None,
+            velocity_mps=float(median(speeds)) if ok else None,
+            estimate_t_after_fire_ms=(median(times) - track.fire_us) / 1000 if ok else None,
+            t_after_fire_ms=(census.newest_us - track.fire_us) / 1000, first_events=n,
+            hot_pixels=int(census.hot.sum()), sectors_ok=ok, outer_window_m=outer,
+            thinned_events=census.thinned)
 
     def _refit(self, force_chain: bool = False) -> None:
         track = self._track
@@ -457,11 +477,11 @@ class LiveExtractor:
         """Publish the track's estimates; the slices taken of ``camera`` (None: every
         camera) are now in them (their latency is measured to here)."""
         track.revision += 1
-        estimate = {"shot_id": track.shot_id, "fire_time_us": track.fire_us or None,
-                    "cameras": dict(track.cameras), "fit": self.fits,
-                    "revision": track.revision, "keep_every_max": track.keep_every_max}
-        tracks = {"shot_id": track.shot_id, "revision": track.revision,
-                  "fire_time_us": track.fire_us or None, "cameras": dict(track.tracks)}
+        estimate = LiveEstimate(shot_id=track.shot_id, fire_time_us=track.fire_us or None,
+                                cameras=dict(track.cameras), fit=self.fits,
+                                revision=track.revision, keep_every_max=track.keep_every_max)
+        tracks = LiveTracks(shot_id=track.shot_id, revision=track.revision,
+                            fire_time_us=track.fire_us or None, cameras=dict(track.tracks))
         now = time.monotonic_ns()
         done = [self._pending.pop(camera, [])] if camera is not None else list(self._pending.values())
         if camera is None:
@@ -516,21 +536,21 @@ class LiveExtractor:
         }
 
     # --- what others read -------------------------------------------------------------
-    def latest(self) -> dict[str, Any] | None:
+    def latest(self) -> LiveEstimate | None:
         with self._lock:
             return self._latest
 
-    def tracks(self) -> dict[str, Any] | None:
+    def tracks(self) -> LiveTracks | None:
         """The shot's whole r(t) per camera and sector so far, with its ``revision``."""
         with self._lock:
             return self._tracks
 
-    def reading(self) -> dict[str, int]:
+    def reading(self) -> ExtractorReading:
         """How much of the shots' windows the extractor reads (cheap: for every live update)."""
         with self._lock:
             skipped = self._skipped_total
-        return {"keep_every": self.thinning.keep_every, "thinned_events": self._thinned,
-                "skipped_events": skipped}
+        return ExtractorReading(keep_every=self.thinning.keep_every,
+                                thinned_events=self._thinned, skipped_events=skipped)
 
     def stats(self) -> dict[str, Any]:
         """:meth:`reading`, and skips per camera, queue depth and latency percentiles."""
@@ -538,7 +558,7 @@ class LiveExtractor:
             samples = np.array(self._latency, float).reshape(-1, 2)
             by_camera = dict(self._skipped_by_camera)
         sub = self.subscription.stats()
-        return {"fits": self.fits, **self.reading(),
+        return {"fits": self.fits, **self.reading().model_dump(),
                 "skipped_by_camera": by_camera, "thinned_by_camera": dict(self._thinned_by_camera), "queued_events": sub.queued_events,
                 "not_needed_events": max(0, sub.dropped_events - self._skipped_total),
                 "latency_p50_s": _event_percentile(samples, 50),

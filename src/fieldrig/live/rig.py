@@ -14,6 +14,7 @@ import shutil
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from datetime import UTC, datetime
 from pathlib import Path
@@ -437,13 +438,19 @@ class LiveRig:
                         for name in self.workers},
             "audit": [t.model_dump(mode="json") for t in self.machine.recent(outcome.shot_id)],
         }
+        analyse = self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None
+        # The offline pass starts now, beside the live side's last fit (its own process).
+        pending = None
+        if analyse:
+            analysis = ThreadPoolExecutor(1, thread_name_prefix="analysis")
+            pending = analysis.submit(self.analyzer, outcome.path)
+            analysis.shutdown(wait=False)  # (the submitted analysis still runs)
         if self.extractor is not None:
             summary["live"] = self.extractor.shot_summary(outcome.shot_id)
-        analyse = self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None
         self.latest_result = {**summary, "offline_pending": analyse}
-        if analyse:
+        if pending is not None:
             try:
-                offline = self.analyzer(outcome.path)
+                offline = pending.result()
                 summary["offline"] = offline
                 if self.extractor is not None:
                     summary["live_vs_offline"] = self.extractor.compare(summary["live"], offline)

@@ -9,6 +9,7 @@ from pydantic import BaseModel
 from fieldrig.clock import ClockModel
 from fieldrig.live.bus import SubscriptionStats
 from fieldrig.live.controller import ControllerStatus
+from fieldrig.live.estimates import ExtractorReading, LiveEstimate
 from fieldrig.live.rig import SyncReport
 from fieldrig.live.shot import ShotWindow, Transition
 
@@ -101,3 +102,54 @@ class Health(BaseModel):
     ok: bool
     state: str
     detail: str = ""
+
+
+class CameraDrops(BaseModel):
+    """Events of one camera lost or not read within shot windows, by cause (not the events
+    the live extractor does not need outside them)."""
+
+    camera: int
+    """Lost by the camera or its driver."""
+    bus: int
+    """Dropped by the bus queue to the recorder (not in the file)."""
+    extractor_skipped: int
+    """Skipped by the live extractor (in the file; not in the live estimate)."""
+    extractor_thinned: int
+    """Passed over by the live extractor's thinned reading (in the file)."""
+
+
+class CameraLive(BaseModel):
+    state: str
+    error: str | None
+    rate_ev_s: float
+    t_master_us: int | None
+    temperature_c: float | None
+    clock_locked: bool
+    clock_residual_us: float | None
+    clock_method: str
+    drops: CameraDrops
+
+
+class LiveShot(BaseModel):
+    state: str
+    shot_id: str | None
+    fire_time_us: int | None
+    last_fault: str | None
+    window: ShotWindow | None
+
+
+class LiveUpdate(BaseModel):
+    """The body of a ``live`` event of /api/v1/live (besides ``seq`` and ``skipped``)."""
+
+    station: str
+    shot: LiveShot
+    cameras: dict[str, CameraLive]
+    controller: ControllerStatus
+    sync: SyncReport | None
+    estimates: LiveEstimate | None
+    extractor: ExtractorReading | None
+    tracks_revision: str | None
+    """Shot id and revision of the newest tracks (a ``tracks`` event follows a change)."""
+    result_key: str | None
+    """Shot id and offline state of the newest result (a ``result`` event follows a change)."""
+    faults: list[str]

@@ -68,7 +68,8 @@ def prometheus_text(rig: LiveRig) -> str:
            "camera or its driver), bus (the queue to the recorder), extractor_skipped and "
            "extractor_thinned (the live extractor; the recording has them).",
            [({"camera": camera, "cause": cause}, n)
-            for camera, causes in drops_by_cause(rig).items() for cause, n in causes.items()])
+            for camera, causes in drops_by_cause(rig).items()
+            for cause, n in causes.model_dump().items()])
     metric("fieldrig_bus_queued_events", "gauge", "Events waiting in a consumer's queue.",
            [({"consumer": s.name}, s.queued_events) for s in bus])
     metric("fieldrig_bus_delivered_events_total", "counter", "Events delivered to a consumer.",

@@ -20,7 +20,6 @@ import asyncio
 import json
 import time
 from collections.abc import AsyncIterator
-from typing import Any
 
 import numpy as np
 from fastapi import APIRouter, Request
@@ -30,57 +29,47 @@ from pydantic import BaseModel
 from fieldrig import physics
 from fieldrig.live.rig import LiveRig
 from fieldrig.service.deps import RigDep, Viewer
+from fieldrig.service.models import CameraDrops, CameraLive, LiveShot, LiveUpdate
 
 router = APIRouter(prefix="/api/v1", tags=["live"])
 
 
-def drops_by_cause(rig: LiveRig) -> dict[str, dict[str, int]]:
-    """Per camera, events lost or not read, by where: the camera or its driver, the bus
-    queue to the recorder, the live extractor (skipped packets, thinned reading) within
-    shot windows. Events the extractor does not need (outside every window) are none of
-    these."""
+def drops_by_cause(rig: LiveRig) -> dict[str, CameraDrops]:
+    """Per camera, events lost or not read within shot windows, by cause (CameraDrops)."""
     recorder = next((s for s in rig.bus.stats() if s.name == "recorder"), None)
     live = rig.extractor.stats() if rig.extractor is not None else {}
-    return {name: {"camera": w.stats.source_dropped,
-                   "bus": recorder.dropped_by_camera.get(name, 0) if recorder else 0,
-                   "extractor_skipped": live.get("skipped_by_camera", {}).get(name, 0),
-                   "extractor_thinned": live.get("thinned_by_camera", {}).get(name, 0)}
+    return {name: CameraDrops(
+                camera=w.stats.source_dropped,
+                bus=recorder.dropped_by_camera.get(name, 0) if recorder else 0,
+                extractor_skipped=live.get("skipped_by_camera", {}).get(name, 0),
+                extractor_thinned=live.get("thinned_by_camera", {}).get(name, 0))
             for name, w in rig.workers.items()}
 
 
-def live_snapshot(rig: LiveRig) -> dict[str, Any]:
+def live_snapshot(rig: LiveRig) -> LiveUpdate:
     """What one live update holds: the rig's state per camera and the live estimate."""
     with rig.machine.lock:
-        window = rig.machine.window
-        shot = {"state": rig.machine.state.value, "shot_id": rig.machine.shot_id,
-                "fire_time_us": rig.machine.fire_time_us, "last_fault": rig.machine.last_fault,
-                "window": window.model_dump() if window is not None else None}
+        shot = LiveShot(state=rig.machine.state.value, shot_id=rig.machine.shot_id,
+                        fire_time_us=rig.machine.fire_time_us,
+                        last_fault=rig.machine.last_fault, window=rig.machine.window)
     drops = drops_by_cause(rig)
-    cameras = {name: {"state": w.stats.state.value, "error": w.stats.error,
-                      "rate_ev_s": w.stats.rate_ev_s, "t_master_us": w.stats.last_t_master_us,
-                      "temperature_c": w.stats.temperature_c,
-                      "clock_locked": w.clock.locked,
-                      "clock_residual_us": w.clock.model.residual_rms_us,
-                      "clock_method": w.clock.model.method, "drops": drops[name]}
+    cameras = {name: CameraLive(state=w.stats.state.value, error=w.stats.error,
+                                rate_ev_s=w.stats.rate_ev_s, t_master_us=w.stats.last_t_master_us,
+                                temperature_c=w.stats.temperature_c, clock_locked=w.clock.locked,
+                                clock_residual_us=w.clock.model.residual_rms_us,
+                                clock_method=w.clock.model.method, drops=drops[name])
                for name, w in rig.workers.items()}
-    sync = rig.last_sync.model_dump() if rig.last_sync is not None else None
-    estimates = rig.extractor.latest() if rig.extractor is not None else None
-    reading = rig.extractor.reading() if rig.extractor is not None else None
-    return {"station": rig.station.name, "shot": shot, "cameras": cameras,
-            "controller": rig.controller.status().model_dump(), "sync": sync,
-            "estimates": estimates, "extractor": reading,
-            "tracks_revision": _tracks_key(rig), "result_key": _result_key(rig),
-            "faults": rig.faults[-5:]}
-
-
-def _tracks_key(rig: LiveRig) -> str | None:
-    tracks = rig.extractor.tracks() if rig.extractor is not None else None
-    return None if tracks is None else f"{tracks['shot_id']}/{tracks['revision']}"
-
-
-def _result_key(rig: LiveRig) -> str | None:
+    extractor = rig.extractor
+    tracks = extractor.tracks() if extractor is not None else None
     result = rig.latest_result
-    return None if result is None else f"{result['shot_id']}/{result.get('offline_pending')}"
+    return LiveUpdate(
+        station=rig.station.name, shot=shot, cameras=cameras,
+        controller=rig.controller.status(), sync=rig.last_sync,
+        estimates=extractor.latest() if extractor is not None else None,
+        extractor=extractor.reading() if extractor is not None else None,
+        tracks_revision=None if tracks is None else f"{tracks.shot_id}/{tracks.revision}",
+        result_key=None if result is None else f"{result['shot_id']}/{result.get('offline_pending')}",
+        faults=rig.faults[-5:])
 
 
 class SharedSnapshot:
@@ -90,20 +79,20 @@ class SharedSnapshot:
     def __init__(self) -> None:
         self.tick = -1
         self.body = "{}"
-        self.snapshot: dict[str, Any] = {}
+        self.snapshot: LiveUpdate | None = None
         self._tracks: tuple[str | None, str] = (None, "null")
         self._result: tuple[str | None, str] = (None, "null")
 
     def body_at(self, rig: LiveRig, tick: int) -> str:
         if tick != self.tick:
             self.snapshot = live_snapshot(rig)
-            self.tick, self.body = tick, json.dumps(self.snapshot, default=str)
+            self.tick, self.body = tick, self.snapshot.model_dump_json()
         return self.body
 
     def tracks_body(self, rig: LiveRig, key: str | None) -> str:
         if key != self._tracks[0]:
             tracks = rig.extractor.tracks() if rig.extractor is not None else None
-            self._tracks = (key, json.dumps(tracks, default=str))
+            self._tracks = (key, tracks.model_dump_json() if tracks is not None else "null")
         return self._tracks[1]
 
     def result_body(self, rig: LiveRig, key: str | None) -> str:
@@ -123,11 +112,11 @@ async def _events(request: Request, rig: LiveRig, hz: float) -> AsyncIterator[by
         skipped = 0 if sent is None else max(0, tick - sent - 1)
         sent = tick
         body = shared.body_at(rig, tick)
-        tracks_key = shared.snapshot.get("tracks_revision")
+        tracks_key = shared.snapshot.tracks_revision if shared.snapshot else None
         if tracks_key is not None and tracks_key != sent_tracks:
             sent_tracks = tracks_key
             yield f"event: tracks\ndata: {shared.tracks_body(rig, tracks_key)}\n\n".encode()
-        result_key = shared.snapshot.get("result_key")
+        result_key = shared.snapshot.result_key if shared.snapshot else None
         if result_key is not None and result_key != sent_result:
             sent_result = result_key
             yield f"event: result\ndata: {shared.result_body(rig, result_key)}\n\n".encode()
