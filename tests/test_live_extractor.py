@@ -227,7 +227,7 @@ def test_the_warm_up_compiles_every_kernel_layout_a_shot_uses(station, tmp_path)
 def test_thinning_reads_less_while_behind_and_everything_once_caught_up():
     from fieldrig.live.extractor import Thinning
 
-    thinning = Thinning(max_age_ns=15_000_000, max_keep_every=64)
+    thinning = Thinning(max_keep_every=64, behind_s=0.005, caught_up_s=0.002)
     assert thinning.update(1_000_000, more_waiting=True) == 1
     assert thinning.update(6_000_000, more_waiting=False) == 1  # nothing newer waits
     assert [thinning.update(6_000_000, more_waiting=True) for _ in range(3)] == [2, 4, 8]
@@ -236,7 +236,7 @@ def test_thinning_reads_less_while_behind_and_everything_once_caught_up():
         thinning.update(14_000_000, more_waiting=True)
     assert thinning.keep_every == 64
     assert thinning.update(1_000_000, more_waiting=True) == 32
-    never = Thinning(max_age_ns=15_000_000, max_keep_every=1)
+    never = Thinning(max_keep_every=1, behind_s=0.005, caught_up_s=0.002)
     assert [never.update(14_000_000, more_waiting=True) for _ in range(3)] == [1, 1, 1]
 
 

@@ -79,6 +79,12 @@ DISTANCES_M = (4.0, 6.0, 8.0)
 """Where the shot's live result gives velocity (``fieldrig analyze``'s default)."""
 
 
+THIN_BEHIND_S = 0.005
+"""A slice that waited longer than this, with more waiting, halves what is read."""
+THIN_CAUGHT_UP_S = 0.002
+"""A slice that waited less than this doubles it (up to everything)."""
+
+
 class Thinning:
     """How much of the stream the extractor reads: all of it while it keeps up.
 
@@ -87,15 +93,16 @@ class Thinning:
     each pixel's first events along the whole front (a pixel fires several times as the
     front passes, so most pixels are still seen within microseconds of their first
     event). The share is set from how long the slice about to be read has waited since
-    it arrived: past a third of the age bound with more waiting, half as much is read
-    (down to 1 / ``max_keep_every``); under an eighth, twice as much, up to everything.
+    it arrived: past ``behind_s`` with more waiting, half as much is read (down to
+    1 / ``max_keep_every``); under ``caught_up_s``, twice as much, up to everything.
     """
 
-    def __init__(self, max_age_ns: int, max_keep_every: int) -> None:
+    def __init__(self, max_keep_every: int, behind_s: float = THIN_BEHIND_S,
+                 caught_up_s: float = THIN_CAUGHT_UP_S) -> None:
         self.keep_every = 1
         self.max_keep_every = max_keep_every
-        self.behind_ns = max_age_ns // 3
-        self.caught_up_ns = max_age_ns // 8
+        self.behind_ns = int(behind_s * 1e9)
+        self.caught_up_ns = int(caught_up_s * 1e9)
 
     def update(self, waited_ns: int, more_waiting: bool) -> int:
         if waited_ns > self.behind_ns and more_waiting:
@@ -220,7 +227,7 @@ class LiveExtractor:
         self._skipped_total = 0
         self._skipped_by_camera: dict[str, int] = {}
         self.subscription.on_drop = self._count_skipped
-        self.thinning = Thinning(int(settings.live_max_age_s * 1e9), settings.live_max_keep_every)
+        self.thinning = Thinning(settings.live_max_keep_every)
         self._thinned = 0
         """Events of shot windows passed over by thinning, since start."""
         self._thinned_by_camera: dict[str, int] = {}

@@ -65,12 +65,14 @@ class RigSettings(BaseModel):
     """Bound of the recorder's queue (default: 1 GiB of events). A blast is a burst: the
     default simulated shot brings 21 M events (340 MB) in 45 ms, which the recorder
     writes over about half a second; the queue holds the difference."""
-    live_queue_events: int = Field(default=4_000_000, gt=0)
-    live_max_age_s: float = Field(default=0.25, gt=0)
-    """The live extractor skips (and counts) packets that waited longer than this, once it
-    already thins all it may: it tracks the whole shot, so it first reads less of each packet
-    (``live_max_keep_every``, past a third of this wait) and skips only beyond. A skipped
-    packet is a hole in every sector's track; a thinned one is not."""
+    live_queue_events: int = Field(default=32_000_000, gt=0)
+    """Bound of the live extractor's queue: a whole default shot's burst (21 M events). It
+    holds the same packets as the recorder's queue, not copies: it costs no memory of its own."""
+    live_max_age_s: float = Field(default=1.0, gt=0)
+    """The live extractor skips (and counts) packets that waited longer than this. It tracks
+    the whole shot: behind by 5 ms it first reads less of each packet
+    (``live_max_keep_every``); a skipped packet is a hole in every sector's track, a
+    thinned one is not."""
     live_max_keep_every: int = Field(default=64, ge=1, le=1024)
     """While behind, the live extractor reads at least one run of events in this many (1:
     it never thins, and skips instead). Every event of the simulated shot thinned 1/64:

@@ -28,7 +28,7 @@ class ServiceSettings(BaseSettings):
     """At most this much recorded data is at risk in a crash."""
     live_hz: float = Field(default=10.0, gt=0, le=100)
     """Rate of the live stream's updates."""
-    live_max_age_s: float = Field(default=0.25, gt=0)
+    live_max_age_s: float = Field(default=1.0, gt=0)
     """The live extractor skips (and counts) packets older than this once it thins all it
     may (RigSettings.live_max_age_s); the offline pass at the end sees every event."""
     live_max_keep_every: int = Field(default=64, ge=1, le=1024)

@@ -180,7 +180,8 @@ function onLive(m) {
     (m.faults && m.faults.length ? ` ${m.faults.length} recent fault(s): ${m.faults[m.faults.length - 1]}` : "");
   const est = m.estimates;
   const erows = [];
-  if (est && est.cameras) for (const [name, e] of Object.entries(est.cameras)) {
+  if (est && est.cameras) for (const name of page.cameras.filter(n => n in est.cameras)) {
+    const e = est.cameras[name];
     erows.push(`<tr><td>${swatch(name)}</td><td>${fmt(e.radius_m, 2)}</td><td>${fmt(e.velocity_mps, 0)}</td>` +
       `<td>${fmt(e.estimate_t_after_fire_ms, 1)}</td><td>${e.sectors_ok}</td><td>${e.first_events}</td>` +
       `<td>${fmt(e.outer_window_m, 1)}</td><td>${e.thinned_events}</td></tr>`);
@@ -208,6 +209,7 @@ function onResult(r) {
   page.result = r;
   $("result-shot").textContent = r ? `${r.shot_id} (${r.label || "no label"})` : "";
   if (!r) return;
+  $("table2").hidden = $("table3").hidden = false;
   const off = r.offline, live = r.live;
   $("result-state").textContent = r.offline_pending ? "offline analysis running\u2026" :
     off ? `offline analysis done ${r.analysed_at || ""}` : (r.offline_error ? `offline analysis failed: ${r.offline_error}` : "no offline analysis");
