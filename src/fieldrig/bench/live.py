@@ -124,10 +124,10 @@ def _sim_realtime(quick: bool) -> list[BenchResult]:
     ]
 
 
-def _radius_difference(live: dict, analysis: dict) -> float:
-    """Largest |live - offline| radius (%) from 3 to 11 m over the sectors both fitted:
-    the live Psi at the offline curve's times."""
-    worst = float("nan")
+def _radius_difference(live: dict, analysis: dict) -> tuple[float, float]:
+    """|live - offline| radius (%) from 3 to 11 m, the live Psi at the offline curve's
+    times, per sector both fitted: the largest over sectors, and the median sector's."""
+    per_sector = []
     for camera, sectors in (live.get("psi") or {}).items():
         offline = {round(a["alpha_deg"], 6): a for a in analysis["cameras"][camera]["angles"]
                    if a["status"] == "ok"}
@@ -141,9 +141,10 @@ def _radius_difference(live: dict, analysis: dict) -> float:
                 continue
             x = (t[inside] - sector["t_mid_us"]) / sector["t_scale_us"]
             live_r = np.polynomial.polynomial.polyval(x, sector["coefficients"])
-            difference = float(np.max(np.abs(live_r / r[inside] - 1.0)) * 100)
-            worst = difference if np.isnan(worst) else max(worst, difference)
-    return worst
+            per_sector.append(float(np.max(np.abs(live_r / r[inside] - 1.0)) * 100))
+    if not per_sector:
+        return float("nan"), float("nan")
+    return max(per_sector), float(np.median(per_sector))
 
 
 def _live_vs_offline(quick: bool) -> list[BenchResult]:
@@ -161,7 +162,8 @@ def _live_vs_offline(quick: bool) -> list[BenchResult]:
 
     runs = 2 if quick else 10
     station = load_station(default_station_path())
-    velocity, radius, latency, result_s, within = [], [], [], [], 0
+    velocity, radius, radius_median, latency, result_s, within = [], [], [], [], [], 0
+    skipped, thinned = [], []
     with tempfile.TemporaryDirectory() as tmp:
         settings = ServiceSettings(station=default_station_path(), shots_dir=Path(tmp), speed=1.0)
         rig = compose_rig(station, settings)
@@ -184,7 +186,11 @@ def _live_vs_offline(quick: bool) -> list[BenchResult]:
                 velocity.append(max((abs(v) for v in rows if v is not None), default=float("nan"))
                                 if rows and None not in rows else float("nan"))
                 analysis = json.loads((Path(tmp) / f"{shot_id}.analysis.json").read_text())
-                radius.append(_radius_difference(live, analysis))
+                largest, typical = _radius_difference(live, analysis)
+                radius.append(largest)
+                radius_median.append(typical)
+                skipped.append(live.get("skipped_events", 0) / 1e6)
+                thinned.append(live.get("thinned_events", 0) / 1e6)
                 latency.append((live.get("latency_p99_s") or float("nan")) * 1000)
                 closed = datetime.fromisoformat(summary["closed_at"])
                 analysed = datetime.fromisoformat(summary["analysed_at"])
@@ -195,11 +201,14 @@ def _live_vs_offline(quick: bool) -> list[BenchResult]:
     return [
         BenchResult(NAME, "sim shot in real time: runs with live within 0.5 % of offline at 4/6/8 m",
                     float(within), f"of {runs}", target=float(runs),
-                    note=f"largest |live - offline| velocity per run (%): {spread(velocity, 2)}"),
+                    note=f"largest |live - offline| velocity per run (%): {spread(velocity, 2)}; "
+                         f"events skipped / thinned per run (M): {spread(skipped, 1)} / "
+                         f"{spread(thinned, 1)} of about 21"),
         BenchResult(NAME, "sim shot in real time: live radius vs offline, 3-11 m, largest",
                     float(np.nanmax(radius)) if not all(np.isnan(radius)) else float("nan"), "%",
                     target=1.0, lower_is_better=True,
-                    note=f"per run: {spread(radius, 2)} (live Psi at the offline curve's times, "
+                    note=f"per run: {spread(radius, 2)}; the median sector's: "
+                         f"{spread(radius_median, 2)} (live Psi at the offline curve's times, "
                          "every sector both fitted)"),
         BenchResult(NAME, "sim shot in real time: live latency p99, worst run",
                     float(np.nanmax(latency)), "ms", target=50.0, lower_is_better=True,
