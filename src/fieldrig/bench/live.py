@@ -177,7 +177,8 @@ def _live_vs_offline(quick: bool) -> list[BenchResult]:
                 time.sleep(0.1)
                 rig.fire("bench")
                 _wait(lambda shot=shot_id: (rig.latest_result or {}).get("shot_id") == shot
-                      and not rig.latest_result.get("offline_pending"), 300)
+                      and not rig.latest_result.get("offline_pending")
+                      and rig.shot_summary(shot) is not None, 300)
                 summary = rig.shot_summary(shot_id) or {}
                 live = summary.get("live") or {}
                 rows = [r["difference_pct"] for r in summary.get("live_vs_offline") or []]
