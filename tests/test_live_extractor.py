@@ -245,13 +245,13 @@ def test_a_backlog_is_read_thinned_and_what_was_passed_over_is_counted(station, 
 
     machine = ShotMachine(tmp_path / "audit.jsonl")
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
-                          settings=RigSettings(shots_dir=tmp_path, live_max_age_s=0.015))
+                          settings=RigSettings(shots_dir=tmp_path))
     live = LiveExtractor(rig)  # not started: this test drives it
     sim = fire(live, machine)
     t0 = FIRE_US + 8000  # the front is in view
     events, triggers = sim.window("middle", t0, t0 + PACKET_US)
     rig.bus.publish(Packet("middle", events[:0], triggers, t0 + PACKET_US, t0 + 2 * PACKET_US))
-    waited_ms = 10  # within the age bound (15 ms), past a third of it
+    waited_ms = 60  # within the age bound (1 s), past the thinning's 50 ms
     live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + PACKET_US),
                            time.monotonic_ns() - waited_ms * 1_000_000))
     stats = live.stats()

@@ -79,9 +79,9 @@ DISTANCES_M = (4.0, 6.0, 8.0)
 """Where the shot's live result gives velocity (``fieldrig analyze``'s default)."""
 
 
-THIN_BEHIND_S = 0.005
+THIN_BEHIND_S = 0.05
 """A slice that waited longer than this, with more waiting, halves what is read."""
-THIN_CAUGHT_UP_S = 0.002
+THIN_CAUGHT_UP_S = 0.02
 """A slice that waited less than this doubles it (up to everything)."""
 
 

@@ -70,7 +70,7 @@ class RigSettings(BaseModel):
     holds the same packets as the recorder's queue, not copies: it costs no memory of its own."""
     live_max_age_s: float = Field(default=1.0, gt=0)
     """The live extractor skips (and counts) packets that waited longer than this. It tracks
-    the whole shot: behind by 5 ms it first reads less of each packet
+    the whole shot: behind by 50 ms it first reads less of each packet
     (``live_max_keep_every``); a skipped packet is a hole in every sector's track, a
     thinned one is not."""
     live_max_keep_every: int = Field(default=64, ge=1, le=1024)
