@@ -8,11 +8,19 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from fieldrig.errors import FieldrigError
+from fieldrig.station import describe_validation
 
-Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Vec3 = Annotated[list[Annotated[float, Field(ge=-1e3, le=1e3)]], Field(min_length=3, max_length=3)]
+
+MAX_TIME_US = 10**12
+"""Master times (detonation, pulse epoch) within 11 days of the clock's zero."""
+MAX_OFFSET_US = 3.6e9
+"""A slave clock's offset: within an hour of the master's."""
+MAX_DRIFT_PPM = 1000.0
+"""Crystal clocks drift tens of ppm; a thousand is a broken one."""
 
 
 class SimError(FieldrigError, ValueError):
@@ -20,15 +28,16 @@ class SimError(FieldrigError, ValueError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # As the station model: no boolean for a number, every float finite, each key bounded.
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 class CameraClock(_Strict):
     """A slave camera's true clock; unset parts are drawn from the seed."""
 
-    offset_us: float | None = None
+    offset_us: float | None = Field(default=None, ge=-MAX_OFFSET_US, le=MAX_OFFSET_US)
     """Master minus local time (us) at local time 0; drawn in [-max_offset_s, 0) s if unset."""
-    drift_ppm: float | None = None
+    drift_ppm: float | None = Field(default=None, ge=-MAX_DRIFT_PPM, le=MAX_DRIFT_PPM)
     """How much faster the master runs, ppm; drawn in +-max_drift_ppm if unset."""
 
 
@@ -39,7 +48,7 @@ class Faults(_Strict):
     """Cameras whose trigger input is unplugged: they record no pulse edges."""
     missed_pulses: dict[str, Annotated[float, Field(ge=0, le=1)]] = Field(default_factory=dict)
     """Camera -> fraction of pulses (both edges) it misses, chosen by the seed."""
-    trigger_residual_us: dict[str, float] = Field(default_factory=dict)
+    trigger_residual_us: dict[str, Annotated[float, Field(ge=-1e6, le=1e6)]] = Field(default_factory=dict)
     """Camera -> delay (us) of its trigger input relative to its events: a clock fitted
     from the edges is off by this much, which only the LED check can reveal."""
 
@@ -50,11 +59,11 @@ class Faults(_Strict):
 class SimConfig(_Strict):
     """Everything the simulated rig needs beyond the station file."""
 
-    seed: int = Field(default=1, ge=0)
+    seed: int = Field(default=1, ge=0, le=2**32 - 1)
     """Fixes every random choice: clocks, textures, every event."""
-    charge_kg: float | None = Field(default=None, gt=0)
+    charge_kg: float | None = Field(default=None, gt=0, le=100_000)
     """TNT equivalent; default: the station's blast.charge_kg, else 0.6 kg (the paper)."""
-    detonation_time_us: int | None = Field(default=None, ge=0)
+    detonation_time_us: int | None = Field(default=None, ge=0, le=MAX_TIME_US)
     """Master time of detonation; None leaves the rig unarmed until SimRig.detonate()
     (simulate_shot then fires at DEFAULT_FIRE_US)."""
     asymmetry: float = Field(default=0.0, ge=-0.3, le=0.3)
@@ -63,63 +72,70 @@ class SimConfig(_Strict):
     """Y(n): 1 -> n.axis (faster one way), 2 -> (3 (n.axis)^2 - 1) / 2 (faster along the axis)."""
     asymmetry_axis: Vec3 = Field(default_factory=lambda: [1.0, 0.0, 0.0])
     """Axis of the harmonic in the world frame (normalised)."""
-    band_px: float = Field(default=2.0, gt=0)
+    band_px: float = Field(default=2.0, gt=0, le=100)
     """Width of the bright band at the front, pixels: a pixel fires over the band's transit."""
-    front_events_per_pixel: float = Field(default=6.0, ge=0)
+    front_events_per_pixel: float = Field(default=6.0, ge=0, le=1000)
     """Mean events a pixel emits as the front passes, at mid texture."""
     on_fraction: float = Field(default=0.6, ge=0, le=1)
     """Share of the front's events that are ON (the rest are OFF, after the band)."""
-    latency_jitter_us: float = Field(default=8.0, ge=0)
+    latency_jitter_us: float = Field(default=8.0, ge=0, le=1e6)
     """Standard deviation of each event's latency (normal, clipped at 4 sigma)."""
     texture_contrast: float = Field(default=0.8, ge=0, le=1)
     """How much the background texture varies the response: gain in [1 - c, 1 + c]."""
-    texture_scale_px: float = Field(default=24.0, gt=0)
+    texture_scale_px: float = Field(default=24.0, gt=0, le=4096)
     """Correlation length of the background texture, pixels."""
-    background_hz: float = Field(default=0.5, ge=0)
+    background_hz: float = Field(default=0.5, ge=0, le=10_000)
     """Background activity per pixel (0.1-1 Hz on the paper's sensors)."""
-    hot_pixels: int = Field(default=20, ge=0)
+    hot_pixels: int = Field(default=20, ge=0, le=100_000)
     """Number of hot pixels per camera (positions drawn from the seed)."""
-    hot_pixel_hz: float = Field(default=500.0, ge=0)
+    hot_pixel_hz: float = Field(default=500.0, ge=0, le=1e6)
     """Mean rate of a hot pixel; each draws its own in [0.5, 1.5] x this."""
     flash: bool = True
     """The firelight flash: most pixels fire ON then OFF within a few hundred us."""
-    flash_strength: float = Field(default=1.0, ge=0)
+    flash_strength: float = Field(default=1.0, ge=0, le=100)
     """Mean ON (and OFF) events per pixel in the flash, at mid texture."""
     cloud: bool = True
     """The detonation-products cloud: dense activity inside its projected disc."""
-    cloud_radius_m: float = Field(default=2.5, gt=0)
+    cloud_radius_m: float = Field(default=2.5, gt=0, le=1000)
     """Final radius of the products cloud (2-3 m for 600 g)."""
-    cloud_growth_ms: float = Field(default=3.0, gt=0)
+    cloud_growth_ms: float = Field(default=3.0, gt=0, le=60_000)
     """Time constant of the cloud's growth: r = r_max (1 - exp(-t / tau))."""
-    cloud_hz: float = Field(default=500.0, ge=0)
+    cloud_hz: float = Field(default=500.0, ge=0, le=1e6)
     """Event rate per pixel inside the cloud's disc, at mid texture."""
-    cloud_duration_ms: float = Field(default=100.0, gt=0)
+    cloud_duration_ms: float = Field(default=100.0, gt=0, le=3_600_000)
     """The cloud emits until this long after detonation (the products stop glowing and
     moving): a live rig runs for hours, and a cloud that never ended would be the
     whole simulator's cost after the first shot. Longer than any front (40 ms here)."""
     led: bool = True
     """The LED marker (needs a [led] table in the station)."""
-    led_blob_px: float = Field(default=1.5, gt=0)
+    led_blob_px: float = Field(default=1.5, gt=0, le=100)
     """Radius of the LED's image blob, pixels."""
-    led_events_per_edge: float = Field(default=3.0, gt=0)
+    led_events_per_edge: float = Field(default=3.0, gt=0, le=1000)
     """Events at each LED edge from the blob's centre pixel (fewer towards its rim)."""
-    led_latency_us: float = Field(default=5.0, ge=0)
+    led_latency_us: float = Field(default=5.0, ge=0, le=1e6)
     """Mean delay of the LED events after the drive edge."""
     prerender_ms: float | None = Field(default=None, gt=0, le=60_000)
     """How long after detonation the live path pre-renders the blast (flash, front,
     cloud); unset: until the camera's last flash, front or cloud event. Beyond it only
     the time-absolute sources (LED, hot pixels, background) remain."""
-    pulse_epoch_us: int = 0
+    pulse_epoch_us: int = Field(default=0, ge=-MAX_TIME_US, le=MAX_TIME_US)
     """Master time of pulse 0 of the controller's train (the LED is driven in phase)."""
-    max_offset_s: float = Field(default=2.0, ge=0)
+    max_offset_s: float = Field(default=2.0, ge=0, le=MAX_OFFSET_US / 1e6)
     """Slave clock offsets are drawn in [-max_offset_s, 0) s (local clocks run ahead,
     so local times stay positive)."""
-    max_drift_ppm: float = Field(default=50.0, ge=0)
+    max_drift_ppm: float = Field(default=50.0, ge=0, le=MAX_DRIFT_PPM)
     """Slave clock drifts are drawn in +-max_drift_ppm."""
     clocks: dict[str, CameraClock] = Field(default_factory=dict)
     """Camera -> given clock parameters (the rest are drawn from the seed)."""
     faults: Faults = Field(default_factory=Faults)
     """Fault injection (none by default)."""
+
+    @field_validator("asymmetry_axis")
+    @classmethod
+    def _axis_has_a_direction(cls, axis: list[float]) -> list[float]:
+        if sum(a * a for a in axis) < 1e-12:
+            raise ValueError("the zero vector has no direction")
+        return axis
 
     @classmethod
     def model_validate(cls, obj: Any, **kwargs: Any) -> SimConfig:
@@ -132,16 +148,7 @@ class SimConfig(_Strict):
         try:
             return super().model_validate(table, **kwargs)
         except ValidationError as error:
-            raise SimError(f"{source}: {_describe(error)}") from None
-
-
-def _describe(error: ValidationError) -> str:
-    parts = []
-    for e in error.errors():
-        where = ".".join(str(k) for k in e["loc"]) or "(top level)"
-        message = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
-        parts.append(f"sim.{where}: {message}")
-    return "; ".join(parts)
+            raise SimError(f"{source}: {describe_validation(error, prefix=('sim',))}") from None
 
 
 def resolve_config(station_sim: dict[str, Any], overrides: dict[str, Any] | None = None,

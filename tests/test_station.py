@@ -48,43 +48,43 @@ def reject(data, *fragments):
 
 def test_unknown_key_is_named(data):
     data["camera"][1]["focl_px"] = 850.0
-    reject(data, "camera[1] ('middle').focl_px", "unknown key")
+    reject(data, "camera[1].focl_px: unknown key (camera 'middle')")
 
 
 def test_missing_camera_field_is_named(data):
     del data["camera"][2]["focal_px"]
-    reject(data, "camera[2] ('right').focal_px", "required key is missing")
+    reject(data, "camera[2].focal_px: required key is missing (camera 'right')")
 
 
 def test_duplicate_names(data):
     data["camera"][2]["name"] = "left"
-    reject(data, "duplicate camera name", "left")
+    reject(data, "camera[2].name: duplicate camera name 'left'")
 
 
 def test_rotation_not_orthonormal(data):
     data["camera"][0]["rotation"][0][0] *= 1.05
-    reject(data, "camera[0] ('left').rotation", "not orthonormal")
+    reject(data, "camera[0].rotation: not orthonormal")
 
 
 def test_reflection_is_not_a_rotation(data):
     data["camera"][0]["rotation"][0] = [-v for v in data["camera"][0]["rotation"][0]]
-    reject(data, "camera[0] ('left').rotation", "reflection")
+    reject(data, "camera[0].rotation: is a reflection")
 
 
 def test_charge_behind_camera(data):
     bad = copy.deepcopy(data)
     bad["blast"]["center_m"] = [0.0, -40.0, 1.5]
-    reject(bad, "behind the camera")
+    reject(bad, "camera[0].position_m: the charge lies behind the camera")
 
 
 def test_charge_outside_frame(data):
     data["blast"]["center_m"] = [30.0, 0.0, 1.5]
-    reject(data, "outside the", "frame")
+    reject(data, "camera[1].rotation: the charge projects to pixel", "outside the 1280x720 frame")
 
 
 def test_exactly_one_master(data):
     data["camera"][0]["role"] = "master"
-    reject(data, "exactly one camera", "master")
+    reject(data, "camera: exactly one camera", "master")
 
 
 def test_file_errors_name_the_file(tmp_path):

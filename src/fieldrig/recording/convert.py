@@ -21,7 +21,7 @@ from fieldrig.recording import _kernels
 from fieldrig.recording.layout import DEFAULT_COMPRESSION, RecordingError
 from fieldrig.recording.reader import ShotReader
 from fieldrig.recording.writer import ShotWriter
-from fieldrig.station import Blast, Camera, Station
+from fieldrig.station import Station, parse_station
 
 EPOCH_KEY = "fieldrig_epoch_us"
 """Header key of an exported file: add it to every time to get the shot's master time."""
@@ -37,11 +37,12 @@ def minimal_station(width: int, height: int, camera: str = "camera") -> Station:
     """A one-camera station for a recording without one: identity pose, focal length
     equal to the width, principal point at the centre, the charge 10 m straight ahead.
     Enough to hold the geometry; the calibration is a placeholder, not a measurement."""
-    entry = Camera(name=camera, role="master", driver="replay", width=width, height=height,
-                   focal_px=float(width), principal_px=[width / 2, height / 2],
-                   position_m=[0.0, 0.0, 0.0], rotation=[[1, 0, 0], [0, 1, 0], [0, 0, 1]])
-    return Station(name=f"minimal-{camera}", blast=Blast(center_m=[0.0, 0.0, 10.0]),
-                   camera=[entry])
+    entry = {"name": camera, "role": "master", "driver": "replay", "width": width,
+             "height": height, "focal_px": float(width), "principal_px": [width / 2, height / 2],
+             "position_m": [0.0, 0.0, 0.0], "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}
+    # Validated as a station file is, so a bad camera name is an error naming the key.
+    return parse_station({"name": f"minimal-{camera}", "blast": {"center_m": [0.0, 0.0, 10.0]},
+                          "camera": [entry]}, f"minimal station for camera {camera!r}")
 
 
 def one_camera_station(station: Station, camera: str | None) -> Station:
