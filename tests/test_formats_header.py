@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from fieldrig.errors import FormatError
-from fieldrig.formats import format_header, read_header
+from fieldrig.formats import decoder_for, format_header, iter_raw, read_header, read_raw
 
 from .conftest import shared_sample
 
@@ -71,9 +73,43 @@ def test_written_header_reads_back(tmp_path):
 
 
 def test_malformed_headers(tmp_path):
-    with pytest.raises(FormatError, match="not an integer"):
+    with pytest.raises(FormatError, match="byte offset 10: header width 'a' is not a whole number"):
         header_of(tmp_path, "% evt 3.0\n% geometry axb\n")
-    with pytest.raises(FormatError, match="unknown event format version"):
+    with pytest.raises(FormatError, match="byte offset 0: unknown event format version"):
         header_of(tmp_path, "% evt 9.0\n")
     with pytest.raises(FormatError, match="ends inside the header"):
         header_of(tmp_path, "% evt 3.0\n% geometry 1280", data=b"")
+
+
+@pytest.mark.parametrize(("line", "message"), [
+    ("% format EVT3;height=99999999999999999999;width=1280", "byte offset 0: header height '99999999999999999999' is not a whole number"),
+    ("% format EVT3;height=0;width=1280", "byte offset 0: header height 0 is outside 1..2048"),
+    ("% format EVT3;height=720;width=0", "header width 0 is outside 1..2048"),
+    ("% format EVT3;height=720;width=-5", "header width '-5' is not a whole number"),
+    ("% format EVT3;height=720;width=4096", "header width 4096 is outside 1..2048"),
+    ("% evt 3.0\n% geometry 1280x", "byte offset 10: header height '' is not a whole number"),
+    ("% format EVT21;height=720;width=1280", None),
+])
+def test_header_geometry_is_validated_with_its_offset(tmp_path, line, message):
+    if message is None:  # parsed, but the decoder refuses it, naming where the format is
+        header = header_of(tmp_path, line + "\n% end\n")
+        with pytest.raises(FormatError, match="byte offset 0: format EVT21 is not supported"):
+            decoder_for(header)
+        return
+    with pytest.raises(FormatError, match=re.escape(message)):
+        header_of(tmp_path, line + "\n% end\n")
+
+
+def test_a_missing_raw_file_is_one_line(tmp_path):
+    for call in (read_header, read_raw, lambda p: list(iter_raw(p))):
+        with pytest.raises(FormatError, match=r"missing.raw: cannot read: No such file"):
+            call(tmp_path / "missing.raw")
+    with pytest.raises(FormatError, match=r"cannot read: Is a directory"):
+        read_header(tmp_path)
+
+
+def test_a_header_line_without_end_is_bounded(tmp_path):
+    path = tmp_path / "long.raw"
+    path.write_bytes(b"%" + b"x" * (1 << 17))
+    with pytest.raises(FormatError, match="byte offset 0: header line longer than 65536 bytes"):
+        read_header(path)

@@ -9,14 +9,17 @@ else from the legacy ``% evt 3.0`` plus ``% geometry WxH`` or the camera plugin 
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
 from fieldrig.errors import FormatError
 from fieldrig.formats.decode import (
+    ADDRESS_LIMIT,
     DEFAULT_TIME_TOLERANCE_US,
     Evt2Decoder,
     Evt3Decoder,
@@ -59,15 +62,26 @@ class RawHeader:
     date: str | None = None
     entries: dict[str, str] = field(default_factory=dict)
     """Every ``% key value`` line as written (the last one wins for repeated keys)."""
+    offsets: dict[str, int] = field(default_factory=dict)
+    """Byte offset of the line each entry comes from (where the file was read)."""
 
 
-def parse_header_lines(lines: list[str], data_offset: int, source: str = "<header>") -> RawHeader:
-    """Build a RawHeader from header lines with their leading ``%`` removed."""
+def parse_header_lines(lines: list[str], data_offset: int, source: str = "<header>",
+                       line_offsets: list[int] | None = None) -> RawHeader:
+    """Build a RawHeader from header lines with their leading ``%`` removed.
+
+    ``line_offsets`` (the byte offset of each line) lets errors name where they are.
+    """
     entries: dict[str, str] = {}
-    for line in lines:
+    offsets: dict[str, int] = {}
+    for i, line in enumerate(lines):
         key, _, value = line.strip().partition(" ")
         if key:
             entries[key] = value.strip()
+            offsets[key] = line_offsets[i] if line_offsets else 0
+
+    def at(key: str) -> str:
+        return f"{source}: byte offset {offsets.get(key, 0)}"
 
     format_name = None
     geometry: tuple[int, int] | None = None
@@ -77,18 +91,20 @@ def parse_header_lines(lines: list[str], data_offset: int, source: str = "<heade
         format_name = name.strip().upper()
         settings = dict(option.split("=", 1) for option in options if "=" in option)
         if "width" in settings and "height" in settings:
-            geometry = (_parse_int(settings["width"], source), _parse_int(settings["height"], source))
+            geometry = _geometry(settings["width"], settings["height"], at("format"))
             geometry_source = "format"
     if format_name is None and "evt" in entries:
         format_name = _LEGACY_EVT_VERSIONS.get(entries["evt"])
         if format_name is None:
-            raise FormatError(f"{source}: unknown event format version '% evt {entries['evt']}'")
+            raise FormatError(f"{at('evt')}: unknown event format version "
+                              f"'% evt {entries['evt'][:40]}'")
     if format_name is None:
-        raise FormatError(f"{source}: header names no event format ('% format' or '% evt' line)")
+        raise FormatError(f"{source}: byte offset {data_offset}: header names no event format "
+                          "('% format' or '% evt' line)")
 
     if geometry is None and "geometry" in entries:
         width, _, height = entries["geometry"].lower().partition("x")
-        geometry = (_parse_int(width, source), _parse_int(height, source))
+        geometry = _geometry(width, height, at("geometry"))
         geometry_source = "geometry"
     plugin_name = entries.get("plugin_name")
     if geometry is None and plugin_name:
@@ -111,31 +127,54 @@ def parse_header_lines(lines: list[str], data_offset: int, source: str = "<heade
         integrator_name=entries.get("integrator_name") or entries.get("camera_integrator_name"),
         date=entries.get("date") or entries.get("Date"),
         entries=entries,
+        offsets=offsets,
     )
 
 
-def _parse_int(text: str, source: str) -> int:
-    try:
-        return int(text.strip())
-    except ValueError:
-        raise FormatError(f"{source}: header geometry value {text!r} is not an integer") from None
+def _geometry(width: str, height: str, where: str) -> tuple[int, int]:
+    """A header's sensor size: decimal integers the 11-bit formats can address."""
+    sizes = []
+    for name, text in (("width", width), ("height", height)):
+        if not re.fullmatch(r"\s*[0-9]{1,9}\s*", text):
+            raise FormatError(f"{where}: header {name} {text[:40]!r} is not a whole number of pixels")
+        size = int(text)
+        if not 1 <= size <= ADDRESS_LIMIT:
+            raise FormatError(f"{where}: header {name} {size} is outside 1..{ADDRESS_LIMIT} "
+                              "(the 11-bit pixel addresses of EVT2 and EVT3)")
+        sizes.append(size)
+    return sizes[0], sizes[1]
 
 
 def read_header(path: str | os.PathLike) -> RawHeader:
     """Parse the header of a .raw file (the event words are not read)."""
-    lines = []
-    with open(path, "rb") as f:
+    lines, offsets = [], []
+    with _open(path) as f:
         while f.peek(1)[:1] == b"%":
-            raw_line = f.readline()
+            offset = f.tell()
+            raw_line = f.readline(MAX_HEADER_LINE_BYTES)
             if not raw_line.endswith(b"\n"):
-                raise FormatError(f"{path}: byte offset {f.tell() - len(raw_line)}: "
-                                  "file ends inside the header")
+                problem = ("file ends inside the header" if len(raw_line) < MAX_HEADER_LINE_BYTES
+                           else f"header line longer than {MAX_HEADER_LINE_BYTES} bytes")
+                raise FormatError(f"{path}: byte offset {offset}: {problem}")
             line = raw_line[1:].decode("latin-1").rstrip("\r\n")
             if line.strip() == "end":
                 break
             lines.append(line)
+            offsets.append(offset)
         data_offset = f.tell()
-    return parse_header_lines(lines, data_offset, str(path))
+    return parse_header_lines(lines, data_offset, str(path), offsets)
+
+
+MAX_HEADER_LINE_BYTES = 1 << 16
+"""Header lines are tens of bytes; a longer one is binary data starting with '%'."""
+
+
+def _open(path: str | os.PathLike) -> BinaryIO:
+    """The file for reading, or a FormatError naming it (missing, a directory, no access)."""
+    try:
+        return open(path, "rb")
+    except OSError as error:
+        raise FormatError(f"{path}: cannot read: {error.strerror or error}") from None
 
 
 def format_header(format_name: str, width: int, height: int,
@@ -166,11 +205,14 @@ def decoder_for(header: RawHeader, *, strict: bool = True,
 
     ``geometry`` (width, height) overrides what the header says.
     """
+    if geometry is not None:
+        geometry = _geometry(str(geometry[0]), str(geometry[1]), f"{source}: given geometry")
     width, height = geometry or (header.width, header.height)
     decoder_class = {"EVT3": Evt3Decoder, "EVT2": Evt2Decoder}.get(header.format)
     if decoder_class is None:
-        raise FormatError(f"{source}: format {header.format} is not supported "
-                          f"(supported: {', '.join(SUPPORTED_FORMATS)})")
+        where = header.offsets.get("format", header.offsets.get("evt", 0))
+        raise FormatError(f"{source}: byte offset {where}: format {header.format} is not "
+                          f"supported (supported: {', '.join(SUPPORTED_FORMATS)})")
     return decoder_class(width, height, strict=strict, time_tolerance_us=time_tolerance_us,
                          source=source, byte_offset=header.data_offset)
 
@@ -202,7 +244,9 @@ def read_raw(path: str | os.PathLike, strict: bool = True, *,
     header = read_header(path)
     decoder = decoder_for(header, strict=strict, time_tolerance_us=time_tolerance_us,
                           geometry=geometry, source=str(path))
-    data = np.fromfile(path, np.uint8, offset=header.data_offset)
+    with _open(path) as f:
+        f.seek(header.data_offset)
+        data = np.frombuffer(f.read(), np.uint8)
     events, triggers = decoder.decode(data)
     decoder.finish()
     counters = decoder.pop_counters()
@@ -233,7 +277,7 @@ class RawChunks:
 
     def __iter__(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         self.decoder = decoder_for(self.header, **self._options)
-        with open(self.path, "rb") as f:
+        with _open(self.path) as f:
             f.seek(self.header.data_offset)
             while chunk := f.read(self.chunk_bytes):
                 yield self.decoder.decode(chunk)
