@@ -140,7 +140,7 @@ def test_shot_end_to_end(daemon):
     assert armed.status_code == 200, armed.text
     shot_id = armed.json()["shot_id"]
     again = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR))
-    assert again.status_code == 409 and "disarm it first" in again.json()["detail"]["detail"]
+    assert again.status_code == 409 and "disarm it first" in again.json()["detail"]
     time.sleep(0.1)
     assert client.post("/api/v1/fire", headers=auth(OPERATOR)).status_code == 200
     summary_reply = wait_for(
@@ -198,7 +198,7 @@ def test_arm_refused_without_disk_room(daemon):
     finally:
         rig.settings.min_free_bytes = keep
     assert refused.status_code == 409
-    assert any("MB free" in r for r in refused.json()["detail"]["reasons"])
+    assert any("MB free" in r for r in refused.json()["reasons"])
 
 
 def test_stalled_live_client_does_not_stall_the_daemon(daemon):
@@ -294,6 +294,6 @@ def test_camera_unplugged_mid_shot(daemon):
     health = client.get("/healthz")
     assert health.status_code == 503 and "left" in health.json()["detail"]
     refused = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR))
-    assert refused.status_code == 409 and "camera 'left' is lost" in refused.json()["detail"]["detail"]
+    assert refused.status_code == 409 and "camera 'left' is lost" in refused.json()["detail"]
 
 

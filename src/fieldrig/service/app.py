@@ -13,6 +13,7 @@ from fieldrig import __version__
 from fieldrig.live.process import live_process, settle
 from fieldrig.live.rig import LiveRig
 from fieldrig.service.auth import TokenStore
+from fieldrig.service.errors import install_error_handlers
 from fieldrig.service.routers import control, health, live, shots
 from fieldrig.service.settings import ServiceSettings, get_settings
 
@@ -46,4 +47,5 @@ def create_app(build_rig: RigBuilder, settings: ServiceSettings | None = None) -
                   description="Acquisition daemon of the event-camera blast rig.")
     for module in (control, shots, live, health):
         app.include_router(module.router)
+    install_error_handlers(app)
     return app

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from pydantic import BaseModel
+from pydantic import BaseModel, ConfigDict, field_validator
 
 from fieldrig.clock import ClockModel
 from fieldrig.live.bus import SubscriptionStats
@@ -14,20 +14,23 @@ from fieldrig.live.shot import ShotWindow, Transition
 
 
 class ArmRequest(ShotWindow):
-    """Arm a shot: its window and label."""
+    """Arm a shot: its window and label (every field has a default; no body arms with them)."""
+
+    # Strict: `false` is not 0 ms; every number finite.
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+    @field_validator("label")
+    @classmethod
+    def _printable(cls, label: str) -> str:
+        if not label.isprintable():
+            raise ValueError("must be printable text (no control characters or lone surrogates)")
+        return label
 
 
 class ArmReply(BaseModel):
     shot_id: str
     state: str
     window: ShotWindow
-
-
-class Refusal(BaseModel):
-    """Why a request was refused (409)."""
-
-    detail: str
-    reasons: list[str]
 
 
 class DisarmReply(BaseModel):

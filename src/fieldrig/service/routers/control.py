@@ -4,35 +4,38 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, Body
 
 from fieldrig.live.controller import ControllerError, ControllerStatus
 from fieldrig.live.rig import ArmRefused, SyncReport
 from fieldrig.live.shot import TransitionRefused
 from fieldrig.service.deps import Operator, RigDep
-from fieldrig.service.models import ArmReply, ArmRequest, DisarmReply, FireReply, Refusal
+from fieldrig.service.errors import (
+    AUTH_RESPONSES,
+    BAD_BODY_RESPONSES,
+    CONFLICT_RESPONSES,
+    Refused,
+)
+from fieldrig.service.models import ArmReply, ArmRequest, DisarmReply, FireReply
 
 log = logging.getLogger(__name__)
-router = APIRouter(prefix="/api/v1", tags=["control"])
-
-_CONFLICT = {409: {"model": Refusal, "description": "refused, with every reason"}}
+router = APIRouter(prefix="/api/v1", tags=["control"], responses=AUTH_RESPONSES)
 
 
-def _conflict(reasons: list[str]) -> HTTPException:
-    return HTTPException(status.HTTP_409_CONFLICT,
-                         detail={"detail": "; ".join(reasons), "reasons": reasons})
-
-
-@router.post("/arm", response_model=ArmReply, responses=_CONFLICT)
-async def arm(request: ArmRequest, rig: RigDep, who: Operator) -> ArmReply:
-    """Arm a shot. Refused (409) when a camera is missing, sync fails or the disk lacks room."""
+@router.post("/arm", response_model=ArmReply, responses={**CONFLICT_RESPONSES, **BAD_BODY_RESPONSES})
+async def arm(rig: RigDep, who: Operator,
+              request: Annotated[ArmRequest | None, Body()] = None) -> ArmReply:
+    """Arm a shot; without a body, with the documented defaults. Refused (409) when a
+    camera is missing, sync fails or the disk lacks room."""
+    request = request or ArmRequest()
     try:
         shot_id = await asyncio.to_thread(rig.arm, request, who.name)
     except ArmRefused as refused:
-        raise _conflict(refused.reasons) from None
+        raise Refused(refused.reasons) from None
     except TransitionRefused as refused:
-        raise _conflict([str(refused)]) from None
+        raise Refused([str(refused)]) from None
     return ArmReply(shot_id=shot_id, state=rig.machine.state.value, window=request)
 
 
@@ -49,24 +52,24 @@ async def sync_check(rig: RigDep, who: Operator) -> SyncReport:
     return await asyncio.to_thread(rig.sync_check)
 
 
-@router.post("/controller/recover", response_model=ControllerStatus, responses=_CONFLICT)
+@router.post("/controller/recover", response_model=ControllerStatus, responses=CONFLICT_RESPONSES)
 async def recover_controller(rig: RigDep, who: Operator) -> ControllerStatus:
     """Acknowledge the pulse controller's latched fault (after a line drop or a box fault)."""
     try:
         await asyncio.to_thread(rig.controller.recover)
     except ControllerError as error:
-        raise _conflict([str(error)]) from None
+        raise Refused([str(error)]) from None
     log.info("controller fault acknowledged by %s", who.name)
     return rig.controller.status()
 
 
-@router.post("/fire", response_model=FireReply, responses=_CONFLICT)
+@router.post("/fire", response_model=FireReply, responses=CONFLICT_RESPONSES)
 async def fire(rig: RigDep, who: Operator) -> FireReply:
     """Fire a simulated shot (the real controller fires from its own switch)."""
     if not rig.controller.status().can_fire:
-        raise _conflict(["this pulse controller fires from its own switch, not over HTTP"])
+        raise Refused(["this pulse controller fires from its own switch, not over HTTP"])
     try:
         await asyncio.to_thread(rig.fire, who.name)
     except (TransitionRefused, ControllerError) as refused:
-        raise _conflict([str(refused)]) from None
+        raise Refused([str(refused)]) from None
     return FireReply(requested=True)

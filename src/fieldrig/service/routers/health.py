@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from importlib import resources
 
 from fastapi import APIRouter, Response, status
@@ -32,16 +33,32 @@ def _label(value: str) -> str:
     return value.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
 
 
+def _number(value: float) -> str:
+    """A sample value as the exposition format spells it (NaN, +Inf, -Inf)."""
+    if isinstance(value, int):
+        return str(int(value))
+    value = float(value)
+    if math.isnan(value):
+        return "NaN"
+    if math.isinf(value):
+        return "+Inf" if value > 0 else "-Inf"
+    return repr(value)
+
+
 def prometheus_text(rig: LiveRig) -> str:
     """The rig's counters in the Prometheus text exposition format (written by hand)."""
     lines: list[str] = []
 
-    def metric(name: str, kind: str, help_text: str, samples: list[tuple[dict[str, str], float]]) -> None:
-        lines.append(f"# HELP {name} {help_text}")
+    def metric(name: str, kind: str, help_text: str,
+               samples: list[tuple[dict[str, str], float | None]]) -> None:
+        """Samples without a value yet (None: no shot measured) are left out."""
+        lines.append(f"# HELP {name} {help_text.replace(chr(92), chr(92) * 2)}")
         lines.append(f"# TYPE {name} {kind}")
         for labels, value in samples:
+            if value is None:
+                continue
             text = ",".join(f'{k}="{_label(v)}"' for k, v in labels.items())
-            lines.append(f"{name}{{{text}}} {value}" if text else f"{name} {value}")
+            lines.append(f"{name}{{{text}}} {_number(value)}" if text else f"{name} {_number(value)}")
 
     workers = rig.workers.items()
     metric("fieldrig_camera_events_total", "counter", "Events received from the camera.",
@@ -88,7 +105,9 @@ def prometheus_text(rig: LiveRig) -> str:
     return "\n".join(lines) + "\n"
 
 
-@router.get("/metrics", response_class=PlainTextResponse)
+@router.get("/metrics", response_class=PlainTextResponse,
+            responses={200: {"content": {"text/plain": {}},
+                             "description": "Prometheus text exposition format 0.0.4"}})
 def metrics(rig: RigDep) -> PlainTextResponse:
     return PlainTextResponse(prometheus_text(rig), media_type="text/plain; version=0.0.4")
 

@@ -18,8 +18,9 @@ from fastapi.responses import StreamingResponse
 
 from fieldrig.live.rig import LiveRig
 from fieldrig.service.deps import RigDep, Viewer
+from fieldrig.service.errors import AUTH_RESPONSES
 
-router = APIRouter(prefix="/api/v1", tags=["live"])
+router = APIRouter(prefix="/api/v1", tags=["live"], responses=AUTH_RESPONSES)
 
 
 def live_snapshot(rig: LiveRig) -> dict[str, Any]:
