@@ -110,7 +110,17 @@ class SimConfig(_Strict):
     cloud); unset: until the camera's last flash, front or cloud event. Beyond it only
     the time-absolute sources (LED, hot pixels, background) remain."""
     pulse_epoch_us: int = 0
-    """Master time of pulse 0 of the controller's train (the LED is driven in phase)."""
+    """Master time of pulse 0 of the controller's train (the LED is driven in phase).
+    The train starts there: no pulse before it."""
+    clock_source: Literal["coded", "plain", "cable", "none"] = "coded"
+    """What ties the cameras' clocks together (docs/sync.md): ``coded``, the pulse box's
+    coded train on every trigger-in; ``plain``, a periodic train without a code (every
+    pulse ``pulse_width_us`` wide) from ``pulse_epoch_us``; ``cable``, every camera
+    stamps on the master clock (a vendor sync cable) and trigger-in carries nothing;
+    ``none``, free-running clocks and no trigger edges. Cameras with ``sync = "cable"``
+    in the station share the master clock whatever the source."""
+    plain_marker: bool = False
+    """With ``clock_source = "plain"``: pulse 0 is a marker, twice as wide as the others."""
     max_offset_s: float = Field(default=2.0, ge=0)
     """Slave clock offsets are drawn in [-max_offset_s, 0) s (local clocks run ahead,
     so local times stay positive)."""

@@ -69,7 +69,7 @@ class SimRig:
 
     def _true_clock(self, camera: Camera) -> ClockModel:
         """Master and cable-synced cameras share the master clock; slaves drift."""
-        if camera.role == "master" or camera.sync == "cable":
+        if camera.role == "master" or camera.sync == "cable" or self.config.clock_source == "cable":
             return ClockModel(method="truth")
         given = self.config.clocks.get(camera.name)
         rng = np.random.default_rng([self.config.seed, zlib.crc32(camera.name.encode()), _CLOCK])
@@ -161,14 +161,14 @@ class SimRig:
     def _trigger_edges(self, camera: str, t0: int, t1: int) -> tuple[np.ndarray, np.ndarray]:
         """(master times, edges) of the camera's trigger edges in [t0, t1), time-sorted."""
         faults = self.config.faults
-        if camera in faults.disconnected_trigger:
+        if camera in faults.disconnected_trigger or self.config.clock_source in ("cable", "none"):
             return np.zeros(0, np.int64), np.zeros(0, TRIGGER_DTYPE)
         epoch = self.config.pulse_epoch_us
         longest = 2 * self.train.width_us
         first, count = self.train.pulses_between(t0 - epoch - longest, t1 - epoch)
         numbers = np.arange(first, first + count, dtype=np.int64)
         rise = epoch + self.train.rising_edges(first, count)
-        fall = rise + self.train.widths(first, count)
+        fall = rise + self._widths(numbers)
         missed = faults.missed_pulses.get(camera, 0.0)
         if missed > 0:
             base = np.uint64((self.config.seed << 32) ^ zlib.crc32(camera.encode()) ^ _MISSED)
@@ -181,10 +181,22 @@ class SimRig:
         inside = (t >= t0) & (t < t1)
         out = np.zeros(int(inside.sum()), TRIGGER_DTYPE)
         out["p"] = p[inside]
-        local = self.master_to_local(self.clocks[camera], t[inside])
-        out["t"] = local + round(faults.trigger_residual_us.get(camera, 0.0))
+        # Continuous until the one rounding: a 7.3 us residual is 7.3 us on average over
+        # the edges (their fractional local times spread with the offset and drift).
+        local = self.clocks[camera].to_local(t[inside]) + faults.trigger_residual_us.get(camera, 0.0)
+        out["t"] = np.rint(local).astype(np.int64)
         out["id"] = self._camera(camera).trigger_channel
         return t[inside], out
+
+    def _widths(self, numbers: np.ndarray) -> np.ndarray:
+        """Pulse widths: the code's (coded train), or all alike (plain; pulse 0 twice as
+        wide when it is a marker)."""
+        if self.config.clock_source == "coded":
+            return self.train.widths(int(numbers[0]), len(numbers)) if len(numbers) else numbers
+        widths = np.full(len(numbers), self.train.width_us, np.int64)
+        if self.config.plain_marker:
+            widths[numbers == 0] *= 2
+        return widths
 
     # -- truth -------------------------------------------------------------------
     @property

@@ -24,8 +24,8 @@ class ClockModel(BaseModel):
     """How much faster the master runs than this clock, in parts per million."""
     reference_us: float = 0.0
     """Local time about which the drift is applied (keeps the fit well conditioned)."""
-    method: Literal["identity", "pulse", "cable", "truth"] = "identity"
-    """How the model was obtained."""
+    method: Literal["identity", "pulse", "plain", "cable", "flash", "truth"] = "identity"
+    """How the model was obtained (docs/sync.md; ``truth``: the simulator's own clock)."""
     residual_rms_us: float | None = None
     """RMS of the fit's residuals over the matched edges."""
     edges_used: int = Field(default=0, ge=0)
@@ -43,3 +43,36 @@ class ClockModel(BaseModel):
         t = np.asarray(t_master, dtype=float)
         k = self.drift_ppm * 1e-6
         return (t - self.offset_us + k * self.reference_us) / (1.0 + k)
+
+
+ClockSource = Literal["pulse", "plain", "cable", "flash", "identity"]
+"""How a camera's clock was placed on the master timeline (DESIGN.md, "Analysis")."""
+
+
+class ClockPlacement(BaseModel):
+    """A camera's clock as the analysis reports it: what placed it, how well, or why not.
+
+    ``status`` is ``unplaced`` when no source the recording supports could place the
+    camera; it then counts only per view, and ``reason`` says why.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    source: ClockSource
+    status: Literal["ok", "unplaced"]
+    offset_us: float | None = None
+    """Master minus local time at the model's reference (``reference_us``)."""
+    uncertainty_us: float | None = None
+    """Standard uncertainty of the offset (None: not measured)."""
+    reason: str = ""
+    """Why the camera is unplaced, or a warning when it is placed."""
+    drift_ppm: float | None = None
+    reference_us: float | None = None
+    requested: str = "auto"
+    """The station camera's ``sync`` key."""
+    model: ClockModel | None = Field(default=None, exclude=True)
+    """The model that maps the camera's events (None when unplaced)."""
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"

@@ -68,8 +68,11 @@ class Camera(_Strict):
     """World -> camera rotation matrix."""
     serial: str | None = None
     """Device serial number, to pick one of several plugged-in cameras."""
-    sync: Literal["pulse", "cable"] = "pulse"
-    """How the clock is tied to the master: pulse train on trigger-in, or a sync cable."""
+    sync: Literal["auto", "pulse", "plain", "cable", "flash"] = "auto"
+    """How the clock is tied to the master (docs/sync.md): ``pulse``, the pulse box's coded
+    train on trigger-in; ``plain``, a periodic train without a code; ``cable``, the
+    vendor's sync cable (timestamps already common); ``flash``, the firelight onset;
+    ``auto``, the best the recording supports (the daemon's own box sends ``pulse``)."""
     trigger_channel: int = Field(default=0, ge=0)
     """Trigger-in channel that carries the controller's pulse train."""
     options: dict[str, Any] = Field(default_factory=dict)

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     import numpy as np
 
+    from fieldrig.clock import ClockPlacement
     from fieldrig.measure import MeasureConfig
     from fieldrig.station import Station
 
@@ -31,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="measurement parameters (MeasureConfig fields) to override")
     parser.add_argument("--no-motion-field", action="store_true",
                         help="skip the 3D reconstruction")
+    parser.add_argument("--strict-sync", action="store_true",
+                        help="refuse (exit 1) when a camera's clock cannot be placed on the "
+                             "master timeline, instead of measuring it per view only")
 
 
 def load_config(path: str | None) -> MeasureConfig:
@@ -63,13 +67,26 @@ def load_shot(path: str) -> tuple[Station, dict[str, np.ndarray], int | None]:
         return reader.station, events, reader.fire_time_us
 
 
-def load_raw(station_path: str, raw: list[str]) -> tuple[Station, dict[str, np.ndarray]]:
-    """Station and events per camera from .raw files, moved onto the master timeline by
-    the clock fit of their pulse-train trigger edges."""
+def shot_clocks(path: str) -> dict[str, ClockPlacement]:
+    """How the recorder placed each camera of a shot file (its stored clock models)."""
+    from fieldrig.recording import ShotReader
+    from fieldrig.sync.sources import placement_of_model
+
+    with ShotReader(path) as reader:
+        return {camera: placement_of_model(reader.clock(camera), reader.station.cameras[camera])
+                for camera in reader.cameras}
+
+
+def load_raw(station_path: str, raw: list[str], strict: bool = False
+             ) -> tuple[Station, dict[str, np.ndarray], dict[str, ClockPlacement]]:
+    """Station, events per camera and clock placements from .raw files. Each camera's
+    clock is placed by its station ``sync`` source (fieldrig.sync.sources); the events of
+    a camera that could not be placed stay on its own clock (per-view results only),
+    unless ``strict``, which raises SyncError naming it."""
     from fieldrig.errors import FieldrigError
     from fieldrig.formats import read_raw
     from fieldrig.station import load_station
-    from fieldrig.sync import fit_clocks
+    from fieldrig.sync.sources import Recording, place_clocks
 
     station = load_station(station_path)
     files: dict[str, str] = {}
@@ -88,13 +105,29 @@ def load_raw(station_path: str, raw: list[str]) -> tuple[Station, dict[str, np.n
         raise FieldrigError(f"--raw: no file for camera(s) {', '.join(missing)} of "
                             f"{station_path}: give one NAME=FILE.raw per camera")
     recordings = {name: read_raw(file) for name, file in files.items()}
-    clocks = fit_clocks(station, {name: rec.triggers for name, rec in recordings.items()})
+    placements = place_clocks(station, {name: Recording(rec.events, rec.triggers)
+                                        for name, rec in recordings.items()})
+    if strict:
+        placements.raise_if_unplaced()
     events = {}
     for name, rec in recordings.items():
-        ev = rec.events.copy()
-        ev["t"] = clocks[name].to_master(ev["t"])
-        events[name] = ev
-    return station, events
+        model = placements[name].model
+        if model is not None:
+            rec.events["t"] = model.to_master(rec.events["t"])
+        events[name] = rec.events
+    return station, events, dict(placements)
+
+
+def clock_warnings(clocks: dict[str, ClockPlacement]) -> list[str]:
+    """One line per camera that is unplaced, or placed with a warning."""
+    lines = []
+    for name, clock in clocks.items():
+        if not clock.ok:
+            lines.append(f"warning: camera {name!r}: clock not placed on the master timeline "
+                         f"({clock.reason}); measured per view only")
+        elif clock.reason:
+            lines.append(f"note: camera {name!r}: clock by {clock.source}: {clock.reason}")
+    return lines
 
 
 def run(args: argparse.Namespace) -> int:
@@ -108,8 +141,9 @@ def run(args: argparse.Namespace) -> int:
         raise FieldrigError("give either SHOT.h5 or --station with --raw, not both")
     if args.shot:
         station, events, fire = load_shot(args.shot)
+        clocks = shot_clocks(args.shot)
     elif args.station and args.raw:
-        station, events = load_raw(args.station, args.raw)
+        station, events, clocks = load_raw(args.station, args.raw, strict=args.strict_sync)
         fire = None
     else:
         raise FieldrigError("nothing to analyse: give SHOT.h5, or --station S.toml with "
@@ -117,11 +151,13 @@ def run(args: argparse.Namespace) -> int:
     loaded = time.perf_counter()
     config = load_config(args.config)
     measurement = analyze(station, events, detonation_hint_us=fire, distances_m=args.at,
-                          config=config, motion_field=not args.no_motion_field)
+                          config=config, motion_field=not args.no_motion_field, clocks=clocks)
     result = measurement.result
     result.timings_s["load"] = loaded - start
     result.timings_s["total"] = time.perf_counter() - start
     print(summary_table(result))
+    for line in clock_warnings(clocks):
+        print(line)
     if args.json:
         Path(args.json).write_text(result.model_dump_json(indent=1))
         print(f"wrote {args.json}")

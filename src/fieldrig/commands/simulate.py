@@ -47,7 +47,13 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from fieldrig.sim import default_station_path, resolve_config, simulate_shot
-    from fieldrig.sim.record import fit_shot_clocks, record_shot
+    from fieldrig.sim.record import (
+        PRESHOT_WINDOW_MS,
+        fit_shot_clocks,
+        record_shot,
+        simulate_preshot,
+        store_preshot_check,
+    )
     from fieldrig.station import load_station
 
     start = time.perf_counter()
@@ -62,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
                              pre_trigger_ms=args.pre_trigger_ms, progress=lambda _: bar.update())
 
     with tqdm(total=1, desc="fit clocks", leave=False) as bar:
-        clocks, failures = fit_shot_clocks(shot)
+        preshot = simulate_preshot(shot) if station.led is not None and config.led else None
+        clocks, failures = fit_shot_clocks(shot, preshot)
         bar.update()
     for name, reason in failures.items():
         # A dry run should still yield a file: say so, and fall back on the truth.
@@ -72,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     with tqdm(total=len(cameras), desc="record", unit="camera", leave=False) as bar:
         record_shot(shot, out, clocks, progress=lambda _: bar.update())
+    check = store_preshot_check(out, shot, preshot, clocks) if preshot is not None else None
 
     elapsed = time.perf_counter() - start
     print(f"{out}: station {station.name!r} ({station_path}), seed {config.seed}, "
@@ -82,5 +90,9 @@ def run(args: argparse.Namespace) -> int:
                     if clock.residual_rms_us is not None else "")
         print(f"  {name:<12} {len(shot.events[name]):>10,} events  "
               f"{len(shot.triggers[name]):>5} edges  clock {clock.method}{residual}")
+    if check is not None:
+        worst = max((c.bound_us or 0.0 for c in check.cameras.values()), default=0.0)
+        print(f"  pre-shot LED check {check.status} over {PRESHOT_WINDOW_MS:g} ms "
+              f"(worst 95 % bound {worst:.2f} us, threshold {check.threshold_us:g} us), stored")
     print(f"  {shot.event_count:,} events, {out.stat().st_size / 1e6:.1f} MB, {elapsed:.1f} s")
     return 0

@@ -139,8 +139,11 @@ class StaticSync:
 
 
 def sync_mode_of(camera: Camera) -> Literal["pulse", "cable", "master"]:
-    """The sync mode a station entry asks for: the master's clock is the timeline."""
-    return "master" if camera.role == "master" else camera.sync
+    """The sync mode a station entry asks for: the master's clock is the timeline. The
+    daemon drives its own pulse box, so every source but the sync cable is its coded train."""
+    if camera.role == "master":
+        return "master"
+    return "cable" if camera.sync == "cable" else "pulse"
 
 
 def settings_of(camera: Camera) -> CameraSettings:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fieldrig import __version__, physics
+from fieldrig.clock import ClockPlacement
 from fieldrig.errors import FieldrigError
 from fieldrig.events import as_events
 from fieldrig.measure import _kernels
@@ -76,11 +77,15 @@ class Measurement:
 def analyze(station: Station, events: Mapping[str, np.ndarray], *,
             detonation_hint_us: float | None = None,
             distances_m: Sequence[float] = DEFAULT_DISTANCES_M,
-            config: MeasureConfig | None = None, motion_field: bool = True) -> Measurement:
+            config: MeasureConfig | None = None, motion_field: bool = True,
+            clocks: Mapping[str, ClockPlacement] | None = None) -> Measurement:
     """Measure one shot: ``events`` maps camera names to CD events on the master timeline.
 
     ``detonation_hint_us`` (the fire pulse, say) bounds the search for the flash and
-    stands in for it when there is none; velocities never depend on it.
+    stands in for it when there is none; velocities never depend on it. ``clocks``
+    says how each camera's clock was placed (reported per camera): an ``unplaced``
+    camera's events are on its own clock, so it is measured per view only and left out
+    of the combination over views, the detonation time and the 3D field.
     """
     config = config or MeasureConfig()
     cameras = station.cameras
@@ -111,19 +116,24 @@ def analyze(station: Station, events: Mapping[str, np.ndarray], *,
         camera_results[name] = CameraResult(
             blast_image_px=polar.centre_px, zeta_m=polar.zeta_m,
             flash_onset_us=fronts.flash_onset_us, hot_pixels=fronts.hot_pixels,
-            events=int(camera_events.size), angles=angles)
+            events=int(camera_events.size), angles=angles,
+            clock=None if clocks is None else clocks.get(name))
+    placed = {name for name in camera_results if clocks is None or
+              (name in clocks and clocks[name].ok)}
     nominal = station.blast.charge_kg
-    velocity_rows = [_combine(camera_results, d, nominal) for d in distances_m]
+    velocity_rows = [_combine(camera_results, d, nominal, placed) for d in distances_m]
     charges = [_charge_at(row) for row in velocity_rows]
     combined = _combine_charges(velocity_rows, charges)
-    flashes = [c.flash_onset_us for c in camera_results.values() if c.flash_onset_us is not None]
+    flashes = [c.flash_onset_us for name, c in camera_results.items()
+               if c.flash_onset_us is not None and name in placed]
     if flashes:
         detonation, source = float(np.median(flashes)), "flash"
     elif hint is not None:
         detonation, source = float(hint), "hint"
     else:
         detonation, source = None, "fit"
-    detonation_fit = _detonation_from_fit(camera_results, combined.charge_kg)
+    detonation_fit = _detonation_from_fit({n: c for n, c in camera_results.items() if n in placed},
+                                          combined.charge_kg)
     if detonation is None:
         detonation = detonation_fit
     result = AnalysisResult(
@@ -136,7 +146,11 @@ def analyze(station: Station, events: Mapping[str, np.ndarray], *,
         from fieldrig.measure.field3d import reconstruct
 
         start = time.perf_counter()
-        result.motion_field = reconstruct(measurement)
+        # Only views on the master timeline meet at common times.
+        common = Measurement(result=result, station=station, config=config,
+                             fronts={n: f for n, f in measurement.fronts.items() if n in placed},
+                             fits={n: f for n, f in measurement.fits.items() if n in placed})
+        result.motion_field = reconstruct(common) if common.fits else None
         result.timings_s["motion_field"] = time.perf_counter() - start
     return measurement
 
@@ -189,26 +203,31 @@ def _fit_camera(fronts: CameraFronts, distances_m: Sequence[float], config: Meas
 
 
 def _combine(cameras: Mapping[str, CameraResult], distance: float,
-             nominal_kg: float | None) -> VelocityAt:
+             nominal_kg: float | None, placed: set[str]) -> VelocityAt:
+    """Median over the sectors of the placed views; every view's own median per camera."""
     values, lows, highs = [], [], []
     per_camera: dict[str, float] = {}
     for name, camera in cameras.items():
         mine = [sv for a in camera.angles for sv in a.velocity_at if sv.distance_m == distance]
         if mine:
             per_camera[name] = float(np.median([sv.velocity_mps for sv in mine]))
+        if name not in placed:
+            continue
         values += [sv.velocity_mps for sv in mine]
         lows += [sv.low_mps for sv in mine if sv.low_mps is not None]
         highs += [sv.high_mps for sv in mine if sv.high_mps is not None]
     empirical = None if nominal_kg is None else float(physics.empirical_velocity(distance, nominal_kg))
     if not values:
-        return VelocityAt(distance_m=distance, velocity_mps=None, empirical_mps=empirical)
+        return VelocityAt(distance_m=distance, velocity_mps=None, per_camera=per_camera,
+                          empirical_mps=empirical)
     v = np.asarray(values)
     return VelocityAt(
         distance_m=distance, velocity_mps=float(np.median(v)), mean_mps=float(v.mean()),
         std_mps=float(v.std(ddof=1)) if v.size > 1 else 0.0, count=int(v.size),
         low_mps=float(np.median(lows)) if lows else None,
         high_mps=float(np.median(highs)) if highs else None,
-        per_camera=per_camera, empirical_mps=empirical)
+        per_camera=per_camera, combined_cameras=sorted(n for n in placed if n in per_camera),
+        empirical_mps=empirical)
 
 
 def _charge(distance: float, velocity: float | None) -> float | None:

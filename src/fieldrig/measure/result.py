@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from fieldrig.clock import ClockPlacement
+
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -56,6 +58,8 @@ class CameraResult(_Model):
     hot_pixels: int
     events: int
     angles: list[AngleResult]
+    clock: ClockPlacement | None = None
+    """How this camera's clock was placed on the master timeline (DESIGN.md, "Analysis")."""
 
 
 class VelocityAt(_Model):
@@ -71,7 +75,9 @@ class VelocityAt(_Model):
     """Median of the sectors' Eq. 21 lower bounds."""
     high_mps: float | None = None
     per_camera: dict[str, float] = Field(default_factory=dict)
-    """Median per camera."""
+    """Median per camera: every view, placed on the master timeline or not."""
+    combined_cameras: list[str] = Field(default_factory=list)
+    """The views whose sectors make ``velocity_mps`` (those with a placed clock)."""
     empirical_mps: float | None = None
     """Eq. 19-20 at the station's nominal charge, when it is known."""
 

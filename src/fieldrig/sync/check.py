@@ -65,6 +65,8 @@ class CameraSync(BaseModel):
     """Slave edges minus master edges, mean (master: 0)."""
     uncertainty_us: float | None = None
     """Standard error of the offset."""
+    bound_us: float | None = None
+    """The 95 % bound the rule holds against the threshold: |offset| + 2 * uncertainty."""
     clock_method: str | None = None
     clock_residual_rms_us: float | None = None
 
@@ -88,21 +90,28 @@ class SyncReport(BaseModel):
     def status(self) -> Literal["PASS", "FAIL"]:
         return "PASS" if self.passed else "FAIL"
 
+    @property
+    def rule(self) -> str:
+        return (f"PASS when |offset| + {COVERAGE:g} sigma (the 95 % bound) < "
+                f"{self.threshold_us:g} us, for every slave")
+
     def to_json_dict(self) -> dict:
-        return {"status": self.status, **self.model_dump(mode="json")}
+        return {"status": self.status, "rule": self.rule, **self.model_dump(mode="json")}
 
     def table(self) -> str:
         """The report as text for a terminal."""
         head = (f"{'camera':<10} {'role':<6} {'LED x':>8} {'LED y':>8} {'period us':>10} "
-                f"{'offset us':>10} {'+-':>6} {'clock rms':>9}  status")
+                f"{'offset us':>10} {'+-':>6} {'95% bnd':>8} {'clock rms':>9}  status")
         lines = [head, "-" * len(head)]
         for c in self.cameras.values():
             x, y = c.led_px if c.led_px else (None, None)
             lines.append(
                 f"{c.camera:<10} {c.role:<6} {_num(x, 2):>8} {_num(y, 2):>8} "
                 f"{_num(c.flicker_period_us, 3):>10} {_num(c.offset_us, 2):>10} "
-                f"{_num(c.uncertainty_us, 2):>6} {_num(c.clock_residual_rms_us, 2):>9}  "
+                f"{_num(c.uncertainty_us, 2):>6} {_num(c.bound_us, 2):>8} "
+                f"{_num(c.clock_residual_rms_us, 2):>9}  "
                 f"{c.status}{': ' + c.reason if c.reason else ''}")
+        lines.append(f"rule: {self.rule}")
         lines.append(f"sync check {self.status} (threshold {self.threshold_us:g} us, "
                      f"LED {self.flicker_hz:g} Hz, master {self.master!r})")
         return "\n".join(lines)
@@ -233,7 +242,7 @@ def _row(cam: Camera, view: _View, master_view: _View, station: Station,
         return fail(f"flicker period {view.period[0]:.2f} us is {100 * error:.2f} % off the LED's "
                     f"{period_nominal:.2f} us: not the LED, or a wrong clock model")
     if cam.role == "master":
-        return CameraSync(status="PASS", offset_us=0.0, uncertainty_us=0.0,
+        return CameraSync(status="PASS", offset_us=0.0, uncertainty_us=0.0, bound_us=0.0,
                           edges=len(view.on.k) + len(view.off.k), **fields)
     if master_view.problem or master_view.on is None:
         return fail(f"no reference: master {station.master.name!r}: {master_view.problem or 'no LED edges'}")
@@ -243,11 +252,12 @@ def _row(cam: Camera, view: _View, master_view: _View, station: Station,
         return fail(f"only {len(differences)} flicker edges match the master's (need {MIN_EDGES})")
     offset = float(differences.mean())
     uncertainty = float(differences.std(ddof=1) / np.sqrt(len(differences)))
-    fields.update(offset_us=offset, uncertainty_us=uncertainty)
     bound = abs(offset) + COVERAGE * uncertainty
+    fields.update(offset_us=offset, uncertainty_us=uncertainty, bound_us=bound)
     if bound >= threshold_us:
         return fail(f"offset {offset:+.2f} +- {uncertainty:.2f} us from master "
-                    f"{station.master.name!r} reaches the {threshold_us:g} us threshold")
+                    f"{station.master.name!r}: |offset| + {COVERAGE:g} sigma = {bound:.2f} us "
+                    f"reaches the {threshold_us:g} us threshold")
     return CameraSync(status="PASS", **fields)
 
 
