@@ -150,6 +150,9 @@ class Led(_Strict):
 
     position_m: Vec3
     flicker_hz: float = Field(default=1000.0, gt=0)
+    on_check_fail: Literal["refuse", "warn"] = "refuse"
+    """When the LED sync check fails (at arming, or while armed): ``refuse`` arming and
+    the operator's fire; ``warn`` logs it and records it with the shot."""
 
 
 class Station(_Strict):

@@ -14,13 +14,13 @@ import shutil
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, PrivateAttr
 
 from fieldrig.errors import FieldrigError
 from fieldrig.events import EVENT_DTYPE
@@ -32,6 +32,7 @@ from fieldrig.live.acquisition import (
     TrackedClock,
 )
 from fieldrig.live.adapters import CameraAdapter, CameraError
+from fieldrig.live.armed_check import ArmedSyncCheck
 from fieldrig.live.bus import PacketBus
 from fieldrig.live.controller import ControllerError, ControllerStatus, ShotController
 from fieldrig.live.pulses import MasterPulses
@@ -88,12 +89,27 @@ class RigSettings(BaseModel):
     an older or failed one is run again, which takes the check's span of data."""
 
 
+@dataclass(frozen=True)
+class LedEvidence:
+    """What an LED check used: kept so that the shot file can hold it (fieldrig.sync.stored)."""
+
+    events: dict[str, np.ndarray]
+    report: Any
+    """The fieldrig.sync SyncReport."""
+    window_us: tuple[int, int]
+
+
 class SyncReport(BaseModel):
     ok: bool
     method: str
     at: str
     cameras: dict[str, dict[str, Any]]
     detail: str = ""
+    _led: LedEvidence | None = PrivateAttr(default=None)
+
+    @property
+    def led(self) -> LedEvidence | None:
+        return self._led
 
 
 SyncCheck = Callable[["LiveRig"], SyncReport]
@@ -164,8 +180,10 @@ def led_sync_check(rig: LiveRig, span_ms: float = 60.0, timeout_s: float = 5.0) 
     report = sync_check(rig.station, events, clocks, clock_fit=fit)
     cameras = {name: row.model_dump() for name, row in report.cameras.items()}
     failing = [f"{name}: {row.reason}" for name, row in report.cameras.items() if row.status != "PASS"]
-    return SyncReport(ok=report.passed, method="led", at=_now(), cameras=cameras,
-                      detail="; ".join(failing))
+    result = SyncReport(ok=report.passed, method="led", at=_now(), cameras=cameras,
+                        detail="; ".join(failing))
+    result._led = LedEvidence(events, report, (t0, t0 + span_us))
+    return result
 
 
 def _now() -> str:
@@ -209,6 +227,8 @@ class LiveRig:
         self._last_sync_at = 0.0
         self.started_at = time.time()
         self.clocks = clock_factory or TrackedClocks(station)
+        self.armed_check = ArmedSyncCheck(
+            self.sync_check, refuse_on_fail=station.led is None or station.led.on_check_fail == "refuse")
         self.master_pulses = MasterPulses(
             PulseTrain(station.controller.pulse_period_us, station.controller.pulse_width_us),
             station.master.trigger_channel)
@@ -296,8 +316,11 @@ class LiveRig:
         if not status.connected:
             problems.append(f"pulse controller not connected: {status.detail}")
         report = self._sync_for_arming()
-        if not report.ok:
+        if not report.ok and self.armed_check.refuse_on_fail:
             problems.append(f"sync check failed: {report.detail}")
+        elif not report.ok:
+            log.warning("arming despite a failed sync check (led.on_check_fail = 'warn'): %s",
+                        report.detail)
         need = self.shot_bytes_estimate(window)
         free = shutil.disk_usage(self.settings.shots_dir).free
         if free < need + self.settings.min_free_bytes:
@@ -341,6 +364,7 @@ class LiveRig:
             raise ArmRefused([str(error)]) from None
         self._armed_at = time.monotonic()
         self.machine.begin(shot_id, window, actor, f"armed: {window.label or 'no label'}")
+        self.armed_check.start(shot_id)
         return shot_id
 
     def disarm(self, actor: str, reason: str = "disarm requested") -> bool:
@@ -361,6 +385,10 @@ class LiveRig:
         with self.machine.lock:
             if self.machine.state != ShotState.ARMED:
                 raise TransitionRefused(f"shot is {self.machine.state.value}, not armed")
+            shot_id = self.machine.shot_id
+        refusal = self.armed_check.fire_refusal(shot_id) if shot_id else None
+        if refusal:
+            raise TransitionRefused(f"fire refused: {refusal} (station led.on_check_fail)")
         log.info("fire requested by %s", actor)
         self.controller.fire()
 
@@ -382,7 +410,9 @@ class LiveRig:
         was_connected, line_faults = True, self.controller.status().line_faults
         while not self._stop.wait(0.1):
             with self.machine.lock:
-                state, window = self.machine.state, self.machine.window
+                state, window, shot_id = self.machine.state, self.machine.window, self.machine.shot_id
+            if state == ShotState.ARMED and shot_id:
+                self.armed_check.start(shot_id)
             if state == ShotState.ARMED and window is not None and \
                     time.monotonic() - self._armed_at > window.timeout_s:
                 self.disarm("timer", f"auto-disarm: no fire pulse within {window.timeout_s:g} s")
@@ -436,6 +466,7 @@ class LiveRig:
                         for name in self.workers},
             "audit": [t.model_dump(mode="json") for t in self.machine.recent(outcome.shot_id)],
         }
+        summary["sync_check"] = self.armed_check.record(outcome.shot_id, outcome.path, self.station)
         if self.extractor is not None:
             summary["live"] = self.extractor.shot_summary(outcome.shot_id)
         if self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None:
