@@ -39,7 +39,7 @@ class PreShot:
 
 def simulate_preshot(shot: SimulatedShot, window_ms: float = PRESHOT_WINDOW_MS) -> PreShot:
     """The LED window before ``shot`` from the same rig (same seed, same clocks)."""
-    rig = SimRig(shot.station, shot.config)
+    rig = shot.rig or SimRig(shot.station, shot.config)
     t1 = shot.t0_us - round(PRESHOT_MARGIN_MS * 1000)
     t0 = t1 - round(window_ms * 1000)
     windows = {name: rig.window(name, t0, t1) for name in shot.station.cameras}
@@ -113,6 +113,10 @@ def store_preshot_check(path: str | Path, shot: SimulatedShot, preshot: PreShot,
                         clocks: dict[str, ClockModel]) -> SyncReport:
     """Run the pre-shot LED check and keep it in the shot file (fieldrig.sync.stored)."""
     report, events = check_preshot(shot, preshot, clocks)
+    triggers = {}
+    for name, local in preshot.triggers.items():  # on the master timeline, as record_shot's
+        triggers[name] = local.copy()
+        triggers[name]["t"] = clocks[name].to_master(local["t"])
     store_check(path, shot.station, events, report, (preshot.t0_us, preshot.t1_us),
-                when=f"simulated dry run, seed {shot.config.seed}")
+                when=f"simulated dry run, seed {shot.config.seed}", triggers=triggers)
     return report

@@ -125,6 +125,11 @@ class SimRig:
                                             clock)
         return events, self._triggers(camera, t0, t1)
 
+    def triggers(self, camera: str, t0_master_us: int, t1_master_us: int) -> np.ndarray:
+        """The camera's trigger edges of :meth:`window` alone (LOCAL clock, time-sorted):
+        the same scene seen with another train needs no new events."""
+        return self._triggers(self._camera(camera).name, int(t0_master_us), int(t1_master_us))
+
     def prerender(self, camera: str) -> None:
         """Build the camera's sensor and render its blast once (SensorModel.prerender), so
         that windows after a detonation are slices. Call it before the windows that

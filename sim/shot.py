@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -35,6 +35,8 @@ class SimulatedShot:
     """Master time the shot window starts (inclusive)."""
     t1_us: int
     """Master time it ends (exclusive)."""
+    rig: SimRig | None = field(default=None, repr=False, compare=False)
+    """The rig that made it: more windows of the same scene cost no new set-up."""
 
     @property
     def event_count(self) -> int:
@@ -68,4 +70,4 @@ def simulate_shot(station: Station, config: SimConfig | None = None, duration_ms
     events = {name: r[0] for name, r in zip(names, results, strict=True)}
     triggers = {name: r[1] for name, r in zip(names, results, strict=True)}
     return SimulatedShot(station=station, config=rig.config, events=events, triggers=triggers,
-                         truth=rig.truth, t0_us=t0, t1_us=t1)
+                         truth=rig.truth, t0_us=t0, t1_us=t1, rig=rig)

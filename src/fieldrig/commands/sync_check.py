@@ -41,6 +41,8 @@ INCOMPLETE_EXIT = 3
 def run(args: argparse.Namespace) -> int:
     import json
 
+    import numpy as np
+
     from fieldrig.errors import FieldrigError
     from fieldrig.recording import ShotReader
     from fieldrig.sync import fit_clock_report, sync_check
@@ -57,7 +59,11 @@ def run(args: argparse.Namespace) -> int:
         clocks = {cam: reader.clock(cam) for cam in reader.cameras}
         # Refitting the recorded edges names the cameras with no or too few pulses,
         # whatever clock the recorder applied.
-        clock_fit = fit_clock_report(station, {cam: reader.triggers(cam) for cam in reader.cameras})
+        triggers = {cam: reader.triggers(cam) for cam in reader.cameras}
+        if stored is not None:  # the check's own edges come first: they are older
+            triggers = {cam: np.concatenate([stored.triggers.get(cam, t[:0]), t])
+                        for cam, t in triggers.items()}
+        clock_fit = fit_clock_report(station, triggers)
         if stored is not None:
             (t0, t1), events = stored.window_us, stored.events
             where = f"the pre-shot LED window stored in the file ({stored.when})"
@@ -67,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
                 raise FieldrigError(f"{args.shot}: master camera {master!r} recorded no events")
             t0, t1 = choose_window(span["t_first_us"], span["t_last_us"] + 1, reader.fire_time_us,
                                    window_us, args.t0_us)
-            t1 = _usable_end(t0, t1, reader.fire_time_us, args.t0_us)
+            t1 = min(_usable_end(t0, t1, reader.fire_time_us, args.t0_us), span["t_last_us"] + 1)
+            t0 = min(t0, t1)
             events = {cam: reader.events(cam, t0, t1) for cam in reader.cameras}
             where = "the shot's own events"
     hz = station.led.flicker_hz

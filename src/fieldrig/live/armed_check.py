@@ -90,7 +90,7 @@ class ArmedSyncCheck:
 
             try:
                 store_check(path, station, led.events, led.report, led.window_us,
-                            when=f"while armed, {report.at}")
+                            when=f"while armed, {report.at}", triggers=led.triggers)
             except OSError as error:
                 log.error("shot %s: cannot store the sync check in %s: %s", shot_id, path, error)
         return report.model_dump()

@@ -94,6 +94,8 @@ class LedEvidence:
     """What an LED check used: kept so that the shot file can hold it (fieldrig.sync.stored)."""
 
     events: dict[str, np.ndarray]
+    triggers: dict[str, np.ndarray]
+    """As the recorder keeps them (the packets' edges)."""
     report: Any
     """The fieldrig.sync SyncReport."""
     window_us: tuple[int, int]
@@ -149,6 +151,7 @@ def led_sync_check(rig: LiveRig, span_ms: float = 60.0, timeout_s: float = 5.0) 
 
     subscription = rig.bus.subscribe(f"sync-check-{time.monotonic_ns()}", 50_000_000)
     chunks: dict[str, list[np.ndarray]] = {name: [] for name in rig.workers}
+    edges: dict[str, list[np.ndarray]] = {name: [] for name in rig.workers}
     first: dict[str, int] = {}
     last: dict[str, int] = {}
     deadline = time.monotonic() + timeout_s
@@ -167,6 +170,7 @@ def led_sync_check(rig: LiveRig, span_ms: float = 60.0, timeout_s: float = 5.0) 
             first.setdefault(packet.camera, packet.t_start)
             last[packet.camera] = packet.t_end
             chunks[packet.camera].append(packet.events)
+            edges[packet.camera].append(packet.triggers)
     finally:
         rig.bus.unsubscribe(subscription)
     t0 = max(first.values(), default=0)
@@ -182,7 +186,8 @@ def led_sync_check(rig: LiveRig, span_ms: float = 60.0, timeout_s: float = 5.0) 
     failing = [f"{name}: {row.reason}" for name, row in report.cameras.items() if row.status != "PASS"]
     result = SyncReport(ok=report.passed, method="led", at=_now(), cameras=cameras,
                         detail="; ".join(failing))
-    result._led = LedEvidence(events, report, (t0, t0 + span_us))
+    triggers = {name: np.concatenate(parts) for name, parts in edges.items() if parts}
+    result._led = LedEvidence(events, triggers, report, (t0, t0 + span_us))
     return result
 
 

@@ -3,8 +3,9 @@
 The LED check needs a long window (200 ms by default) that a shot's own pre-trigger
 window rarely holds. So the check is run before the shot (while armed, or by the
 simulator's dry run) and stored with the shot: the events it used near each
-camera's LED (master timeline), its window and its report. ``fieldrig sync-check``
-reruns the check on those events, so the verdict can be reproduced from the file.
+camera's LED (master timeline), the trigger edges of its window (stamped as the
+shot's own edges are), its window and its report. ``fieldrig sync-check`` reruns the
+check on those events, so the verdict can be reproduced from the file.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from fieldrig.events import EVENT_DTYPE
+from fieldrig.events import EVENT_DTYPE, TRIGGER_DTYPE
 from fieldrig.station import Station
 from fieldrig.sync.check import SEARCH_RADIUS_PX, SyncReport
 from fieldrig.sync.led import DEFAULT_HALF_WINDOW
@@ -37,6 +38,8 @@ class StoredCheck:
     """The report as it was at the time (SyncReport JSON)."""
     events: dict[str, np.ndarray]
     """Camera -> the events near its LED, master timeline."""
+    triggers: dict[str, np.ndarray]
+    """Camera -> its trigger edges over the window (empty when not kept)."""
 
 
 def crop_to_led(station: Station, events: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -58,7 +61,8 @@ def crop_to_led(station: Station, events: dict[str, np.ndarray]) -> dict[str, np
 
 
 def store_check(path: str | Path, station: Station, events: dict[str, np.ndarray],
-                report: SyncReport, window_us: tuple[int, int], when: str) -> None:
+                report: SyncReport, window_us: tuple[int, int], when: str,
+                triggers: dict[str, np.ndarray] | None = None) -> None:
     """Add (or replace) the pre-shot check, run over ``window_us`` (master time), in a
     closed shot file."""
     cropped = crop_to_led(station, events)
@@ -70,8 +74,11 @@ def store_check(path: str | Path, station: Station, events: dict[str, np.ndarray
         group.attrs["when"] = when
         group.attrs["report"] = json.dumps(report.to_json_dict())
         for name, ev in cropped.items():
-            group.create_dataset(name, data=np.ascontiguousarray(ev, EVENT_DTYPE),
-                                 compression="gzip" if len(ev) else None)
+            camera = group.create_group(name)
+            edges = (triggers or {}).get(name, np.zeros(0, TRIGGER_DTYPE))
+            for key, data, dtype in (("events", ev, EVENT_DTYPE), ("triggers", edges, TRIGGER_DTYPE)):
+                camera.create_dataset(key, data=np.ascontiguousarray(data, dtype),
+                                      compression="gzip" if len(data) else None)
 
 
 def load_check(path: str | Path) -> StoredCheck | None:
@@ -80,7 +87,9 @@ def load_check(path: str | Path) -> StoredCheck | None:
         if GROUP not in f:
             return None
         group = f[GROUP]
-        events = {name: np.asarray(group[name][...], EVENT_DTYPE) for name in group}
+        events = {name: np.asarray(group[name]["events"][...], EVENT_DTYPE) for name in group}
+        triggers = {name: np.asarray(group[name]["triggers"][...], TRIGGER_DTYPE) for name in group}
         window = tuple(int(t) for t in group.attrs["window_us"])
         return StoredCheck(window_us=window, when=str(group.attrs["when"]),
-                           report=json.loads(group.attrs["report"]), events=events)
+                           report=json.loads(group.attrs["report"]), events=events,
+                           triggers=triggers)
