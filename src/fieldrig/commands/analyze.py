@@ -119,8 +119,14 @@ def load_raw(station_path: str, raw: list[str], strict: bool = False
 
 
 def clock_warnings(clocks: dict[str, ClockPlacement]) -> list[str]:
-    """One line per camera that is unplaced, or placed with a warning."""
+    """Each camera's clock in one line, then one per camera unplaced or placed with a note."""
     lines = []
+    for name, clock in clocks.items():
+        if clock.ok:
+            spread = "" if clock.uncertainty_us is None else f" +- {clock.uncertainty_us:.2f}"
+            lines.append(f"clock {name:<10} {clock.source:<8} offset {clock.offset_us:+.2f}{spread} us")
+        else:
+            lines.append(f"clock {name:<10} unplaced")
     for name, clock in clocks.items():
         if not clock.ok:
             lines.append(f"warning: camera {name!r}: clock not placed on the master timeline "
