@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import pytest
 
 from fieldrig.drivers.sim import sim_camera, sim_session
@@ -13,15 +11,7 @@ from fieldrig.live.rig import LiveRig, RigSettings, SyncReport
 from fieldrig.live.shot import ShotState, ShotWindow, TransitionRefused
 
 from ._live_doubles import FakeController, MemoryWriter, UniformRig
-
-
-def wait_for(predicate, timeout_s=20.0, what="condition"):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(0.01)
-    raise AssertionError(f"timed out waiting for {what}")
+from .test_live_rig import wait_for
 
 
 class Scripted:
