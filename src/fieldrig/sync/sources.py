@@ -35,7 +35,7 @@ from fieldrig.sync.clock_fit import (
     fit_clock_report,
     robust_line_fit,
 )
-from fieldrig.sync.flash import FlashOnset, find_flash_onset
+from fieldrig.sync.flash import QUANTUM_US, FlashOnset, find_flash_onset
 from fieldrig.sync.pulses import GRID_TOLERANCE, MAX_GAP_PULSES, NumberedPulses, rising_widths
 
 AUTO_ORDER = ("pulse", "plain", "flash")
@@ -231,10 +231,13 @@ def _unplaced(source: str, cam: Camera, reason: str) -> ClockPlacement:
 
 def _from_fit(source: str, cam: Camera, ok: bool, model: ClockModel | None, reason: str,
               rms: float | None, matched: int) -> ClockPlacement:
-    """A placement from a fitted line: the offset's uncertainty is its standard error."""
+    """A placement from a fitted line: the offset's uncertainty is its standard error, in
+    quadrature with the stamping quantum (over a short recording the edges' fractions of
+    a microsecond barely change, so rounding does not average out)."""
     if not ok or model is None:
         return _unplaced(source, cam, reason)
-    uncertainty = None if rms is None or matched < 2 else float(rms / np.sqrt(matched))
+    uncertainty = None if rms is None or matched < 2 else float(np.hypot(rms / np.sqrt(matched),
+                                                                         QUANTUM_US))
     return ClockPlacement(source=source, status="ok", offset_us=model.offset_us,
                           uncertainty_us=uncertainty, drift_ppm=model.drift_ppm,
                           reference_us=model.reference_us, requested=cam.sync, model=model,
