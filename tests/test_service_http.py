@@ -187,6 +187,16 @@ def test_shot_end_to_end(daemon):
         assert t[0] >= summary["fire_time_us"] - 10_000 and t[-1] < summary["fire_time_us"] + 32_000
     listed = client.get("/api/v1/shots", headers=auth(VIEWER)).json()["shots"]
     assert listed[0]["shot_id"] == shot_id
+    # The LED check ran while armed: in the summary, and in the file with its events,
+    # where `fieldrig sync-check` reruns it (docs/sync.md).
+    from fieldrig.cli import main
+    from fieldrig.sync.stored import load_check
+
+    assert summary["sync_check"]["ok"] and summary["sync_check"]["method"] == "led"
+    stored = load_check(path)
+    assert stored is not None and stored.when.startswith("while armed")
+    assert all(len(stored.events[c]) > 0 for c in ("left", "middle", "right"))
+    assert main(["sync-check", str(path)]) == 0
 
 
 def test_arm_refused_without_disk_room(daemon):

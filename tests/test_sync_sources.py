@@ -190,3 +190,53 @@ def test_plain_train_already_running_is_reported_not_guessed(station, free_runni
     for name in ("left", "right"):
         assert placements[name].status == "unplaced"
         assert "already running when the recording started" in placements[name].reason
+
+
+def _plain_station(station):
+    from fieldrig.station import parse_station
+
+    data = station.to_toml_dict()
+    for cam in data["camera"]:
+        cam["sync"] = "plain"
+    return parse_station(data)
+
+
+def _recordings(shot, triggers, start_local: dict[str, float] | None = None):
+    """The shot's recordings, each starting at ``start_local`` (local us) when given."""
+    from fieldrig.sync.sources import Recording
+
+    out = {}
+    for name, events in shot.events.items():
+        if start_local is not None:
+            events = events[events["t"] >= start_local[name]]
+        out[name] = Recording(events, triggers[name])
+    return out
+
+
+@pytest.mark.parametrize("marker", [False, True])
+def test_a_marker_pulse_numbers_a_train_the_recording_did_not_see_start(station, free_running, marker):
+    from fieldrig.sync.sources import place_clocks
+
+    triggers = _triggers(station, free_running, clock_source="plain", pulse_epoch_us=PLAIN_EPOCH_US,
+                         plain_marker=marker)
+    # Every recording starts 100 us before its first pulse: too short a lead-in to tell.
+    first = {name: float(t["t"][0]) - 100 for name, t in triggers.items()}
+    placements = place_clocks(_plain_station(station), _recordings(free_running, triggers, first))
+    for name in ("left", "right"):
+        if marker:
+            assert placements[name].ok and placements[name].source == "plain", placements[name]
+        else:
+            assert not placements[name].ok
+            assert "already running when the recording started" in placements[name].reason
+
+
+def test_a_pulse_missed_at_the_start_is_caught_by_the_flash(station, free_running):
+    from fieldrig.sync.sources import place_clocks
+
+    triggers = _triggers(station, free_running, clock_source="plain", pulse_epoch_us=PLAIN_EPOCH_US)
+    triggers["right"] = triggers["right"][2:]  # its first pulse, both edges, lost
+    placements = place_clocks(station, _recordings(free_running, triggers))  # sync = auto
+    right = placements["right"]
+    assert right.ok and right.source == "flash", right
+    assert "disagrees with the firelight onsets by -1000" in right.reason
+    assert placements["left"].source == "plain"
