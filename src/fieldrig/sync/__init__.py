@@ -2,6 +2,8 @@
 
 docs/sync.md describes the method. What other modules call:
 - :func:`fit_clocks` / :func:`fit_clock_report`: trigger edges (local) -> ClockModel per camera;
+- :func:`place_clocks`: a recording per camera -> its ClockPlacement by the station's
+  ``sync`` source (coded or plain train, cable, flash, auto), never raising;
 - :class:`ClockTracker`: the same while packets stream;
 - :func:`sync_check`: events on the master timeline -> :class:`SyncReport` (PASS/FAIL).
 """
@@ -15,18 +17,22 @@ from fieldrig.sync.clock_fit import (
     fit_clocks,
 )
 from fieldrig.sync.led import LedMarker, find_led_marker
+from fieldrig.sync.sources import ClockPlacements, Recording, place_clocks
 from fieldrig.sync.tracker import ClockTracker
 
 __all__ = [
     "CameraClockFit",
     "CameraSync",
     "ClockFit",
+    "ClockPlacements",
     "ClockTracker",
     "LedMarker",
+    "Recording",
     "SyncError",
     "SyncReport",
     "find_led_marker",
     "fit_clock_report",
     "fit_clocks",
+    "place_clocks",
     "sync_check",
 ]
