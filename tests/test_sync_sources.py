@@ -240,3 +240,30 @@ def test_a_pulse_missed_at_the_start_is_caught_by_the_flash(station, free_runnin
     assert right.ok and right.source == "flash", right
     assert "disagrees with the firelight onsets by -1000" in right.reason
     assert placements["left"].source == "plain"
+
+
+@pytest.mark.parametrize("loose_us", [0, 30])
+def test_the_led_verifies_cable_locked_cameras(station, loose_us):
+    """No edges, a recording with LED before the flash: the LED check places or unplaces."""
+    from fieldrig.sim.rig import SimRig
+    from fieldrig.station import parse_station
+    from fieldrig.sync.sources import Recording, place_clocks, verify_cable_by_led
+
+    data = station.to_toml_dict()
+    for cam in data["camera"]:
+        cam["sync"] = "cable"
+    cable = parse_station(data)
+    rig = SimRig(cable, _config(clock_source="cable"))
+    windows = {name: rig.window(name, 0, 60_000) for name in cable.cameras}
+    events = {name: w[0] for name, w in windows.items()}
+    events["right"]["t"] += loose_us  # a camera whose cable does not lock it
+    placements = place_clocks(cable, {n: Recording(e, windows[n][1]) for n, e in events.items()})
+    assert all(placements[n].ok for n in ("left", "right"))
+    verified = verify_cable_by_led(cable, placements, events)
+    left, right = verified["left"], verified["right"]
+    assert left.ok and "verified by the LED over 59 periods" in left.reason  # first event to last
+    assert 0 < left.uncertainty_us < 1.0
+    if loose_us:
+        assert not right.ok and "FAILs" in right.reason and "+30." in right.reason
+    else:
+        assert right.ok

@@ -86,7 +86,7 @@ def load_raw(station_path: str, raw: list[str], strict: bool = False
     from fieldrig.errors import FieldrigError
     from fieldrig.formats import read_raw
     from fieldrig.station import load_station
-    from fieldrig.sync.sources import Recording, place_clocks
+    from fieldrig.sync.sources import Recording, place_clocks, verify_cable_by_led
 
     station = load_station(station_path)
     files: dict[str, str] = {}
@@ -115,6 +115,9 @@ def load_raw(station_path: str, raw: list[str], strict: bool = False
         if model is not None:
             rec.events["t"] = model.to_master(rec.events["t"])
         events[name] = rec.events
+    placements = verify_cable_by_led(station, placements, events)
+    if strict:
+        placements.raise_if_unplaced()
     return station, events, dict(placements)
 
 

@@ -319,3 +319,58 @@ def placement_of_model(model: ClockModel, cam: Camera) -> ClockPlacement:
                           uncertainty_us=uncertainty, drift_ppm=model.drift_ppm,
                           reference_us=model.reference_us, requested=cam.sync, model=model,
                           reason=reason)
+
+
+LED_WINDOW_US = 200_000
+LED_FLASH_MARGIN_US = 5_000
+MIN_LED_PERIODS = 10
+
+
+def verify_cable_by_led(station: Station, placements: ClockPlacements,
+                        events: Mapping[str, np.ndarray]) -> ClockPlacements:
+    """Check the cable-locked cameras with the LED where the recording allows it.
+
+    ``events`` are on the master timeline. The window is the first 200 ms of the
+    master's recording, ending 5 ms before its flash. A camera the check FAILs on a
+    measured offset is unplaced (the cable does not lock); one it cannot measure keeps
+    its placement with the reason; a PASS gives the offset's uncertainty.
+    """
+    cable = [n for n, p in placements.items() if p.ok and p.source == "cable" and n in events]
+    master = placements.master
+    if not cable or station.led is None or master not in events or len(events[master]) == 0:
+        return placements
+    t = events[master]["t"]
+    flash = find_flash_onset(t)
+    t0 = int(t[0])
+    t1 = min(t0 + LED_WINDOW_US, int(t[-1]) + 1 if flash is None else
+             int(flash.t_us) - LED_FLASH_MARGIN_US)
+    periods = int(max(t1 - t0, 0) * station.led.flicker_hz // 1e6)
+    updated = dict(placements)
+    if periods < MIN_LED_PERIODS:
+        for name in cable:
+            updated[name] = _note(placements[name], f"not verified by the LED: only {periods} LED "
+                                                    f"periods recorded before the flash")
+        return ClockPlacements(master, updated, placements.coded)
+    from fieldrig.sync.check import sync_check  # the check imports the clock fit, as we do
+
+    window = {n: e[(e["t"] >= t0) & (e["t"] < t1)] for n, e in events.items() if n in (*cable, master)}
+    report = sync_check(station, window, {n: placements[n].model for n in window})
+    for name in cable:
+        row, placement = report.cameras[name], placements[name]
+        if row.offset_us is None:
+            updated[name] = _note(placement, f"not verified by the LED: {row.reason}")
+        elif row.status == "FAIL":
+            updated[name] = _unplaced("cable", station.cameras[name],
+                                      f"the LED check over {periods} periods FAILs: {row.reason}")
+        else:
+            spread = float(np.hypot(row.uncertainty_us, placement.uncertainty_us or 0.0))
+            updated[name] = placement.model_copy(update={
+                "uncertainty_us": spread,
+                "reason": f"verified by the LED over {periods} periods: offset {row.offset_us:+.2f} "
+                          f"+- {row.uncertainty_us:.2f} us"})
+    return ClockPlacements(master, updated, placements.coded)
+
+
+def _note(placement: ClockPlacement, note: str) -> ClockPlacement:
+    reason = f"{placement.reason}; {note}" if placement.reason else note
+    return placement.model_copy(update={"reason": reason})
