@@ -263,8 +263,8 @@ def number_plain(triggers: np.ndarray, train: PulseTrain, channel: int = 0,
                  recording_start_us: int | None = None) -> NumberedPulses | str:
     """Number a train without a code from its common start, or say why that is ambiguous.
 
-    Pulse 0 is the one marker pulse (twice the width, the others all alike), else the
-    first pulse if the recording ran at least LEAD_IN_PERIODS before it; later pulses
+    Pulse 0 is the one marker pulse (twice the width, among at least MIN_MATCHED alike),
+    else the first pulse if the recording ran at least LEAD_IN_PERIODS before it; later pulses
     count periods on the grid (sync.pulses' walk). Only the first stretch of the grid
     is numbered: across a long hole the count of periods is not trusted.
     """
@@ -280,14 +280,14 @@ def number_plain(triggers: np.ndarray, train: PulseTrain, channel: int = 0,
     first_segment = segment == segment[segment >= 0].min()
     t_seg, bits_seg, slot_seg = t_good[first_segment], bits_good[first_segment], slot[first_segment]
     wide = np.flatnonzero(bits_seg == 1)
-    if len(wide) == 1 and len(bits_seg) > 2:
+    # One wide pulse among enough narrow ones is the marker (a coded train's pulses are
+    # half wide; only its first 20 hold a single one, and that one is pulse 0).
+    if len(wide) == 1 and len(bits_seg) >= MIN_MATCHED:
         zero = int(slot_seg[wide[0]])
-    elif len(wide) > 1 and len(wide) < len(bits_seg) // 2:
-        return (f"{len(wide)} pulses of marker width among {len(bits_seg)}: "
-                f"which one is the marker is ambiguous")
     else:
+        no_marker = "no marker pulse" if len(wide) != 1 else "a marker among too few pulses"
         if recording_start_us is None:
-            return "no marker pulse and no recording start to tell the train's first pulse"
+            return f"{no_marker} and no recording start to tell the train's first pulse"
         if not good[0]:
             return ("its first rising edge is not a pulse of the train (width "
                     f"{int(width[0])} us): the first pulse cannot be told")
@@ -295,7 +295,7 @@ def number_plain(triggers: np.ndarray, train: PulseTrain, channel: int = 0,
         if lead_in < LEAD_IN_PERIODS * train.period_us:
             return (f"the train was already running when the recording started (first pulse "
                     f"{lead_in:.0f} us after its first event, less than {LEAD_IN_PERIODS:g} "
-                    f"periods; no marker pulse): pulses cannot be numbered from a common start")
+                    f"periods; {no_marker}): pulses cannot be numbered from a common start")
         zero = int(slot_seg[0])
     number = slot_seg - zero
     keep = number >= 0
