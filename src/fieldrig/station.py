@@ -153,8 +153,11 @@ class Camera(_Strict):
     """World -> camera rotation matrix."""
     serial: Text | None = None
     """Device serial number, to pick one of several plugged-in cameras."""
-    sync: Literal["pulse", "cable"] = "pulse"
-    """How the clock is tied to the master: pulse train on trigger-in, or a sync cable."""
+    sync: Literal["auto", "pulse", "plain", "cable", "flash"] = "auto"
+    """How the clock is tied to the master (docs/sync.md): ``pulse``, the pulse box's coded
+    train on trigger-in; ``plain``, a periodic train without a code; ``cable``, the
+    vendor's sync cable (timestamps already common); ``flash``, the firelight onset;
+    ``auto``, the best the recording supports (the daemon's own box sends ``pulse``)."""
     trigger_channel: int = Field(default=0, ge=0, le=15)
     """Trigger-in channel that carries the controller's pulse train."""
     options: FreeTable = Field(default_factory=dict)
@@ -242,6 +245,9 @@ class Led(_Strict):
 
     position_m: Vec3
     flicker_hz: float = Field(default=1000.0, ge=1, le=100_000)
+    on_check_fail: Literal["refuse", "warn"] = "refuse"
+    """When the LED sync check fails (at arming, or while armed): ``refuse`` arming and
+    the operator's fire; ``warn`` logs it and records it with the shot."""
 
 
 class Station(_Strict):
