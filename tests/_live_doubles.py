@@ -8,6 +8,7 @@ and a pulse train on trigger-in, deterministic from the window bounds.
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import ClassVar
@@ -18,6 +19,7 @@ from fieldrig.clock import ClockModel
 from fieldrig.events import EVENT_DTYPE, TRIGGER_DTYPE
 from fieldrig.live.controller import ControllerError, ControllerStatus
 from fieldrig.live.shot import ShotWindow
+from fieldrig.recording import ShotWriter
 from fieldrig.station import Station
 
 
@@ -88,7 +90,8 @@ class FakeController:
 
 
 class MemoryWriter:
-    """Collects what the recorder writes (for tests of the recorder's logic)."""
+    """Collects what the recorder writes (for tests of the recorder's logic in-process:
+    in the rig, the writer lives in the recorder's own process)."""
 
     instances: ClassVar[list[MemoryWriter]] = []
 
@@ -131,3 +134,40 @@ class MemoryWriter:
 
     def close(self) -> None:
         self.closed = True
+
+
+def shot_writer_where_the_disk_fills(path: Path, station: Station, shot_id: str,
+                                     window: ShotWindow) -> DiskFillsUp:
+    return DiskFillsUp(path, station, shot_id, label=window.label)
+
+
+class DiskFillsUp(ShotWriter):
+    """The real writer, whose disk is full once the file ``disk-full`` is beside the shot
+    (the test makes it; the writer runs in the recorder's process)."""
+
+    def append(self, camera: str, events: np.ndarray, triggers: np.ndarray | None = None) -> None:
+        if (self.path.parent / "disk-full").exists():
+            raise OSError(28, "No space left on device")
+        super().append(camera, events, triggers)
+
+
+class SlowDisk(ShotWriter):
+    """The real writer, ``delay_s`` per append."""
+
+    delay_s = 0.01
+
+    def append(self, camera: str, events: np.ndarray, triggers: np.ndarray | None = None) -> None:
+        time.sleep(self.delay_s)
+        super().append(camera, events, triggers)
+
+
+class VerySlowDisk(SlowDisk):
+    delay_s = 0.3
+
+
+def slow_disk(path: Path, station: Station, shot_id: str, window: ShotWindow) -> SlowDisk:
+    return SlowDisk(path, station, shot_id, label=window.label)
+
+
+def very_slow_disk(path: Path, station: Station, shot_id: str, window: ShotWindow) -> SlowDisk:
+    return VerySlowDisk(path, station, shot_id, label=window.label)

@@ -1,4 +1,6 @@
-"""The live rig over the real sim adapter (rig double behind it), faster than real time."""
+"""The live rig over the real sim adapter (rig double behind it), faster than real time.
+
+The recorder runs in its own process with the real writer; the tests read its files."""
 
 from __future__ import annotations
 
@@ -12,8 +14,15 @@ from fieldrig.live.acquisition import CameraState, SharedTimebase
 from fieldrig.live.adapters import AdapterEnvironment, build_adapters
 from fieldrig.live.rig import ArmRefused, LiveRig, RigSettings, clock_check
 from fieldrig.live.shot import ShotState, ShotWindow
+from fieldrig.recording import ShotReader
 
-from ._live_doubles import FakeController, MemoryWriter, UniformRig
+from ._live_doubles import (
+    FakeController,
+    UniformRig,
+    shot_writer_where_the_disk_fills,
+    slow_disk,
+    very_slow_disk,
+)
 
 SPEED = 10.0
 
@@ -33,8 +42,7 @@ def rig(station, tmp_path):
     session = sim_session(env, rig=UniformRig(station))
     adapters = build_adapters(station, env, {"sim": sim_camera})
     controller = FakeController(session.clock.now_us)
-    MemoryWriter.instances.clear()
-    live = LiveRig(station, adapters, controller, MemoryWriter,
+    live = LiveRig(station, adapters, controller, shot_writer_where_the_disk_fills,
                    RigSettings(shots_dir=tmp_path, flush_interval_s=0.05, min_free_bytes=0,
                                assumed_rate_ev_s=1.0),
                    clock_factory=lambda camera, station: SharedTimebase(), sync_check=clock_check)
@@ -52,20 +60,21 @@ def test_arm_fire_records_pre_and_post_window(rig):
     time.sleep(0.05)  # 0.5 s of sim time fills the ring
     rig.fire("alice")
     wait_for(lambda: rig.machine.state == ShotState.IDLE and rig.shots_finalized == 1, what="shot end")
-    writer = MemoryWriter.instances[-1]
-    fire = writer.fire_time_us
-    assert writer.closed and writer.shot_id == shot_id
-    for camera in ("left", "middle", "right"):
-        t = writer.camera_events(camera)["t"]
-        assert np.all(np.diff(t) >= 0)
-        # The rig double emits one event per 10 us: the file holds the whole window, no gap.
-        assert t[0] - (fire - 20_000) < 20 and (fire + 50_000) - t[-1] <= 20
-        assert len(t) == pytest.approx(7000, abs=3)
+    with ShotReader(rig.settings.shots_dir / f"{shot_id}.h5") as shot:
+        fire = shot.fire_time_us
+        assert shot.complete and shot.shot_id == shot_id
+        for camera in ("left", "middle", "right"):
+            t = shot.events(camera)["t"]
+            assert np.all(np.diff(t) >= 0)
+            # The rig double emits one event per 10 us: the file holds the whole window, no gap.
+            assert t[0] - (fire - 20_000) < 20 and (fire + 50_000) - t[-1] <= 20
+            assert len(t) == pytest.approx(7000, abs=3)
     summary = rig.shot_summary(shot_id)
     assert summary["ended_by"] == "window complete" and summary["fault"] is None
     assert [a["to_state"] for a in summary["audit"]][:4] == ["armed", "triggered", "recording",
                                                              "finalizing"]
-    assert writer.flushes >= 1 or summary["cameras"]["middle"]["events"] > 0
+    assert summary["cameras"]["middle"]["events"] == 7000 or \
+        summary["cameras"]["middle"]["events"] == pytest.approx(7000, abs=3)
 
 
 def test_auto_disarm_after_timeout(rig):
@@ -86,7 +95,7 @@ def test_arm_refused_lists_every_reason(rig):
 
 
 def test_camera_unplugged_mid_shot_others_keep_recording(rig):
-    rig.arm(ShotWindow(post_trigger_ms=2000), "alice")
+    shot_id = rig.arm(ShotWindow(post_trigger_ms=2000), "alice")
     time.sleep(0.03)
     rig.fire("alice")
     wait_for(lambda: rig.machine.state == ShotState.RECORDING, what="recording")
@@ -95,25 +104,25 @@ def test_camera_unplugged_mid_shot_others_keep_recording(rig):
     summary = rig.shots()[0]
     assert summary["cameras"]["right"]["state"] == CameraState.LOST.value
     assert "unplugged" in summary["cameras"]["right"]["error"]
-    writer = MemoryWriter.instances[-1]
-    fire = writer.fire_time_us
-    for camera in ("left", "middle"):
-        assert writer.camera_events(camera)["t"][-1] > fire + 1_999_000
+    with ShotReader(rig.settings.shots_dir / f"{shot_id}.h5") as shot:
+        for camera in ("left", "middle"):
+            assert shot.events(camera)["t"][-1] > shot.fire_time_us + 1_999_000
     assert any("right" in f for f in rig.status()["faults"])
 
 
 def test_disk_full_ends_the_shot_in_a_visible_fault(rig):
-    rig.arm(ShotWindow(post_trigger_ms=2000), "alice")
+    shot_id = rig.arm(ShotWindow(post_trigger_ms=2000), "alice")
     time.sleep(0.03)
     rig.fire("alice")
-    wait_for(lambda: MemoryWriter.instances and rig.machine.state == ShotState.RECORDING)
-    MemoryWriter.instances[-1].fail_after_events = 0
+    wait_for(lambda: rig.machine.state == ShotState.RECORDING)
+    (rig.settings.shots_dir / "disk-full").touch()
     wait_for(lambda: rig.shots_finalized == 1, what="fault summary")
     assert rig.machine.state == ShotState.IDLE
     assert "No space left" in rig.machine.last_fault
     summary = rig.shots()[0]
     assert summary["ended_by"] == "fault" and "No space left" in summary["fault"]
-    assert MemoryWriter.instances[-1].closed
+    with ShotReader(rig.settings.shots_dir / f"{shot_id}.h5") as shot:  # closed, readable
+        assert shot.event_count("middle") > 0
 
 
 def test_controller_lost_while_armed_disarms_with_the_reason(rig):
@@ -134,13 +143,8 @@ def test_disarm_while_recording_keeps_what_was_recorded(rig):
     wait_for(lambda: rig.shots_finalized == 1)
     summary = rig.shots()[0]
     assert summary["ended_by"] == "disarmed" and summary["cameras"]["left"]["events"] > 0
-    assert MemoryWriter.instances[-1].closed
-
-
-class SlowDisk(MemoryWriter):
-    def append(self, camera, events, triggers):
-        time.sleep(0.01)
-        super().append(camera, events, triggers)
+    with ShotReader(rig.settings.shots_dir / summary["file"]) as shot:
+        assert shot.complete and shot.event_count("left") == summary["cameras"]["left"]["events"]
 
 
 def record_one_shot(station, tmp_path, writer, post_trigger_ms, **settings):
@@ -148,7 +152,6 @@ def record_one_shot(station, tmp_path, writer, post_trigger_ms, **settings):
     env = AdapterEnvironment(station, speed=SPEED)
     session = sim_session(env, rig=UniformRig(station))
     adapters = build_adapters(station, env, {"sim": sim_camera})
-    MemoryWriter.instances.clear()
     live = LiveRig(station, adapters, FakeController(session.clock.now_us), writer,
                    RigSettings(shots_dir=tmp_path, min_free_bytes=0, assumed_rate_ev_s=1.0,
                                **settings),
@@ -165,12 +168,6 @@ def record_one_shot(station, tmp_path, writer, post_trigger_ms, **settings):
     return live.shot_summary(shot_id)
 
 
-class VerySlowDisk(MemoryWriter):
-    def append(self, camera, events, triggers):
-        time.sleep(0.3)
-        super().append(camera, events, triggers)
-
-
 def test_a_write_slower_than_the_stall_timeout_is_not_a_stalled_camera(station, tmp_path,
                                                                         monkeypatch):
     """Behind on a backlog, the recorder must keep writing the window, not end the shot as
@@ -178,7 +175,7 @@ def test_a_write_slower_than_the_stall_timeout_is_not_a_stalled_camera(station, 
     import fieldrig.live.recorder as recorder
 
     monkeypatch.setattr(recorder, "_STALL_S", 0.2)
-    summary = record_one_shot(station, tmp_path, VerySlowDisk, post_trigger_ms=1000)
+    summary = record_one_shot(station, tmp_path, very_slow_disk, post_trigger_ms=1000)
     assert summary["ended_by"] == "window complete"
     for camera in ("left", "middle", "right"):
         assert summary["cameras"][camera]["recorder_dropped"] == 0
@@ -186,12 +183,12 @@ def test_a_write_slower_than_the_stall_timeout_is_not_a_stalled_camera(station, 
 
 
 def test_recorder_drops_are_counted_in_the_file_and_summary(station, tmp_path):
-    summary = record_one_shot(station, tmp_path, SlowDisk, post_trigger_ms=300,
-                              recorder_queue_events=300)
-    writer = MemoryWriter.instances[-1]
+    summary = record_one_shot(station, tmp_path, slow_disk, post_trigger_ms=300,
+                              recorder_queue_events=900)
     dropped = {c: summary["cameras"][c]["recorder_dropped"] for c in ("left", "middle", "right")}
     assert sum(dropped.values()) > 0
-    assert writer.dropped == {c: n for c, n in dropped.items() if n}
+    with ShotReader(tmp_path / summary["file"]) as shot:
+        assert {c: shot.counters(c)["dropped"] for c in dropped} == dropped
     for camera in dropped:  # nothing vanished: recorded + counted covers the window
         assert summary["cameras"][camera]["events"] + dropped[camera] >= 31_000 - 50
 
@@ -204,20 +201,21 @@ def test_idle_rig_keeps_a_passed_sync_check_for_arming(rig):
 
 def test_the_recorder_warm_up_loads_the_writers_kernels_before_any_shot(station, tmp_path):
     """The first append of a process took 200 ms more than the next, and it comes at the
-    first shot's fire; the warm-up takes that cost at start."""
+    first shot's fire; the recorder process takes that cost at start (here in-process)."""
     import numba
 
     import fieldrig.recording._kernels as kernels
     from fieldrig.events import EVENT_DTYPE, TRIGGER_DTYPE
-    from fieldrig.live.bus import PacketBus
-    from fieldrig.live.recorder import Recorder, shot_writer
-    from fieldrig.live.shot import ShotMachine
+    from fieldrig.live.recorder_host import RecorderHost, RecorderProgress, shot_writer
 
-    bus = PacketBus()
-    Recorder(bus.subscribe("recorder", 1000, lossless=True), ShotMachine(tmp_path / "audit.jsonl"),
-             station, tmp_path, shot_writer, clocks=dict, live_cameras=set,
-             on_closed=lambda outcome: None)  # it warms up as it is made
-    assert not list(tmp_path.glob("*.h5"))  # the throwaway file is gone
+    progress = RecorderProgress.create([c.name for c in station.camera])
+    try:
+        host = RecorderHost({}, progress, station, send=lambda message: None,
+                            flush_interval_s=0.25, ring_margin_us=0)
+        assert host.warm_up(shot_writer) is None
+    finally:
+        progress.close()
+    assert not list(tmp_path.glob("*.h5"))  # the throwaway file is elsewhere, and gone
     dispatchers = [k for k in vars(kernels).values() if isinstance(k, numba.core.registry.CPUDispatcher)]
     before = [len(k.signatures) for k in dispatchers]
     writer = shot_writer(tmp_path / "shot.h5", station, "s1", ShotWindow())

@@ -19,7 +19,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 from fieldrig.events import Packet
 
@@ -182,11 +182,22 @@ class Subscription:
                                      dict(self._dropped_by_camera))
 
 
+class Consumer(Protocol):
+    """What the bus needs of a consumer: a :class:`Subscription`, or another queue (the
+    recorder's shared-memory rings, fieldrig.live.recorder.RingSink)."""
+
+    name: str
+
+    def put(self, packet: Packet, arrived_ns: int | None = None) -> bool: ...
+    def close(self) -> None: ...
+    def stats(self) -> SubscriptionStats: ...
+
+
 class PacketBus:
-    """Fans every published packet out to every subscription, never blocking the producer."""
+    """Fans every published packet out to every consumer, never blocking the producer."""
 
     def __init__(self) -> None:
-        self._subscriptions: list[Subscription] = []
+        self._subscriptions: list[Consumer] = []
         self._lock = threading.Lock()
         self.published_events = 0
         self.published_packets = 0
@@ -194,13 +205,17 @@ class PacketBus:
     def subscribe(self, name: str, max_events: int, lossless: bool = False,
                   max_age_s: float | None = None) -> Subscription:
         subscription = Subscription(name, max_events, lossless, max_age_s)
-        with self._lock:
-            if any(s.name == name for s in self._subscriptions):
-                raise ValueError(f"bus already has a consumer named {name!r}")
-            self._subscriptions = [*self._subscriptions, subscription]
+        self.attach(subscription)
         return subscription
 
-    def unsubscribe(self, subscription: Subscription) -> None:
+    def attach(self, consumer: Consumer) -> None:
+        """Add a consumer made elsewhere; its name must be new on this bus."""
+        with self._lock:
+            if any(s.name == consumer.name for s in self._subscriptions):
+                raise ValueError(f"bus already has a consumer named {consumer.name!r}")
+            self._subscriptions = [*self._subscriptions, consumer]
+
+    def unsubscribe(self, subscription: Consumer) -> None:
         subscription.close()
         with self._lock:
             self._subscriptions = [s for s in self._subscriptions if s is not subscription]

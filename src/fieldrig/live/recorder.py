@@ -1,64 +1,67 @@
-"""The recorder: the bus consumer that turns a shot into a file.
+"""The recorder, daemon side: a process of its own, fed through shared memory.
 
-It owns the pre-trigger ring and the shot writer. Armed, it fills the ring; when
-the fire time is known it writes the ring's part from ``fire - pre_trigger`` and
-then every packet up to ``fire + post_trigger``; it flushes on a timer so that at
-most ``flush_interval_s`` of data is at risk (the file is SWMR: readable while
-written and after a crash). It never drops silently: its queue is large, and
-every event lost on it is logged, counted per camera in the file and in the
-summary.
+The shot file is written by a spawned child process (:mod:`fieldrig.live.recorder_host`),
+so that its HDF5 appends, compression and flushes never hold the daemon's GIL: the
+camera threads, the live extractor and the HTTP loop run beside it on their own.
+This module is what the daemon holds of it:
+
+- :class:`RingSink`, the recorder's consumer on the bus: every packet published while a
+  shot is armed or recording is copied, in its camera's thread, into that camera's
+  :class:`~fieldrig.live.shm_ring.PacketRing`. A full ring drops the packet and counts
+  it per camera (bus stats, status, ``/metrics``, a WARNING, and the file when the
+  packet overlaps the shot window): nothing is lost silently, and no producer waits.
+- :class:`Recorder`, which follows the shot machine and tells the process what to do
+  (:class:`~fieldrig.live.recorder_host.Arm`, ``Fire``, ``Close``... over a pipe),
+  decides when the window is complete, and hands the closed shot to the rig.
+
+Health (read by the rig's status and the health checks): :attr:`Recorder.fault` is None
+while the process runs, else one line saying what happened to it ("recorder process
+died (exit code -9)"). A dead recorder is not restarted: the open shot ends in a fault
+(the file keeps what was flushed) and arming is refused until the daemon restarts.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
-import tempfile
+import multiprocessing
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Any
 
-import numpy as np
+from pydantic import BaseModel
 
 from fieldrig.clock import ClockModel
-from fieldrig.errors import FieldrigError
-from fieldrig.events import EVENT_DTYPE, TRIGGER_DTYPE, Packet
-from fieldrig.live.bus import BusClosed, Subscription
-from fieldrig.live.ring import PreTriggerRing
-from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow, TransitionRefused
+from fieldrig.events import EVENT_DTYPE, Packet
+from fieldrig.live import recorder_host as host
+from fieldrig.live.bus import SubscriptionStats
+from fieldrig.live.recorder_host import WriterFactory, shot_writer
+from fieldrig.live.shm_ring import (
+    DROPPED_EVENTS,
+    DROPPED_PACKETS,
+    HIGH_WATER,
+    OFFERED_T_END,
+    TAKEN_EVENTS,
+    PacketRing,
+)
+from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow, Transition, TransitionRefused
 from fieldrig.station import Station
+
+__all__ = ["Recorder", "RecorderStatus", "RingSink", "ShotOutcome", "WriterFactory", "shot_writer"]
 
 log = logging.getLogger(__name__)
 
-_POLL_S = 0.05
+_POLL_S = 0.005
+"""The supervising thread looks at the process, the window and the drops this often."""
 _STALL_S = 5.0
 """Finish a shot whose cameras all stopped advancing for this long (wall time)."""
-_BATCH_EVENTS = 8_000_000
-"""At most this many events (128 MB) per batch written."""
-
-
-class ShotFileWriter(Protocol):
-    """What the recorder needs of fieldrig.recording.ShotWriter."""
-
-    def append(self, camera: str, events: np.ndarray, triggers: np.ndarray) -> None: ...
-    def flush(self) -> None: ...
-    def set_fire_time(self, t_us: int) -> None: ...
-    def set_clock(self, camera: str, clock: ClockModel) -> None: ...
-    def count_dropped(self, camera: str, n: int) -> None: ...
-    def close(self) -> None: ...
-
-
-WriterFactory = Callable[[Path, Station, str, ShotWindow], ShotFileWriter]
-
-
-def shot_writer(path: Path, station: Station, shot_id: str, window: ShotWindow) -> ShotFileWriter:
-    """The daemon's writer: fieldrig.recording's SWMR ShotWriter."""
-    from fieldrig.recording import ShotWriter
-
-    return ShotWriter(path, station, shot_id, label=window.label)
+_START_TIMEOUT_S = 120.0
+"""The process must have started and warmed up within this (imports, a first write)."""
+_DROP_LOG_INTERVAL_S = 1.0
+_RECORDING = (ShotState.ARMED, ShotState.TRIGGERED, ShotState.RECORDING)
 
 
 @dataclass
@@ -76,253 +79,339 @@ class ShotOutcome:
     fault: str | None = None
 
 
-def _clip(packet: Packet, t0: int, t1: int) -> tuple[np.ndarray, np.ndarray]:
-    t = packet.events["t"]
-    events = packet.events
-    if len(t) and (t[0] >= t1 or t[-1] < t0):
-        events = events[:0]
-    elif len(t) and (t[0] < t0 or t[-1] >= t1):
-        # Only a packet across a window edge: searchsorted copies the strided times first.
-        events = events[np.searchsorted(t, t0):np.searchsorted(t, t1)]
-    tt = packet.triggers["t"]
-    triggers = packet.triggers[(tt >= t0) & (tt < t1)] if len(tt) else packet.triggers
-    return events, triggers
+class RecorderCamera(BaseModel):
+    """One camera as the recorder process has it (status)."""
+
+    queued_events: int
+    """In its shared-memory ring, not yet taken by the process."""
+    dropped_events: int
+    """Refused by a full ring since the daemon started."""
+    received_events: int
+    """Taken from the ring by the process since it started."""
+    written_events: int
+    """Appended to the open (or last) shot's file."""
+    flushed_events: int
+    flushed_through_us: float | None
+    """Master time up to which the shot's file holds this camera's data for good."""
+    received_through_us: int | None
+    """Master time up to which the daemon has this camera's data."""
+    at_risk_ms: float | None
+    """While a shot is written: received minus flushed, in ms of master time."""
+    last_flush_age_s: float | None
 
 
-def _concatenate_events(parts: list[np.ndarray]) -> np.ndarray:
-    """One array of the parts, copied as opaque records: numpy concatenates structured
-    arrays field by field, 3x slower (10 vs 3 ns/event, the recorder's largest cost)."""
-    if len(parts) == 1:
-        return parts[0]
-    dtype = parts[0].dtype
-    record = np.dtype((np.void, dtype.itemsize))
-    return np.concatenate([part.view(record) for part in parts]).view(dtype)
+class RecorderStatus(BaseModel):
+    alive: bool
+    pid: int | None
+    fault: str | None
+    flushes: int
+    flush_interval_s: float
+    ring_events: int
+    """Events the process holds in its pre-trigger ring (while armed)."""
+    cameras: dict[str, RecorderCamera]
+
+
+class RingSink:
+    """The recorder's consumer on the bus: one shared-memory ring per camera (module doc)."""
+
+    name = "recorder"
+    lossless = True
+
+    def __init__(self, cameras: list[str], queue_events: int, wanted: Callable[[], bool],
+                 on_drop: Callable[[Packet], None]) -> None:
+        per_camera = max(1, queue_events // max(1, len(cameras)))
+        self.rings = {camera: PacketRing.create(camera, per_camera) for camera in cameras}
+        self.wanted = wanted
+        self.on_drop = on_drop
+        self._closed = False
+        self._last_drop_log = 0.0
+
+    def put(self, packet: Packet, arrived_ns: int | None = None) -> bool:
+        """Copy the packet into its camera's ring while a shot wants it (producer thread)."""
+        ring = self.rings.get(packet.camera)
+        if ring is None or self._closed:
+            return False
+        if not self.wanted():
+            ring.offer(packet.t_end)
+            return True
+        if ring.put(packet):
+            return True
+        self.on_drop(packet)
+        ring.offer(packet.t_end)  # after the drop is noted: the window's end waits for it
+        now = time.monotonic()
+        if now - self._last_drop_log >= _DROP_LOG_INTERVAL_S:
+            self._last_drop_log = now
+            log.warning("recorder ring of camera %r is full: %d events dropped so far (by "
+                        "camera: %s)", packet.camera, int(ring.header[DROPPED_EVENTS]),
+                        self.dropped_by_camera())
+        return False
+
+    def dropped_by_camera(self) -> dict[str, int]:
+        return {c: int(r.header[DROPPED_EVENTS]) for c, r in self.rings.items()
+                if r.header[DROPPED_EVENTS]}
+
+    def stats(self) -> SubscriptionStats:
+        rings = self.rings.values()
+        return SubscriptionStats(
+            self.name, sum(int(r.header[TAKEN_EVENTS]) for r in rings),
+            sum(int(r.header[DROPPED_EVENTS]) for r in rings),
+            sum(int(r.header[DROPPED_PACKETS]) for r in rings),
+            sum(r.queued_events() for r in rings),
+            sum(r.spec.capacity_events for r in rings),
+            sum(int(r.header[HIGH_WATER]) for r in rings), self.dropped_by_camera())
+
+    def close(self) -> None:
+        self._closed = True
+
+    def release(self) -> None:
+        """Remove the segments (after the process is gone)."""
+        for ring in self.rings.values():
+            ring.close()
 
 
 class Recorder:
-    """Consumes the recorder subscription in its own thread."""
+    """The recorder process and its supervision (module doc)."""
 
-    def __init__(self, subscription: Subscription, machine: ShotMachine, station: Station,
-                 shots_dir: Path, writer_factory: WriterFactory,
-                 clocks: Callable[[], dict[str, ClockModel]],
+    def __init__(self, bus: Any, machine: ShotMachine, station: Station, shots_dir: Path,
+                 writer_factory: WriterFactory, clocks: Callable[[], dict[str, ClockModel]],
                  live_cameras: Callable[[], set[str]],
                  on_closed: Callable[[ShotOutcome], None],
-                 flush_interval_s: float = 1.0, ring_margin_ms: float = 200.0) -> None:
-        self.subscription = subscription
+                 flush_interval_s: float = 0.25, ring_margin_ms: float = 200.0,
+                 queue_events: int = (1 << 30) // EVENT_DTYPE.itemsize) -> None:
         self.machine = machine
         self.station = station
         self.shots_dir = shots_dir
         self.writer_factory = writer_factory
+        """Sent with each shot's Fire: a module-level name (the process unpickles it)."""
         self.clocks = clocks
         self.live_cameras = live_cameras
         self.on_closed = on_closed
         self.flush_interval_s = flush_interval_s
-        self.ring_margin_us = int(ring_margin_ms * 1000)
-        self.ring: PreTriggerRing | None = None
-        self._writer: ShotFileWriter | None = None
-        self._outcome: ShotOutcome | None = None
-        self._last_flush = 0.0
-        self._last_progress = 0.0
-        self._camera_t: dict[str, int] = {}
+        self.fault: str | None = None
+        """None while the recorder process runs; else what happened to it (module doc)."""
+        cameras = [c.name for c in station.camera]
+        self.sink = RingSink(cameras, queue_events,
+                             wanted=lambda: machine.state in _RECORDING, on_drop=self._on_drop)
+        self.progress = host.RecorderProgress.create(cameras)
+        context = multiprocessing.get_context("spawn")
+        self._conn, child_conn = context.Pipe()
+        self.process = context.Process(
+            target=host.host_main, name="fieldrig-recorder", daemon=True,
+            args=(child_conn, [r.spec for r in self.sink.rings.values()], self.progress.name,
+                  station, writer_factory, flush_interval_s, int(ring_margin_ms * 1000),
+                  logging.getLogger("fieldrig").getEffectiveLevel()))
+        self._child_conn = child_conn
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._supervise, name="recorder", daemon=True)
+        self._shot: ShotOutcome | None = None
+        """The shot the process has open (after Fire, until Closed)."""
         self._dropped_spans: list[tuple[str, int, int, int]] = []
         self._drops_lock = threading.Lock()
-        subscription.on_drop = self._on_drop
-        self.flushes = 0
-        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
-        self._stop = threading.Event()
-        self._warm_up()
+        self._last_progress = 0.0
+        self._progress_mark: tuple[int, ...] = ()
+        bus.attach(self.sink)
+        machine.listen(self._on_transition)
 
+    # --- life cycle ---------------------------------------------------------------------
     def start(self) -> None:
-        self._thread.start()
-
-    def _warm_up(self) -> None:
-        """Write a throwaway shot, once: the first append of a process took 200 ms more than
-        the next (the writer's kernels loaded from cache, the compression threads started),
-        and the first shot's first append comes at its fire, with the burst. Done before
-        the cameras start: with them streaming, its GIL time would put them behind."""
+        """Spawn the process and wait until it is ready (before the cameras stream: its
+        start-up and warm-up would otherwise take their CPU)."""
+        self.process.start()
+        self._child_conn.close()
         try:
-            with tempfile.TemporaryDirectory(prefix="fieldrig-warm-up-") as folder:
-                writer = self.writer_factory(Path(folder) / "warm-up.h5", self.station,
-                                             "warm-up", ShotWindow(label="warm-up"))
-                try:
-                    # Two of each: a packet's fields are strided (one alone is contiguous).
-                    events, triggers = np.zeros(2, EVENT_DTYPE), np.zeros(2, TRIGGER_DTYPE)
-                    for camera in self.station.camera:
-                        writer.append(camera.name, events, triggers)
-                    writer.flush()
-                finally:
-                    writer.close()
-        except (OSError, FieldrigError) as error:  # a full /tmp is no reason not to start
-            log.warning("recorder warm-up skipped (the first shot pays for it): %s", error)
-
-    def _on_drop(self, packet: Packet) -> None:
-        # Only drops while a shot is armed or recording can cost the file anything.
-        if self.machine.state in (ShotState.ARMED, ShotState.TRIGGERED, ShotState.RECORDING):
-            with self._drops_lock:
-                self._dropped_spans.append((packet.camera, packet.t_start, packet.t_end,
-                                            len(packet.events)))
-
-    def _dropped_in_window(self, t0: int, t1: int) -> dict[str, int]:
-        """Events lost on this queue from packets overlapping ``[t0, t1)``, per camera."""
-        with self._drops_lock:
-            spans, self._dropped_spans = self._dropped_spans, []
-        out: dict[str, int] = {}
-        for camera, start, end, n in spans:
-            if end > t0 and start < t1:
-                out[camera] = out.get(camera, 0) + n
-        return out
+            if not self._conn.poll(_START_TIMEOUT_S):
+                raise EOFError(f"no answer within {_START_TIMEOUT_S:g} s")
+            ready = self._conn.recv()
+            log.info("recorder process %d ready", ready.pid)
+        except (EOFError, OSError) as error:
+            self.fault = f"recorder process did not start: {error}"
+            log.error("%s", self.fault)
+        self._thread.start()
 
     def stop(self) -> None:
         self._stop.set()
-        self.subscription.close()
         self._thread.join(5.0)
-        if self._writer is not None:
-            self._close("daemon stopped")
+        self.sink.close()
+        if self.process.is_alive():
+            self._send(host.Stop())
+            self.process.join(30.0)
+            if self.process.is_alive():
+                log.error("recorder process %d did not stop; killing it", self.process.pid)
+                self.process.kill()
+                self.process.join(5.0)
+        self._receive_all()  # the Closed of a shot the stop ended
+        self._conn.close()
+        self.sink.release()
+        self.progress.close()
 
-    def _run(self) -> None:
-        while not self._stop.is_set():
+    def _send(self, message: Any) -> None:
+        with self._send_lock:
             try:
-                first = self.subscription.get(_POLL_S)
-            except BusClosed:
-                return
-            # What is queued goes in one batch (large appends write several times faster), up
-            # to a bound: a full queue in one batch would double its memory.
-            batch = ([first] if first else []) + self.subscription.drain(_BATCH_EVENTS)
-            try:
-                self._step([d.packet for d in batch])
-            except (OSError, FieldrigError) as error:  # disk full, file gone: end the shot visibly
-                self._fault(f"writing {self._outcome.path if self._outcome else 'shot file'}: {error}")
-            except Exception as error:
-                log.exception("recorder failed")
-                self._fault(f"recorder: {type(error).__name__}: {error}")
+                self._conn.send(message)
+            except OSError as error:
+                log.error("recorder process unreachable: %s", error)
 
-    def _step(self, packets: list[Packet]) -> None:
+    # --- the shot machine ----------------------------------------------------------------
+    def _on_transition(self, record: Transition) -> None:
+        """Tell the process at once (this runs in the thread that moved the state)."""
         machine = self.machine
-        with machine.lock:
-            state, window, fire_us = machine.state, machine.window, machine.fire_time_us
-        if state == ShotState.IDLE or state == ShotState.FINALIZING:
-            if self._writer is not None:
-                self._close("disarmed" if state == ShotState.IDLE else "finalizing")
-            self.ring = None
-            return
-        assert window is not None
-        if state == ShotState.ARMED:
-            if self.ring is None:
-                self.ring = PreTriggerRing(int(window.pre_trigger_ms * 1000) + self.ring_margin_us)
-            for packet in packets:
-                self.ring.push(packet)
-            return
-        assert fire_us is not None
-        if state == ShotState.TRIGGERED:
-            self._open(window, fire_us)
-            try:
-                machine.transition(ShotState.RECORDING, "recorder", "pre-trigger window written",
-                                   expect={ShotState.TRIGGERED})
-            except TransitionRefused:  # disarmed meanwhile; the next step closes the file
-                return
-        self._write(packets)
-        self._maybe_flush()
-        self._maybe_end(window, fire_us)
-
-    def _open(self, window: ShotWindow, fire_us: int) -> None:
-        shot_id = self.machine.shot_id
-        assert shot_id is not None
-        path = self.shots_dir / f"{shot_id}.h5"
-        self._outcome = ShotOutcome(shot_id, path, window, fire_us)
-        self._writer = self.writer_factory(path, self.station, shot_id, window)
-        self._writer.set_fire_time(fire_us)
-        for camera, clock in self.clocks().items():
-            self._writer.set_clock(camera, clock)
-        self._camera_t = {}
-        self._last_progress = time.monotonic()
-        self._last_flush = time.monotonic()
-        t0 = fire_us - int(window.pre_trigger_ms * 1000)
-        ring, self.ring = self.ring, None
-        if ring is None:
-            return
-        oldest = ring.oldest_us()
-        for camera, packets in ring.since(t0).items():
-            if oldest.get(camera, t0) > t0:
-                log.warning("camera %r: pre-trigger ring starts %d us after the window",
-                            camera, oldest[camera] - t0)
-            self._write(packets)
-
-    def _write(self, packets: list[Packet]) -> None:
-        """Clip the packets to the shot window and append them, one append per camera."""
-        outcome, writer = self._outcome, self._writer
-        assert outcome is not None and writer is not None
-        window = outcome.window
-        assert outcome.fire_time_us is not None
-        t0 = outcome.fire_time_us - int(window.pre_trigger_ms * 1000)
-        t1 = outcome.fire_time_us + int(window.post_trigger_ms * 1000)
-        by_camera: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {}
-        advanced = False
-        for packet in packets:
-            events, triggers = _clip(packet, t0, t1)
-            parts = by_camera.setdefault(packet.camera, ([], []))
-            parts[0].append(events)
-            parts[1].append(triggers)
-            if packet.t_end > self._camera_t.get(packet.camera, -(1 << 62)):
-                self._camera_t[packet.camera] = packet.t_end
-                advanced = True
-        for camera, (event_parts, trigger_parts) in by_camera.items():
-            events = _concatenate_events(event_parts)
-            triggers = np.concatenate(trigger_parts) if len(trigger_parts) > 1 else trigger_parts[0]
-            if len(events) or len(triggers):
-                writer.append(camera, events, triggers)
-            outcome.events[camera] = outcome.events.get(camera, 0) + len(events)
-            outcome.triggers[camera] = outcome.triggers.get(camera, 0) + len(triggers)
-        if advanced:  # after the write: a long write of a backlog is not a stalled camera
+        if record.to_state == ShotState.ARMED:
+            with self._drops_lock:
+                self._dropped_spans.clear()
+            assert machine.window is not None and record.shot_id is not None
+            self._send(host.Arm(record.shot_id, machine.window))
+        elif record.to_state == ShotState.TRIGGERED:
+            with machine.lock:
+                shot_id, window, fire_us = machine.shot_id, machine.window, machine.fire_time_us
+            assert shot_id is not None and window is not None and fire_us is not None
+            self._shot = ShotOutcome(shot_id, self.shots_dir / f"{shot_id}.h5", window, fire_us)
             self._last_progress = time.monotonic()
+            self._send(host.Fire(shot_id, self._shot.path, fire_us, self.clocks(),
+                                 self.writer_factory))
+        elif record.to_state == ShotState.IDLE and record.shot_id is not None:
+            self._send(host.Close(record.shot_id, record.reason, self.clocks()))
 
-    def _maybe_flush(self) -> None:
-        now = time.monotonic()
-        if self._writer is not None and now - self._last_flush >= self.flush_interval_s:
-            self._writer.flush()
-            self.flushes += 1
-            self._last_flush = now
+    def _on_drop(self, packet: Packet) -> None:
+        with self._drops_lock:
+            self._dropped_spans.append((packet.camera, packet.t_start, packet.t_end,
+                                        len(packet.events)))
 
-    def _maybe_end(self, window: ShotWindow, fire_us: int) -> None:
-        end_us = fire_us + int(window.post_trigger_ms * 1000)
+    # --- supervision ------------------------------------------------------------------------
+    def _supervise(self) -> None:
+        while not self._stop.is_set():
+            if self.fault is None and not self.process.is_alive():
+                self._died()
+            try:
+                if self._conn.poll(_POLL_S):
+                    self._receive(self._conn.recv())
+            except (EOFError, OSError):
+                if self.fault is None:
+                    self.process.join(1.0)
+                    self._died()
+                self._stop.wait(_POLL_S)
+                continue
+            shot = self._shot
+            if shot is not None:
+                self._count_drops(shot)
+                if self.machine.state == ShotState.RECORDING:
+                    self._maybe_end(shot)
+
+    def _receive_all(self) -> None:
+        with contextlib.suppress(EOFError, OSError):
+            while self._conn.poll(0):
+                self._receive(self._conn.recv())
+
+    def _receive(self, message: Any) -> None:
+        if isinstance(message, host.Opened):
+            with contextlib.suppress(TransitionRefused):  # disarmed meanwhile: Close is sent
+                self.machine.transition(ShotState.RECORDING, "recorder", "pre-trigger window written",
+                                        expect={ShotState.TRIGGERED})
+        elif isinstance(message, host.Failed):
+            self._fault(message.reason)
+        elif isinstance(message, host.Closed):
+            shot = self._shot
+            if shot is None or shot.shot_id != message.shot_id:
+                return
+            self._count_drops(shot)
+            self._shot = None
+            shot.events, shot.triggers = message.events, message.triggers
+            shot.fault = shot.fault or message.fault
+            if shot.fault is None:
+                with self.machine.lock:  # the close follows the state the shot left in
+                    if self.machine.state == ShotState.IDLE:
+                        shot.ended_by = "disarmed"
+            self.on_closed(shot)
+
+    def _count_drops(self, shot: ShotOutcome) -> None:
+        """Events of the shot window lost on a full ring: into the file and the summary."""
+        with self._drops_lock:
+            spans, self._dropped_spans = self._dropped_spans, []
+        assert shot.fire_time_us is not None
+        t0 = shot.fire_time_us - int(shot.window.pre_trigger_ms * 1000)
+        t1 = shot.fire_time_us + int(shot.window.post_trigger_ms * 1000)
+        counted: dict[str, int] = {}
+        for camera, start, end, n in spans:
+            if end > t0 and start < t1:
+                counted[camera] = counted.get(camera, 0) + n
+        for camera, n in counted.items():
+            shot.dropped[camera] = shot.dropped.get(camera, 0) + n
+            self._send(host.Dropped(camera, n))
+
+    def _maybe_end(self, shot: ShotOutcome) -> None:
+        assert shot.fire_time_us is not None
+        end_us = shot.fire_time_us + int(shot.window.post_trigger_ms * 1000)
         live = self.live_cameras()
-        if live and all(self._camera_t.get(c, -(1 << 62)) >= end_us for c in live):
-            self._finish("window complete")
+        rings = self.sink.rings
+        mark = tuple(int(rings[c].header[OFFERED_T_END]) for c in sorted(live)) + \
+            tuple(int(r.header[TAKEN_EVENTS]) for r in rings.values())
+        now = time.monotonic()
+        if mark != self._progress_mark:  # data came, or the process took some: not stalled
+            self._progress_mark, self._last_progress = mark, now
+        # Done once every live camera has passed the window and the process took it all.
+        if live and all(rings[c].empty() and rings[c].header[OFFERED_T_END] >= end_us
+                        for c in live):
+            self._finish(shot, "window complete")
         elif not live:
-            self._finish("no camera left streaming")
-        elif time.monotonic() - self._last_progress > _STALL_S:
-            self._finish(f"no data for {_STALL_S:.0f} s from {sorted(live)}")
+            self._finish(shot, "no camera left streaming")
+        elif now - self._last_progress > _STALL_S:
+            self._finish(shot, f"no data for {_STALL_S:.0f} s from {sorted(live)}")
 
-    def _finish(self, ended_by: str) -> None:
+    def _finish(self, shot: ShotOutcome, ended_by: str) -> None:
+        shot.ended_by = ended_by
         with contextlib.suppress(TransitionRefused):
             self.machine.transition(ShotState.FINALIZING, "recorder", ended_by,
                                     expect={ShotState.RECORDING})
-        self._close(ended_by)
-
-    def _close(self, ended_by: str, fault: str | None = None) -> None:
-        writer, outcome = self._writer, self._outcome
-        self._writer, self._outcome = None, None
-        if writer is None or outcome is None:
-            return
-        assert outcome.fire_time_us is not None
-        outcome.dropped = self._dropped_in_window(
-            outcome.fire_time_us - int(outcome.window.pre_trigger_ms * 1000),
-            outcome.fire_time_us + int(outcome.window.post_trigger_ms * 1000))
-        outcome.ended_by, outcome.fault = ended_by, fault
-        try:
-            for camera, n in outcome.dropped.items():
-                writer.count_dropped(camera, n)
-            writer.close()
-        except (OSError, FieldrigError) as error:
-            outcome.fault = outcome.fault or f"closing {outcome.path}: {error}"
-            log.error("shot %s: closing %s failed: %s (data up to the last flush is kept)",
-                      outcome.shot_id, outcome.path, error)
-        self.on_closed(outcome)
+        self._count_drops(shot)
+        self._send(host.Close(shot.shot_id, ended_by, self.clocks()))
 
     def _fault(self, reason: str) -> None:
         log.error("shot %s: %s", self.machine.shot_id, reason)
         self.machine.last_fault = reason
+        if self._shot is not None:
+            self._shot.ended_by, self._shot.fault = "fault", reason
         # Idle first: the shot's summary (written once the file is closed) then shows the
         # state the rig is really in, and so does anyone who waits for that summary.
         with contextlib.suppress(TransitionRefused):
             self.machine.transition(ShotState.IDLE, "recorder", f"fault: {reason}")
-        self._close("fault", reason)
+
+    def _died(self) -> None:
+        self.fault = f"recorder process died (exit code {self.process.exitcode})"
+        shot, self._shot = self._shot, None
+        self._fault(self.fault)  # an armed or recording shot ends: nothing can write it
+        if shot is not None:  # its file holds what was flushed before the death
+            shot.ended_by, shot.fault = "fault", self.fault
+            self.on_closed(shot)
+
+    # --- monitor ----------------------------------------------------------------------------
+    @property
+    def flushes(self) -> int:
+        return int(self.progress.table[0, host.FLUSHES])
+
+    def status(self) -> RecorderStatus:
+        now = time.monotonic()
+        recording = self._shot is not None
+        cameras = {}
+        for camera, ring in self.sink.rings.items():
+            row = self.progress.camera(camera)
+            offered = int(ring.header[OFFERED_T_END])
+            received = offered if offered > -(1 << 62) else None
+            flushed = row["flushed_through_us"]
+            at_risk = None
+            if recording and received is not None:
+                assert self._shot is not None and self._shot.fire_time_us is not None
+                start = self._shot.fire_time_us - int(self._shot.window.pre_trigger_ms * 1000)
+                at_risk = max(0.0, (received - max(flushed or start, start)) / 1000)
+            last_flush = row["last_flush_monotonic_s"]
+            cameras[camera] = RecorderCamera(
+                queued_events=ring.queued_events(), dropped_events=int(ring.header[DROPPED_EVENTS]),
+                received_events=int(row["received_events"] or 0),
+                written_events=int(row["written_events"] or 0),
+                flushed_events=int(row["flushed_events"] or 0), flushed_through_us=flushed,
+                received_through_us=received, at_risk_ms=at_risk,
+                last_flush_age_s=None if last_flush is None else now - last_flush)
+        pid = int(self.progress.table[0, host.PID]) or None
+        return RecorderStatus(alive=self.process.is_alive(), pid=pid, fault=self.fault,
+                              flushes=self.flushes, flush_interval_s=self.flush_interval_s,
+                              ring_events=int(self.progress.table[0, host.RING_EVENTS]),
+                              cameras=cameras)

@@ -2,7 +2,8 @@
 
 Built once by the daemon from the station file and the adapters the ``serve``
 command found. Its hot path runs in worker threads (one per camera, the
-recorder, the extractor); the HTTP loop only calls the cheap methods here
+extractor) and in the recorder's own process (fed through shared memory, watched
+by a thread here); the HTTP loop only calls the cheap methods here
 (:meth:`status`, :meth:`arm`, :meth:`disarm`, ...), which take a lock briefly.
 """
 
@@ -61,9 +62,10 @@ class RigSettings(BaseModel):
 
     shots_dir: Path = Path("shots")
     recorder_queue_events: int = Field(default=(1 << 30) // EVENT_DTYPE.itemsize, gt=0)
-    """Bound of the recorder's queue (default: 1 GiB of events). A blast is a burst: the
-    default simulated shot brings 21 M events (340 MB) in 45 ms, which the recorder
-    writes over about half a second; the queue holds the difference."""
+    """Bound of the recorder's shared-memory rings, shared equally by the cameras (default:
+    1 GiB of events). A blast is a burst: the default simulated shot brings 21 M events
+    (340 MB) in 45 ms, which the recorder writes over about half a second; the rings hold
+    the difference. Memory is only used as far as the rings fill."""
     live_queue_events: int = Field(default=4_000_000, gt=0)
     live_max_age_s: float = Field(default=0.015, gt=0)
     """The live extractor skips (and counts) packets that waited longer than this: it
@@ -77,7 +79,9 @@ class RigSettings(BaseModel):
     it never thins, and skips instead). Every event of the simulated shot thinned 1/64:
     velocities at 4-8 m within 0.8 % of reading everything (1.7 % with ten times the
     default noise)."""
-    flush_interval_s: float = Field(default=1.0, gt=0)
+    flush_interval_s: float = Field(default=0.25, gt=0)
+    """The recorder process flushes the open shot file this often (at most about this
+    plus one turn of its loop is at risk in a crash; docs/recording.md)."""
     ring_margin_ms: float = Field(default=200.0, ge=0)
     min_free_bytes: int = Field(default=256 * 1024 * 1024, ge=0)
     """Disk space kept free beyond the shot's estimated size."""
@@ -224,12 +228,12 @@ class LiveRig:
         self._stop = threading.Event()
         self._finalizers: list[threading.Thread] = []
         self.recorder = Recorder(
-            self.bus.subscribe("recorder", self.settings.recorder_queue_events, lossless=True),
-            self.machine, station, self.settings.shots_dir, writer_factory,
+            self.bus, self.machine, station, self.settings.shots_dir, writer_factory,
             clocks=lambda: {n: w.clock.model for n, w in self.workers.items()},
             live_cameras=self.streaming_cameras, on_closed=self._on_shot_closed,
             flush_interval_s=self.settings.flush_interval_s,
-            ring_margin_ms=self.settings.ring_margin_ms)
+            ring_margin_ms=self.settings.ring_margin_ms,
+            queue_events=self.settings.recorder_queue_events)
         self.extractor = extractor_factory(self) if extractor_factory else None
         self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
         controller.set_fire_listener(self._on_fire)
@@ -242,6 +246,7 @@ class LiveRig:
 
     # --- life cycle -----------------------------------------------------------------
     def start(self) -> None:
+        self.recorder.start()  # first: its process starts and warms up before the cameras stream
         for name, worker in self.workers.items():
             try:
                 worker.open()
@@ -252,7 +257,6 @@ class LiveRig:
                 log.error("%s", error)
                 continue
             worker.start()
-        self.recorder.start()
         if self.extractor is not None:
             self.extractor.start()
         self._supervisor.start()
@@ -288,6 +292,8 @@ class LiveRig:
     def arm_problems(self, window: ShotWindow) -> list[str]:
         """Every reason arming would be refused now (empty when it is possible)."""
         problems = []
+        if self.recorder.fault is not None:
+            problems.append(self.recorder.fault)
         for name, worker in self.workers.items():
             if worker.stats.state != CameraState.STREAMING:
                 problems.append(f"camera {name!r} is {worker.stats.state.value}"
@@ -499,8 +505,7 @@ class LiveRig:
             "station": self.station.name, "uptime_s": time.time() - self.started_at,
             "shot": shot, "cameras": cameras, "controller": controller.model_dump(),
             "bus": [asdict(s) for s in self.bus.stats()],
-            "recorder": {"flushes": self.recorder.flushes,
-                         "ring_events": self.recorder.ring.events if self.recorder.ring else 0},
+            "recorder": self.recorder.status().model_dump(),
             "live": self.extractor.stats() if self.extractor is not None else None,
             "sync": self.last_sync.model_dump() if self.last_sync else None,
             "shots_finalized": self.shots_finalized, "faults": self.faults[-20:],

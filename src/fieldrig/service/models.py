@@ -9,6 +9,7 @@ from pydantic import BaseModel
 from fieldrig.clock import ClockModel
 from fieldrig.live.bus import SubscriptionStats
 from fieldrig.live.controller import ControllerStatus
+from fieldrig.live.recorder import RecorderStatus
 from fieldrig.live.rig import SyncReport
 from fieldrig.live.shot import ShotWindow, Transition
 
@@ -71,7 +72,7 @@ class Status(BaseModel):
     cameras: dict[str, CameraStatus]
     controller: ControllerStatus
     bus: list[SubscriptionStats]
-    recorder: dict[str, int]
+    recorder: RecorderStatus
     live: dict[str, Any] | None
     sync: SyncReport | None
     shots_finalized: int

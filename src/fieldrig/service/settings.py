@@ -24,7 +24,7 @@ class ServiceSettings(BaseSettings):
     shots_dir: Path = Path("shots")
     speed: float = Field(default=1.0, gt=0)
     """Pace of simulated and replayed cameras (1 = real time)."""
-    flush_interval_s: float = Field(default=1.0, gt=0)
+    flush_interval_s: float = Field(default=0.25, gt=0)
     """At most this much recorded data is at risk in a crash."""
     live_hz: float = Field(default=10.0, gt=0, le=100)
     """Rate of the live stream's updates."""
