@@ -143,11 +143,17 @@ def shot_writer_where_the_disk_fills(path: Path, station: Station, shot_id: str,
 
 class DiskFillsUp(ShotWriter):
     """The real writer, whose disk is full once the file ``disk-full`` is beside the shot
-    (the test makes it; the writer runs in the recorder's process)."""
+    (the test makes it; the writer runs in the recorder's process), after as many more
+    appends as the file says (none if it is empty)."""
+
+    appends = 0
 
     def append(self, camera: str, events: np.ndarray, triggers: np.ndarray | None = None) -> None:
-        if (self.path.parent / "disk-full").exists():
-            raise OSError(28, "No space left on device")
+        flag = self.path.parent / "disk-full"
+        if flag.exists():
+            self.appends += 1
+            if self.appends > int(flag.read_text() or 0):
+                raise OSError(28, "No space left on device")
         super().append(camera, events, triggers)
 
 

@@ -125,6 +125,31 @@ def test_disk_full_ends_the_shot_in_a_visible_fault(rig):
         assert shot.event_count("middle") > 0
 
 
+def test_the_recorder_process_dying_mid_shot_is_seen_and_stated(rig):
+    import os
+    import signal
+
+    shot_id = rig.arm(ShotWindow(post_trigger_ms=20_000), "alice")
+    time.sleep(0.03)
+    rig.fire("alice")
+    wait_for(lambda: rig.machine.state == ShotState.RECORDING, what="recording")
+    wait_for(lambda: rig.recorder.flushes >= 1, what="a timed flush")
+    status = rig.status()["recorder"]
+    assert status["alive"] and status["fault"] is None
+    os.kill(status["pid"], signal.SIGKILL)
+    wait_for(lambda: rig.shots_finalized == 1, what="the shot's fault summary")
+    assert rig.recorder.fault == "recorder process died (exit code -9)"
+    status = rig.status()
+    assert status["recorder"]["alive"] is False and status["recorder"]["fault"] == rig.recorder.fault
+    assert status["shot"]["state"] == "idle" and "recorder process died" in status["shot"]["last_fault"]
+    summary = rig.shot_summary(shot_id)
+    assert summary["ended_by"] == "fault" and "recorder process died" in summary["fault"]
+    with ShotReader(rig.settings.shots_dir / f"{shot_id}.h5") as shot:  # what was flushed
+        assert not shot.complete and shot.event_count("middle") > 0
+    with pytest.raises(ArmRefused, match="recorder process died"):
+        rig.arm(ShotWindow(), "alice")
+
+
 def test_controller_lost_while_armed_disarms_with_the_reason(rig):
     rig.arm(ShotWindow(), "alice")
     rig.controller.connected = False
@@ -163,9 +188,10 @@ def record_one_shot(station, tmp_path, writer, post_trigger_ms, **settings):
         time.sleep(0.02)
         live.fire("alice")
         wait_for(lambda: live.shots_finalized == 1, timeout_s=30, what="shot end")
+        live.last_status = live.status()
     finally:
         live.stop()
-    return live.shot_summary(shot_id)
+    return live.shot_summary(shot_id), live.last_status
 
 
 def test_a_write_slower_than_the_stall_timeout_is_not_a_stalled_camera(station, tmp_path,
@@ -175,7 +201,7 @@ def test_a_write_slower_than_the_stall_timeout_is_not_a_stalled_camera(station, 
     import fieldrig.live.recorder as recorder
 
     monkeypatch.setattr(recorder, "_STALL_S", 0.2)
-    summary = record_one_shot(station, tmp_path, very_slow_disk, post_trigger_ms=1000)
+    summary, _ = record_one_shot(station, tmp_path, very_slow_disk, post_trigger_ms=1000)
     assert summary["ended_by"] == "window complete"
     for camera in ("left", "middle", "right"):
         assert summary["cameras"][camera]["recorder_dropped"] == 0
@@ -183,10 +209,16 @@ def test_a_write_slower_than_the_stall_timeout_is_not_a_stalled_camera(station, 
 
 
 def test_recorder_drops_are_counted_in_the_file_and_summary(station, tmp_path):
-    summary = record_one_shot(station, tmp_path, slow_disk, post_trigger_ms=300,
-                              recorder_queue_events=900)
+    summary, status = record_one_shot(station, tmp_path, slow_disk, post_trigger_ms=300,
+                                      recorder_queue_events=900)
     dropped = {c: summary["cameras"][c]["recorder_dropped"] for c in ("left", "middle", "right")}
     assert sum(dropped.values()) > 0
+    for camera in dropped:  # in status too, per camera (since start: at least the shot's)
+        assert status["recorder"]["cameras"][camera]["dropped_events"] >= dropped[camera]
+    bus = next(s for s in status["bus"] if s["name"] == "recorder")
+    assert bus["dropped_by_camera"] == {c: n for c, n in
+                                        ((c, status["recorder"]["cameras"][c]["dropped_events"])
+                                         for c in dropped) if n}
     with ShotReader(tmp_path / summary["file"]) as shot:
         assert {c: shot.counters(c)["dropped"] for c in dropped} == dropped
     for camera in dropped:  # nothing vanished: recorded + counted covers the window

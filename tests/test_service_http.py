@@ -22,6 +22,8 @@ from fieldrig.service.app import create_app
 from fieldrig.service.auth import hash_token
 from fieldrig.service.settings import ServiceSettings
 
+from ._live_doubles import shot_writer_where_the_disk_fills
+
 OPERATOR, VIEWER = "op-secret-1", "view-secret-2"
 # A lighter blast than the default scene (no flash, no cloud, fewer events per pixel)
 # so that the shot runs near real time on a loaded 2-core machine.
@@ -223,22 +225,9 @@ def test_stalled_live_client_does_not_stall_the_daemon(daemon):
 def test_disk_full_mid_shot_ends_in_a_visible_fault_with_a_valid_file(daemon):
     client, rig, _ = daemon
     real_factory = rig.recorder.writer_factory
-
-    class FillsUp:
-        def __init__(self, *args):
-            self.inner = real_factory(*args)
-            self.appends = 0
-
-        def __getattr__(self, name):
-            return getattr(self.inner, name)
-
-        def append(self, camera, events, triggers):
-            self.appends += 1
-            if self.appends > 3:
-                raise OSError(28, "No space left on device")
-            self.inner.append(camera, events, triggers)
-
-    rig.recorder.writer_factory = FillsUp
+    # The writer runs in the recorder's process: it finds the disk full by a file's presence.
+    rig.recorder.writer_factory = shot_writer_where_the_disk_fills
+    (rig.settings.shots_dir / "disk-full").write_text("3")  # full after 3 appends
     try:
         shot_id = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR)).json()["shot_id"]
         time.sleep(0.05)
@@ -246,6 +235,7 @@ def test_disk_full_mid_shot_ends_in_a_visible_fault_with_a_valid_file(daemon):
         summary = wait_for(lambda: rig.shot_summary(shot_id), what="fault summary")
     finally:
         rig.recorder.writer_factory = real_factory
+        (rig.settings.shots_dir / "disk-full").unlink(missing_ok=True)
     assert summary["ended_by"] == "fault" and "No space left" in summary["fault"]
     status = client.get("/api/v1/status", headers=auth(VIEWER)).json()
     assert status["shot"]["state"] == "idle" and "No space left" in status["shot"]["last_fault"]
