@@ -11,6 +11,10 @@ Numbers on a shared 2-core machine are depressed by whatever else runs.
 
 from __future__ import annotations
 
+import contextlib
+import json
+import os
+import signal
 import socket
 import tempfile
 import threading
@@ -175,14 +179,13 @@ class _Synthetic:
         return Packet(self.camera.name, events, empty_triggers(), t0, t0 + PACKET_US)
 
 
-def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
+def _synthetic_rig(rate_ev_s: float, shots_dir: Path):
+    """A LiveRig (recorder process, live extractor) over three synthetic sources."""
     from fieldrig.live.acquisition import SharedTimebase
     from fieldrig.live.adapters import CameraAdapter, StaticSync
     from fieldrig.live.controller import ControllerStatus
     from fieldrig.live.extractor import LiveExtractor
-    from fieldrig.live.process import settle
     from fieldrig.live.rig import LiveRig, RigSettings, clock_check
-    from fieldrig.live.shot import ShotWindow
     from fieldrig.sim import default_station_path
     from fieldrig.station import load_station
 
@@ -204,19 +207,57 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
         def set_fire_listener(self, listener): self.listener = listener
         def status(self): return ControllerStatus(connected=True, can_fire=True, detail="bench")
 
-    rig = LiveRig(station, adapters, Controller(), settings=RigSettings(shots_dir=tmp, min_free_bytes=0),
+    rig = LiveRig(station, adapters, Controller(),
+                  settings=RigSettings(shots_dir=shots_dir, min_free_bytes=0),
                   clock_factory=lambda camera, station: SharedTimebase(), sync_check=clock_check,
                   extractor_factory=LiveExtractor)
+    return rig, sources
+
+
+def _thread_cpu_s(thread: threading.Thread) -> float:
+    return time.clock_gettime(time.pthread_getcpuclockid(thread.ident))
+
+
+def _process_cpu_s(pid: int) -> float:
+    """User + system CPU of a process (all its threads), from /proc."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
+    """One shot of ``seconds`` at ``rate_ev_s`` per camera: drops, schedule, latency, the data
+    at risk sampled every 50 ms, and the CPU each stage spent per event."""
+    from fieldrig.live.process import settle
+    from fieldrig.live.shot import ShotWindow
+
+    rig, sources = _synthetic_rig(rate_ev_s, tmp)
     rig.start()
     settle()
+    at_risk: dict[str, float] = {n: 0.0 for n in sources}
     try:
         _wait(lambda: all(w.stats.packets for w in rig.workers.values()), 30)
         shot_id = rig.arm(ShotWindow(label=f"rate{rate_ev_s / 1e6:g}", pre_trigger_ms=20,
                                      post_trigger_ms=seconds * 1000), "bench")
+        cameras = [w._thread for w in rig.workers.values()]
+        extractor = rig.extractor._thread
+        cpu0 = ([_thread_cpu_s(t) for t in cameras], _thread_cpu_s(extractor),
+                _process_cpu_s(rig.recorder.process.pid))
+        published0 = rig.bus.published_events
+        extracted0 = rig.extractor.subscription.stats().delivered_events
         rig.fire("bench")
         started = time.monotonic()
-        _wait(lambda: rig.shot_summary(shot_id) is not None, seconds * 20 + 60)
+        deadline = started + seconds * 20 + 60
+        while rig.shot_summary(shot_id) is None and time.monotonic() < deadline:
+            for name, row in rig.recorder.status().cameras.items():
+                if row.at_risk_ms is not None:
+                    at_risk[name] = max(at_risk[name], row.at_risk_ms)
+            time.sleep(0.05)
         wall = time.monotonic() - started
+        cpu1 = ([_thread_cpu_s(t) for t in cameras], _thread_cpu_s(extractor),
+                _process_cpu_s(rig.recorder.process.pid))
+        published = rig.bus.published_events - published0
+        extracted = rig.extractor.subscription.stats().delivered_events - extracted0
         summary = rig.shot_summary(shot_id) or {"cameras": {}}
         live = rig.extractor.stats()
     finally:
@@ -227,36 +268,210 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
     shot_live = summary.get("live") or {}
     return {"drops": sum(c["recorder_dropped"] for c in summary["cameras"].values()),
             "events": events, "wall": wall, "skipped": shot_live.get("skipped_events", 0),
-            "skipped_since_start": live["skipped_events"],
             "thinned": shot_live.get("thinned_events", 0),
             "behind_ms": max(s.behind_max for s in sources.values()) * PACKET_US / 1000,
-            "p99": live["latency_p99_s"]}
+            "p99": live["latency_p99_s"], "at_risk_ms": max(at_risk.values()),
+            "ns_camera_threads": (sum(cpu1[0]) - sum(cpu0[0])) / max(1, published) * 1e9,
+            "ns_extractor": (cpu1[1] - cpu0[1]) / max(1, extracted) * 1e9,
+            "ns_recorder": (cpu1[2] - cpu0[2]) / max(1, events) * 1e9,
+            "ended_by": summary.get("ended_by")}
+
+
+def _bus_cost_ns(rate_ev_s: float) -> float:
+    """CPU ns per event of publishing one camera's 1 ms packets to the recorder's ring and
+    the live extractor's queue (the bus stage), in this thread, nothing else running."""
+    from fieldrig.live.bus import PacketBus
+    from fieldrig.live.recorder import RingSink
+    from fieldrig.sim import default_station_path
+    from fieldrig.station import load_station
+
+    camera = load_station(default_station_path()).camera[0]
+    source = _Synthetic(camera, rate_ev_s, 0)
+    packets = [source.read(1.0) for _ in range(50)]
+    bus = PacketBus()
+    sink = RingSink([camera.name], 50 * len(packets[0].events) * 4, wanted=lambda: True,
+                    on_drop=lambda packet: None)
+    bus.attach(sink)
+    live = bus.subscribe("live", 4_000_000)
+    ring = sink.rings[camera.name]
+    try:
+        spent, n = 0.0, 0
+        for _ in range(20):
+            start = time.thread_time()
+            for packet in packets:
+                bus.publish(packet)
+            spent += time.thread_time() - start
+            n += sum(len(p.events) for p in packets)
+            ring.take(1 << 40)
+            ring.release()
+            live.drain()
+    finally:
+        sink.release()
+    return spent / n * 1e9
+
+
+def _decode_cost_ns() -> float:
+    """CPU ns per event of decoding clustered EVT3 (the decode section's data), one thread."""
+    from fieldrig.bench.decode import HEIGHT, WIDTH, clustered_events
+    from fieldrig.formats import read_raw, write_evt3
+
+    events = clustered_events(2_000_000)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "clustered.raw"
+        write_evt3(path, events, width=WIDTH, height=HEIGHT)
+        read_raw(path)
+        start = time.thread_time()
+        for _ in range(3):
+            read_raw(path)
+        return (time.thread_time() - start) / (3 * len(events)) * 1e9
 
 
 def _throughput(quick: bool) -> list[BenchResult]:
-    rates = [5e6, 10e6, 20e6] if quick else [5e6, 7.5e6, 10e6, 15e6, 20e6]
-    seconds = 1.0 if quick else 2.0
-    best, best_p99, rows = 0.0, None, []
+    # The target is 3 x 20 M events/s for 30 s; 3 x 30 is the aim.
+    seconds = 3.0 if quick else 30.0
+    rates = [20e6] if quick else [20e6, 30e6]
+    load = _load()
+    results, stages = [], None
     with tempfile.TemporaryDirectory() as tmp:
         for rate in rates:
             run = _sustained(rate, seconds, Path(tmp))
-            # Sustained: nothing dropped and the source stayed within 50 ms of its schedule.
-            ok = run["drops"] == 0 and run["behind_ms"] <= 50
-            rows.append(f"{3 * rate / 1e6:g} M/s: drops {run['drops']}, source behind "
-                        f"{run['behind_ms']:.0f} ms, live skipped {run['skipped'] / 1e6:.1f} M, "
-                        f"thinned {run['thinned'] / 1e6:.1f} M")
-            if ok:
-                best, best_p99 = 3 * rate / 1e6, run["p99"]
-            else:
-                break
-    return [BenchResult(NAME, "recorder + live extractor, 3 cameras, zero recorder drops", best,
-                        target=60.0, note="; ".join(rows)),
-            BenchResult(NAME, "live latency p99 at that rate (synthetic)",
-                        (best_p99 if best_p99 is not None else float("nan")) * 1000, "ms",
-                        target=50.0, lower_is_better=True,
-                        note="uniform random pixels, the same in every packet: after the first "
-                             "millisecond each event is a pixel already seen since the fire (one "
-                             "load, as the products cloud); it skips, counted")]
+            label = f"3 x {rate / 1e6:g} M events/s for {seconds:g} s"
+            results += [
+                BenchResult(NAME, f"{label}: recorder drops", float(run["drops"]), "events",
+                            target=0.0, lower_is_better=True,
+                            note=f"{run['events'] / 1e6:.0f} M events written, ended by "
+                                 f"{run['ended_by']}; {load}"),
+                BenchResult(NAME, f"{label}: sources behind schedule, largest", run["behind_ms"],
+                            "ms", target=50.0, lower_is_better=True),
+                BenchResult(NAME, f"{label}: live latency p99", run["p99"] * 1000, "ms",
+                            target=50.0, lower_is_better=True,
+                            note=f"live skipped {run['skipped'] / 1e6:.1f} M, thinned "
+                                 f"{run['thinned'] / 1e6:.1f} M (uniform random pixels, the "
+                                 "same in every packet)"),
+                BenchResult(NAME, f"{label}: data at risk, largest", run["at_risk_ms"], "ms",
+                            target=1000.0, lower_is_better=True,
+                            note="received by the daemon minus flushed to the file, per "
+                                 "camera, sampled every 50 ms"),
+            ]
+            stages = stages or run
+    results += [
+        BenchResult(NAME, "CPU per event: decode (EVT3 clustered, 1 thread)", _decode_cost_ns(),
+                    "ns/event", lower_is_better=True, note="not in the synthetic run's path"),
+        BenchResult(NAME, "CPU per event: bus (recorder ring + live queue)", _bus_cost_ns(20e6),
+                    "ns/event", lower_is_better=True, note="publish of 1 ms packets at 20 M "
+                    "events/s, one thread alone"),
+        BenchResult(NAME, "CPU per event: camera threads in the 3 x 20 run",
+                    stages["ns_camera_threads"], "ns/event", lower_is_better=True,
+                    note="synthetic source copy + clock conversion + bus publish"),
+        BenchResult(NAME, "CPU per event: recorder process in the 3 x 20 run",
+                    stages["ns_recorder"], "ns/event", lower_is_better=True,
+                    note="all its threads (compression pool included), per event written"),
+        BenchResult(NAME, "CPU per event: live extractor in the 3 x 20 run",
+                    stages["ns_extractor"], "ns/event", lower_is_better=True,
+                    note="its thread, per event it was handed (thinned ones included)"),
+    ]
+    return results
+
+
+def _load() -> str:
+    one, five, _ = os.getloadavg()
+    return f"load average {one:.1f} / {five:.1f} (1 / 5 min)"
+
+
+# --- crash drill: kill -9 of the daemon mid-shot ----------------------------------------
+def drill_daemon(shots_dir: str, rate_ev_s: float) -> None:
+    """(Run in a subprocess by the drill) a rig at ``rate_ev_s`` per camera that fires a
+    long shot at once and prints its file and its rings' names, then runs until killed."""
+    import logging
+
+    from fieldrig.live.process import live_process, settle
+    from fieldrig.live.shot import ShotWindow
+    from fieldrig.service.settings import ServiceSettings
+
+    logging.basicConfig(level=logging.WARNING)
+    with live_process(ServiceSettings().gil_switch_interval_s):
+        rig, _ = _synthetic_rig(rate_ev_s, Path(shots_dir))
+        rig.start()
+        settle()
+        _wait(lambda: all(w.stats.packets for w in rig.workers.values()), 30)
+        shot_id = rig.arm(ShotWindow(label="drill", pre_trigger_ms=20, post_trigger_ms=60_000),
+                          "drill")
+        rings = {name: ring.spec.name for name, ring in rig.recorder.sink.rings.items()}
+        rig.fire("drill")
+        print(json.dumps({"file": str(Path(shots_dir) / f"{shot_id}.h5"), "rings": rings,
+                          "progress": rig.recorder.progress.name}), flush=True)
+        while True:
+            time.sleep(1.0)
+
+
+def _drill_once(rate_ev_s: float, shots_dir: Path, after_s: float) -> dict[str, float]:
+    """Start a daemon, kill -9 it (and its recorder process) ``after_s`` after the fire; per
+    camera, ms of master time it had received beyond what its file holds."""
+    import subprocess
+    import sys
+    from multiprocessing import shared_memory
+
+    import h5py
+    import hdf5plugin  # noqa: F401  (the file's filter, for plain h5py)
+
+    from fieldrig.live.shm_ring import OFFERED_T_END, PacketRing, RingSpec
+
+    code = f"from fieldrig.bench.live import drill_daemon; drill_daemon({str(shots_dir)!r}, {rate_ev_s!r})"
+    daemon = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                              start_new_session=True, text=True)
+    try:
+        line = daemon.stdout.readline()
+        if not line:
+            raise RuntimeError("crash drill: the daemon did not start its shot")
+        started = json.loads(line)
+        time.sleep(after_s)
+    finally:
+        os.killpg(daemon.pid, signal.SIGKILL)  # the daemon, its recorder, its resource tracker
+        daemon.wait(30)
+    received = {}
+    for camera, name in started["rings"].items():
+        ring = PacketRing.attach(RingSpec(name, camera, 1, 1, 1))  # only the header is read
+        received[camera] = int(ring.header[OFFERED_T_END])
+        ring._owner = True  # nobody else is left to remove it
+        ring.close()
+    with contextlib.suppress(FileNotFoundError):
+        progress = shared_memory.SharedMemory(name=started["progress"])
+        progress.close()
+        progress.unlink()
+    at_risk = {}
+    with h5py.File(started["file"], "r", swmr=True) as f:
+        for camera, t in received.items():
+            events = f[f"cameras/{camera}/events"]
+            n = events.shape[0]
+            held = int(events[n - 1]["t"]) if n else None
+            at_risk[camera] = (t - held) / 1000 if held is not None else float("inf")
+    for path in shots_dir.glob("*"):
+        path.unlink()
+    return at_risk
+
+
+def _crash_drill(quick: bool) -> list[BenchResult]:
+    kills = 5 if quick else 8
+    rate = 20e6
+    rng = np.random.default_rng()
+    moments = rng.uniform(0.5, 2.5 if quick else 6.0, kills)
+    per_camera: dict[str, list[float]] = {}
+    load = _load()
+    with tempfile.TemporaryDirectory() as tmp:
+        for after in moments:
+            for camera, ms in _drill_once(rate, Path(tmp), float(after)).items():
+                per_camera.setdefault(camera, []).append(ms)
+    results = []
+    for camera, values in per_camera.items():
+        results.append(BenchResult(
+            NAME, f"crash drill, {camera}: data at risk, largest of {kills} kills",
+            max(values), "ms", target=1000.0, lower_is_better=True,
+            note=f"median {np.median(values):.0f} ms; every kill: "
+                 + ", ".join(f"{v:.0f}" for v in values)
+                 + f" ms; kill -9 at {', '.join(f'{m:.1f}' for m in moments)} s after the fire, "
+                   f"3 x {rate / 1e6:g} M events/s; received by the daemon minus the file's last "
+                   f"event, read back after the kill; {load}"))
+    return results
 
 
 # --- arm round trip under 10 live clients -------------------------------------------------
@@ -335,4 +550,5 @@ def run(quick: bool) -> list[BenchResult]:
 
     # As the daemon runs (its lifespan applies the same settings to the HTTP rows too).
     with live_process(ServiceSettings().gil_switch_interval_s):
-        return _throughput(quick) + _arm_latency(quick) + _sim_realtime(quick)
+        return (_throughput(quick) + _crash_drill(quick) + _arm_latency(quick)
+                + _sim_realtime(quick))

@@ -390,7 +390,6 @@ class Recorder:
 
     def status(self) -> RecorderStatus:
         now = time.monotonic()
-        recording = self._shot is not None
         cameras = {}
         for camera, ring in self.sink.rings.items():
             row = self.progress.camera(camera)
@@ -398,10 +397,13 @@ class Recorder:
             received = offered if offered > -(1 << 62) else None
             flushed = row["flushed_through_us"]
             at_risk = None
-            if recording and received is not None:
-                assert self._shot is not None and self._shot.fire_time_us is not None
-                start = self._shot.fire_time_us - int(self._shot.window.pre_trigger_ms * 1000)
-                at_risk = max(0.0, (received - max(flushed or start, start)) / 1000)
+            shot = self._shot
+            if shot is not None and received is not None:
+                assert shot.fire_time_us is not None
+                start = shot.fire_time_us - int(shot.window.pre_trigger_ms * 1000)
+                end = shot.fire_time_us + int(shot.window.post_trigger_ms * 1000)
+                # Of the window only; a flush of an earlier shot counts as none.
+                at_risk = max(0.0, (min(received, end) - max(flushed or start, start)) / 1000)
             last_flush = row["last_flush_monotonic_s"]
             cameras[camera] = RecorderCamera(
                 queued_events=ring.queued_events(), dropped_events=int(ring.header[DROPPED_EVENTS]),
