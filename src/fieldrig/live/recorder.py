@@ -61,6 +61,7 @@ _STALL_S = 5.0
 _START_TIMEOUT_S = 120.0
 """The process must have started and warmed up within this (imports, a first write)."""
 _DROP_LOG_INTERVAL_S = 1.0
+_DROP_SEND_S = 0.25
 _RECORDING = (ShotState.ARMED, ShotState.TRIGGERED, ShotState.RECORDING)
 
 
@@ -208,6 +209,8 @@ class Recorder:
         """The shot the process has open (after Fire, until Closed)."""
         self._dropped_spans: list[tuple[str, int, int, int]] = []
         self._drops_lock = threading.Lock()
+        self._drops_unsent: dict[str, int] = {}
+        self._drops_sent_at = 0.0
         self._last_progress = 0.0
         self._progress_mark: tuple[int, ...] = ()
         bus.attach(self.sink)
@@ -259,6 +262,7 @@ class Recorder:
         if record.to_state == ShotState.ARMED:
             with self._drops_lock:
                 self._dropped_spans.clear()
+                self._drops_unsent = {}
             assert machine.window is not None and record.shot_id is not None
             self._send(host.Arm(record.shot_id, machine.window))
         elif record.to_state == ShotState.TRIGGERED:
@@ -270,6 +274,9 @@ class Recorder:
             self._send(host.Fire(shot_id, self._shot.path, fire_us, self.clocks(),
                                  self.writer_factory))
         elif record.to_state == ShotState.IDLE and record.shot_id is not None:
+            shot = self._shot
+            if shot is not None and shot.shot_id == record.shot_id:
+                self._count_drops(shot, final=True)
             self._send(host.Close(record.shot_id, record.reason, self.clocks()))
 
     def _on_drop(self, packet: Packet) -> None:
@@ -313,7 +320,7 @@ class Recorder:
             shot = self._shot
             if shot is None or shot.shot_id != message.shot_id:
                 return
-            self._count_drops(shot)
+            self._count_drops(shot)  # into the summary: the file is closed
             self._shot = None
             shot.events, shot.triggers = message.events, message.triggers
             shot.fault = shot.fault or message.fault
@@ -323,20 +330,24 @@ class Recorder:
                         shot.ended_by = "disarmed"
             self.on_closed(shot)
 
-    def _count_drops(self, shot: ShotOutcome) -> None:
-        """Events of the shot window lost on a full ring: into the file and the summary."""
-        with self._drops_lock:
-            spans, self._dropped_spans = self._dropped_spans, []
+    def _count_drops(self, shot: ShotOutcome, final: bool = False) -> None:
+        """Events of the shot window lost on a full ring: into the summary at once, into
+        the file every ``_DROP_SEND_S`` (few messages, so a busy process's pipe never fills)
+        and before the close."""
         assert shot.fire_time_us is not None
         t0 = shot.fire_time_us - int(shot.window.pre_trigger_ms * 1000)
         t1 = shot.fire_time_us + int(shot.window.post_trigger_ms * 1000)
-        counted: dict[str, int] = {}
-        for camera, start, end, n in spans:
-            if end > t0 and start < t1:
-                counted[camera] = counted.get(camera, 0) + n
-        for camera, n in counted.items():
-            shot.dropped[camera] = shot.dropped.get(camera, 0) + n
-            self._send(host.Dropped(camera, n))
+        with self._drops_lock:  # (the supervising thread, and a disarm's)
+            spans, self._dropped_spans = self._dropped_spans, []
+            for camera, start, end, n in spans:
+                if end > t0 and start < t1:
+                    shot.dropped[camera] = shot.dropped.get(camera, 0) + n
+                    self._drops_unsent[camera] = self._drops_unsent.get(camera, 0) + n
+            now = time.monotonic()
+            if self._drops_unsent and (final or now - self._drops_sent_at >= _DROP_SEND_S):
+                for camera, n in self._drops_unsent.items():
+                    self._send(host.Dropped(camera, n))
+                self._drops_unsent, self._drops_sent_at = {}, now
 
     def _maybe_end(self, shot: ShotOutcome) -> None:
         assert shot.fire_time_us is not None
@@ -362,7 +373,7 @@ class Recorder:
         with contextlib.suppress(TransitionRefused):
             self.machine.transition(ShotState.FINALIZING, "recorder", ended_by,
                                     expect={ShotState.RECORDING})
-        self._count_drops(shot)
+        self._count_drops(shot, final=True)
         self._send(host.Close(shot.shot_id, ended_by, self.clocks()))
 
     def _fault(self, reason: str) -> None:

@@ -347,6 +347,15 @@ class RecorderHost:
     def close(self, ended_by: str) -> None:
         self._end_shot(ended_by)
 
+    def write_what_is_left(self) -> None:
+        """The daemon is gone: write what its rings still hold and flush, without closing."""
+        log.error("recorder: the daemon is gone; writing what it left in the rings")
+        while self.step():
+            pass
+        shot = self.shot
+        if shot is not None and self._guarded(lambda w: w.flush()):
+            self._mark_flushed(shot)
+
     # -- data ------------------------------------------------------------------------
     def step(self) -> int:
         """One turn: every camera's ring once, then a flush if due; events taken."""
@@ -467,10 +476,11 @@ def host_main(conn: Connection, specs: list[RingSpec], progress_name: str, stati
                 host.handle(message)
             if not host.step():
                 conn.poll(_IDLE_WAIT_S)
-    except (EOFError, OSError):  # the daemon is gone: write what it left in the rings
-        log.error("recorder: the daemon is gone; writing what it left, closing the open shot")
-        while host.step():
-            pass
+    except (EOFError, OSError):
+        host.write_what_is_left()
+        # Not closed: the shot did not end, and the file says so (incomplete, as after a
+        # crash) for the daemon's recovery when it starts again.
+        os._exit(1)
     finally:
         host.close("recorder stopped")
         del host
