@@ -11,6 +11,7 @@ CPU time per event (all threads), what the 2-core budget is spent in.
 
 from __future__ import annotations
 
+import itertools
 import os
 import tempfile
 import time
@@ -106,8 +107,54 @@ def run(quick: bool) -> list[BenchResult]:
                     baseline=None if is_chosen else chosen,
                     target=TARGET_MEV_S if is_chosen else None,
                     note=f"{size / len(events_used):.2f} bytes/event, {cpu_ns:.1f} ns CPU/event"))
+            results.append(_through_the_recorder(Path(tmp), station, events, kind, chosen))
             results.extend(_read_results(path, station, events, kind, repeat))
     return results
+
+
+def _through_the_recorder(tmp: Path, station: Station, events: np.ndarray, kind: str,
+                          chosen: str) -> BenchResult:
+    """The same events through the daemon's path into the writer: 1 ms packets copied into
+    a shared-memory ring, taken by the recorder process's loop (here in-process, one turn
+    per 100 packets) and appended. Rate over the whole; CPU of the loop (all threads)."""
+    from fieldrig.events import Packet, empty_triggers
+    from fieldrig.live import recorder_host as host
+    from fieldrig.live.shm_ring import PacketRing
+    from fieldrig.live.shot import ShotWindow
+
+    ring = PacketRing.create("cam", 4 * 100 * 1000 * EVENTS_PER_US)
+    progress = host.RecorderProgress.create(["cam"])
+    step_us = 1000
+    t = events["t"]
+    bounds = np.searchsorted(t, np.arange(int(t[0]), int(t[-1]) + step_us + 1, step_us))
+    packets = [Packet("cam", events[a:b], empty_triggers(), int(t[0]) + k * step_us,
+                      int(t[0]) + (k + 1) * step_us)
+               for k, (a, b) in enumerate(itertools.pairwise(bounds))]
+    try:
+        recorder = host.RecorderHost({"cam": ring}, progress, station, lambda message: None,
+                                     flush_interval_s=0.25, ring_margin_us=0)
+        recorder.handle(host.Arm("bench", ShotWindow(pre_trigger_ms=0, post_trigger_ms=60_000)))
+        recorder.handle(host.Fire("bench", tmp / "rings.h5", int(t[0]), {}, host.shot_writer))
+        cpu = 0.0
+        start = time.perf_counter()
+        for k in range(0, len(packets), 100):
+            for p in packets[k:k + 100]:
+                ring.put(p)
+            before = time.process_time()
+            while recorder.step():
+                pass
+            cpu += time.process_time() - before
+        before = time.process_time()
+        recorder.handle(host.Close("bench", "done"))
+        cpu += time.process_time() - before
+        seconds = time.perf_counter() - start
+    finally:
+        ring.close()
+        progress.close()
+    return BenchResult(NAME, f"write {kind} through the recorder's ring and loop",
+                       len(events) / seconds / 1e6, baseline=chosen,
+                       note=f"{cpu / len(events) * 1e9:.1f} ns CPU/event in the loop (writer "
+                            "included); the copy into the ring is the camera thread's")
 
 
 def _read_results(path: Path, station: Station, events: np.ndarray, kind: str,
