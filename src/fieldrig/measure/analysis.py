@@ -21,6 +21,12 @@ from fieldrig.measure import _kernels
 from fieldrig.measure.config import MeasureConfig
 from fieldrig.measure.extract import CameraFronts, SectorFront, extract_camera
 from fieldrig.measure.fit import Psi, robust_polyfit, velocity_at
+from fieldrig.measure.interval import (
+    front_offset_sensitivity,
+    intervals,
+    local_velocity_stderr,
+    sector_table,
+)
 from fieldrig.measure.polar import PolarMap
 from fieldrig.measure.result import (
     AnalysisResult,
@@ -116,6 +122,7 @@ def analyze(station: Station, events: Mapping[str, np.ndarray], *,
     velocity_rows = [_combine(camera_results, d, nominal) for d in distances_m]
     charges = [_charge_at(row) for row in velocity_rows]
     combined = _combine_charges(velocity_rows, charges)
+    _attach_intervals(camera_results, velocity_rows, charges, combined, config.front_offset_px)
     flashes = [c.flash_onset_us for c in camera_results.values() if c.flash_onset_us is not None]
     if flashes:
         detonation, source = float(np.median(flashes)), "flash"
@@ -183,6 +190,10 @@ def _fit_camera(fronts: CameraFronts, distances_m: Sequence[float], config: Meas
             v, t_at = nominal
             angle.velocity_at.append(SectorVelocity(
                 distance_m=distance, velocity_mps=v, t_us=t_at,
+                fit_stderr_mps=local_velocity_stderr(t, r, distance, config.local_degree,
+                                                     config.local_half_width_m, t_at,
+                                                     config.outlier_sigma),
+                offset_mps_per_px=front_offset_sensitivity(polar, sector.sector, distance, v),
                 low_mps=velocity_bound(table[1], slope_low, table[0], distance, psi, v, t_at),
                 high_mps=velocity_bound(table[2], slope_high, table[0], distance, psi, v, t_at)))
     return fits, angles
@@ -229,20 +240,14 @@ def _combine_charges(rows: Sequence[VelocityAt], charges: Sequence[ChargeAt]) ->
     Each distance's variance is that of its median velocity (1.2533 std / sqrt(n))
     times (dW/dv)^2: far distances, where velocity error costs most charge, weigh less.
     """
-    weights, values, lows, highs = [], [], [], []
-    for row, charge in zip(rows, charges, strict=True):
-        if charge.charge_kg is None or row.velocity_mps is None:
-            continue
-        sensitivity = physics.charge_sensitivity(row.distance_m, row.velocity_mps)
-        spread = 1.2533 * (row.std_mps or 0.0) / np.sqrt(max(row.count, 1))
-        sigma = abs(sensitivity) * max(spread, 1e-3)
-        weights.append(1.0 / sigma**2)
-        values.append(charge.charge_kg)
-        lows.append(charge.low_kg)
-        highs.append(charge.high_kg)
-    if not values:
+    all_weights = _charge_weights(rows, charges)
+    used = [k for k, weight in enumerate(all_weights) if weight > 0]
+    if not used:
         return CombinedCharge(charge_kg=None, method="no distance was measured")
-    w = np.asarray(weights) / np.sum(weights)
+    values = [charges[k].charge_kg for k in used]
+    lows = [charges[k].low_kg for k in used]
+    highs = [charges[k].high_kg for k in used]
+    w = np.asarray([all_weights[k] for k in used]) / np.sum(all_weights)
 
     def mean(xs: list[float | None]) -> float | None:
         return None if any(x is None for x in xs) else float(np.dot(w, xs))
@@ -250,6 +255,47 @@ def _combine_charges(rows: Sequence[VelocityAt], charges: Sequence[ChargeAt]) ->
     return CombinedCharge(charge_kg=float(np.dot(w, values)), low_kg=mean(lows), high_kg=mean(highs),
                           method="inverse-variance mean over distances (variance of the median "
                                  "velocity times (dW/dv)^2)")
+
+
+def _charge_weights(rows: Sequence[VelocityAt], charges: Sequence[ChargeAt]) -> list[float]:
+    """Each distance's inverse variance for the combined charge (0: not used)."""
+    weights = []
+    for row, charge in zip(rows, charges, strict=True):
+        if charge.charge_kg is None or row.velocity_mps is None:
+            weights.append(0.0)
+            continue
+        sensitivity = physics.charge_sensitivity(row.distance_m, row.velocity_mps)
+        spread = 1.2533 * (row.std_mps or 0.0) / np.sqrt(max(row.count, 1))
+        sigma = abs(sensitivity) * max(spread, 1e-3)
+        weights.append(1.0 / sigma**2)
+    return weights
+
+
+def _attach_intervals(cameras: Mapping[str, CameraResult], rows: Sequence[VelocityAt],
+                      charges: Sequence[ChargeAt], combined: CombinedCharge,
+                      front_offset_px: float) -> None:
+    """The statistical 95 % intervals (fieldrig.measure.interval) onto the rows.
+
+    The views are those each distance's median combined (``per_camera``), so a view
+    left out of the combination is left out of its interval too."""
+    combined_views = {row.distance_m: set(row.per_camera) for row in rows}
+    per_view = {name: [{sv.distance_m: (sv.velocity_mps, sv.fit_stderr_mps, sv.offset_mps_per_px)
+                        for sv in angle.velocity_at if name in combined_views[sv.distance_m]}
+                       for angle in cameras[name].angles]
+                for name in sorted(set().union(*combined_views.values()))}
+    found = intervals(sector_table(per_view, [row.distance_m for row in rows]),
+                      _charge_weights(rows, charges), front_offset_px)
+    for row, charge in zip(rows, charges, strict=True):
+        v = found.velocity.get(row.distance_m)
+        if v is not None:
+            row.stderr_mps, row.stderr_views_mps = v.stderr, v.stderr_views
+            row.ci95_low_mps, row.ci95_high_mps = v.low, v.high
+        w = found.charge.get(row.distance_m)
+        if w is not None:
+            charge.ci95_low_kg, charge.ci95_high_kg = w.low, w.high
+    if found.combined_charge is not None:
+        c = found.combined_charge
+        combined.stderr_kg, combined.ci95_low_kg, combined.ci95_high_kg = c.stderr, c.low, c.high
 
 
 def _detonation_from_fit(cameras: Mapping[str, CameraResult], charge_kg: float | None) -> float | None:

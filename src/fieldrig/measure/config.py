@@ -101,6 +101,12 @@ class MeasureConfig(BaseModel):
     err_reprojection_px: float = Field(default=1.0, ge=0)
     err_zeta_m: float = Field(default=0.001, ge=0)
 
+    # --- statistical interval (fieldrig.measure.interval)
+    front_offset_px: float = Field(default=0.5, ge=0)
+    """Standard deviation (px) of where in its few-pixel band the extraction puts the
+    front: one offset for every sector, so it does not average out; it biases the
+    velocity through the curvature of r(d) (about 0.06-0.13 % per pixel at 4-8 m)."""
+
     @model_validator(mode="after")
     def _sectors_do_not_overlap(self) -> MeasureConfig:
         spacing = 360.0 / self.sector_count

@@ -247,3 +247,27 @@ def _motion_field(measurement: Measurement, out: Path) -> Path:
                      f"points at {(moment.t_us - origin) / 1000:.1f} ms", fontsize=9)
         ax.legend(fontsize=8, loc="lower right")
     return _save(fig, out / "motion_field.png", dpi=100)
+
+
+def coverage_plot(data: dict, path: str | Path) -> Path:
+    """Each coverage shot's intervals (relative to the truth) per quantity."""
+    plt = _plt()
+    quantities = [q for q in data["summary"] if q != "pooled"]
+    fig, axes = plt.subplots(1, len(quantities), figsize=(2.6 * len(quantities), 4.2), sharey=False)
+    for ax, quantity in zip(np.atleast_1d(axes), quantities, strict=True):
+        rows = [r for shot in data["shots"] for r in shot["rows"]
+                if r["quantity"] == quantity and r["inside"] is not None]
+        for k, r in enumerate(rows):
+            scale = 100.0 / r["truth"]
+            colour = "tab:blue" if r["inside"] else "tab:red"
+            ax.plot([k, k], [(r["low"] - r["truth"]) * scale, (r["high"] - r["truth"]) * scale],
+                    color=colour, lw=2)
+            ax.plot(k, (r["estimate"] - r["truth"]) * scale, "k.", ms=4)
+        ax.axhline(0, color="k", lw=0.8)
+        row = data["summary"][quantity]
+        ax.set_title(f"{quantity}\n{100 * row['coverage']:.0f} % of {row['cases']}", fontsize=9)
+        ax.set_xlabel("shot")
+    np.atleast_1d(axes)[0].set_ylabel("95 % interval - truth (% of truth)")
+    fig.suptitle("Statistical 95 % intervals on simulated shots (red: misses the truth)", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, Path(path))

@@ -24,6 +24,10 @@ class SectorVelocity(_Model):
     high_mps: float | None = None
     t_us: float
     """When the front reached the distance in this sector."""
+    fit_stderr_mps: float | None = None
+    """Standard error of the velocity from the local fit's covariance."""
+    offset_mps_per_px: float | None = None
+    """How much the velocity changes if the front sits 1 px further out (r(d)'s curvature)."""
 
 
 class AngleResult(_Model):
@@ -72,6 +76,13 @@ class VelocityAt(_Model):
     high_mps: float | None = None
     per_camera: dict[str, float] = Field(default_factory=dict)
     """Median per camera."""
+    stderr_mps: float | None = None
+    """Standard error of ``velocity_mps`` (fieldrig.measure.interval): sectors, fits, views."""
+    stderr_views_mps: float | None = None
+    """The between-view part of it (0 when the views agree within their noise)."""
+    ci95_low_mps: float | None = None
+    """Statistical 95 % interval of ``velocity_mps`` (beside Eq. 21's bounds)."""
+    ci95_high_mps: float | None = None
     empirical_mps: float | None = None
     """Eq. 19-20 at the station's nominal charge, when it is known."""
 
@@ -80,7 +91,11 @@ class ChargeAt(_Model):
     distance_m: float
     charge_kg: float | None
     low_kg: float | None = None
+    """Eq. 21 bounds carried through Eq. 19-20."""
     high_kg: float | None = None
+    ci95_low_kg: float | None = None
+    """The velocity's statistical 95 % interval carried through Eq. 19-20."""
+    ci95_high_kg: float | None = None
 
 
 class CombinedCharge(_Model):
@@ -88,6 +103,11 @@ class CombinedCharge(_Model):
     low_kg: float | None = None
     high_kg: float | None = None
     method: str = ""
+    stderr_kg: float | None = None
+    """Standard error of ``charge_kg`` (bootstrap over sectors, fit floor, views)."""
+    ci95_low_kg: float | None = None
+    """Statistical 95 % interval of ``charge_kg``."""
+    ci95_high_kg: float | None = None
 
 
 class MotionFieldTime(_Model):
