@@ -221,31 +221,11 @@ class SensorModel:
                              _keys(self.key ^ _HOT, count))
 
     def _led_blob(self, led_position_m: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """Blob pixels (n, 2) as (x, y) and the mean events per edge of each.
-
-        A Gaussian spot integrated over each pixel's area, with no hard edge: the
-        means' centroid is the projected LED, and per-edge Poisson draws around them
-        keep it there on average (integer counts fixed per pixel would not).
-        """
-        none = np.zeros((0, 2), np.uint16), np.zeros(0, np.float64)
+        """Blob pixels (n, 2) as (x, y) and the mean events per edge of each (:func:`led_blob`)."""
         if led_position_m is None or not self.config.led:
-            return none
-        u, v, z = self.camera.project(led_position_m)
-        if z <= 0:
-            return none
-        sigma = self.config.led_blob_px / np.sqrt(2.0)
-        reach = int(np.ceil(3 * sigma)) + 1
-        span = np.arange(-reach, reach + 1)
-        px, py = np.broadcast_arrays(np.round(u) + span[None, :], np.round(v) + span[:, None])
-        scale = sigma * np.sqrt(2.0)
-
-        def pixel_share(centre: np.ndarray, at: float) -> np.ndarray:
-            return 0.5 * (erf((centre + 0.5 - at) / scale) - erf((centre - 0.5 - at) / scale))
-
-        share = pixel_share(px, u) * pixel_share(py, v)
-        means = self.config.led_events_per_edge * share / share.max()
-        keep = (means >= 1e-3) & self.camera.in_frame(px, py)
-        return np.stack([px[keep], py[keep]], axis=1).astype(np.uint16), means[keep]
+            return np.zeros((0, 2), np.uint16), np.zeros(0, np.float64)
+        return led_blob(self.camera, led_position_m, self.config.led_blob_px,
+                        self.config.led_events_per_edge)
 
     # -- the pre-rendered blast ---------------------------------------------------
     def blast_horizon_us(self) -> int:
@@ -381,6 +361,33 @@ class SensorModel:
         x, y, p, t = (np.concatenate(column) for column in zip(*parts, strict=True))
         order = np.argsort(t, kind="stable")
         return x[order], y[order], p[order], t[order]
+
+
+def led_blob(camera: Camera, position_m: np.ndarray, blob_px: float,
+             events_per_edge: float) -> tuple[np.ndarray, np.ndarray]:
+    """An LED's image blob: pixels (n, 2) as (x, y) and the mean events per edge of each.
+
+    A Gaussian spot integrated over each pixel's area, with no hard edge: the
+    means' centroid is the projected LED, and per-edge Poisson draws around them
+    keep it there on average (integer counts fixed per pixel would not).
+    """
+    none = np.zeros((0, 2), np.uint16), np.zeros(0, np.float64)
+    u, v, z = camera.project(np.asarray(position_m, float))
+    if z <= 0:
+        return none
+    sigma = blob_px / np.sqrt(2.0)
+    reach = int(np.ceil(3 * sigma)) + 1
+    span = np.arange(-reach, reach + 1)
+    px, py = np.broadcast_arrays(np.round(u) + span[None, :], np.round(v) + span[:, None])
+    scale = sigma * np.sqrt(2.0)
+
+    def pixel_share(centre: np.ndarray, at: float) -> np.ndarray:
+        return 0.5 * (erf((centre + 0.5 - at) / scale) - erf((centre - 0.5 - at) / scale))
+
+    share = pixel_share(px, u) * pixel_share(py, v)
+    means = events_per_edge * share / share.max()
+    keep = (means >= 1e-3) & camera.in_frame(px, py)
+    return np.stack([px[keep], py[keep]], axis=1).astype(np.uint16), means[keep]
 
 
 def _clock_terms(clock: ClockModel | None) -> tuple[float, float, float]:

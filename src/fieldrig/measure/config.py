@@ -102,10 +102,11 @@ class MeasureConfig(BaseModel):
     err_zeta_m: float = Field(default=0.001, ge=0)
 
     # --- statistical interval (fieldrig.measure.interval)
-    front_offset_px: float = Field(default=0.5, ge=0)
-    """Standard deviation (px) of where in its few-pixel band the extraction puts the
-    front: one offset for every sector, so it does not average out; it biases the
-    velocity through the curvature of r(d) (about 0.06-0.13 % per pixel at 4-8 m)."""
+    front_offset_px: float = Field(default=0.6, ge=0)
+    """Standard deviation (px) of where in its band the extraction puts the front: a
+    band of about 2 px, the limb anywhere in it (2 / sqrt(12)). One offset for every
+    sector, so it does not average out; it biases the velocity through the curvature
+    of r(d) (about 0.06-0.13 % per pixel at 4-8 m on the default station)."""
 
     @model_validator(mode="after")
     def _sectors_do_not_overlap(self) -> MeasureConfig:
