@@ -47,6 +47,39 @@ class Faults(_Strict):
         return set(self.disconnected_trigger) | set(self.missed_pulses) | set(self.trigger_residual_us)
 
 
+class Gauge(_Strict):
+    """A free-field pressure gauge in the scene."""
+
+    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    position_m: Vec3
+
+
+def _paper_gauges() -> list[Gauge]:
+    """4, 6 and 8 m from the default charge at its height, in directions the views' limbs
+    pass (perpendicular to the middle, right and left camera's line of sight)."""
+    return [Gauge(name="p4", position_m=[4.0, 0.0, 1.5]),
+            Gauge(name="p6", position_m=[-5.226, 2.946, 1.5]),
+            Gauge(name="p8", position_m=[6.968, -3.928, 1.5])]
+
+
+class GaugeSettings(_Strict):
+    """The simulated gauges and their response (sim/gauges.py)."""
+
+    gauges: list[Gauge] = Field(default_factory=_paper_gauges)
+    sample_hz: float = Field(default=1e6, gt=0)
+    rise_us: float = Field(default=6.0, ge=0)
+    """Linear rise of the recorded front from the true arrival."""
+    ring_hz: float = Field(default=80e3, gt=0)
+    """The gauge's resonance, excited by the front."""
+    ring: float = Field(default=0.35, ge=0)
+    """Ringing amplitude as a fraction of the peak overpressure."""
+    ring_decay_us: float = Field(default=30.0, gt=0)
+    noise_kpa: float = Field(default=0.3, ge=0)
+    """Standard deviation of the recorder's noise."""
+    record_ms: tuple[float, float] = (-2.0, 30.0)
+    """Recorded span around the detonation (the recorder triggers on the fire pulse)."""
+
+
 class SimConfig(_Strict):
     """Everything the simulated rig needs beyond the station file."""
 
@@ -120,6 +153,8 @@ class SimConfig(_Strict):
     """Camera -> given clock parameters (the rest are drawn from the seed)."""
     faults: Faults = Field(default_factory=Faults)
     """Fault injection (none by default)."""
+    gauges: GaugeSettings = Field(default_factory=GaugeSettings)
+    """Pressure gauges whose records `fieldrig demo` writes (sim/gauges.py)."""
 
     @classmethod
     def model_validate(cls, obj: Any, **kwargs: Any) -> SimConfig:

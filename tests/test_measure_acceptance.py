@@ -210,3 +210,55 @@ def test_report_writes_every_plot(default_analysis, tmp_path):
     for path in paths:
         head = path.read_bytes()[:8]
         assert head == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000, path.name
+
+
+def _check_intervals(truth, measurement):
+    """The lean version of `fieldrig coverage` (20 scenes: 95.7 % of 140 intervals hold
+    the truth, docs/measurement.md): on two shots every 95 % interval holds the truth,
+    and its half-width is where a correct interval's is (velocity 0.08-0.13 %,
+    combined charge ~1.5 %): one 10x too narrow or too wide fails here."""
+    from fieldrig.sim.coverage import coverage_rows
+
+    rows = coverage_rows(measurement.result, truth.charge_kg)
+    assert len(rows) == 7
+    for row in rows:
+        assert row["inside"], row
+        half = 0.5 * (row["high"] - row["low"]) / row["truth"]
+        if row["quantity"].startswith("velocity"):
+            assert 0.0003 < half < 0.004, row
+        elif row["quantity"] == "charge combined":
+            assert 0.004 < half < 0.05, row
+        else:
+            assert 0.004 < half < 0.15, row
+
+
+def test_statistical_intervals_on_the_default_shot(default_analysis):
+    _check_intervals(*default_analysis)
+
+
+def test_statistical_intervals_on_another_seed(seed_analysis):
+    _check_intervals(*seed_analysis)
+
+
+def test_gauges_beside_the_optical_measurement(default_analysis, tmp_path):
+    """Table II's first rows on the default shot: the simulated gauges (ringing, rise,
+    noise) picked and converted by Rankine-Hugoniot agree with the truth within
+    0.1 %, the optical velocity where the front passes each gauge within 0.5 %, and
+    the optical arrival time within 20 us."""
+    from fieldrig.measure.gauges import compare, read_gauges
+    from fieldrig.sim import SimConfig
+    from fieldrig.sim.gauges import gauge_truth, write_gauges
+
+    truth, measurement = default_analysis
+    settings = SimConfig().gauges
+    paths = write_gauges(truth, settings, tmp_path)
+    rows = compare(measurement, read_gauges([p for p in paths if p.suffix == ".csv"]))
+    assert [r.name for r in rows] == ["p4", "p6", "p8"]
+    for row, gauge in zip(rows, settings.gauges, strict=True):
+        expected = gauge_truth(truth, gauge)
+        assert row.distance_m == pytest.approx(expected.distance_m, abs=1e-3)
+        assert row.gauge_velocity_mps == pytest.approx(expected.velocity_mps, rel=0.001)
+        assert row.gauge_charge_kg == pytest.approx(truth.charge_kg, rel=0.02)
+        assert row.optical_sectors >= 2
+        assert row.optical_velocity_mps == pytest.approx(row.gauge_velocity_mps, rel=0.005)
+        assert row.optical_arrival_s == pytest.approx(row.arrival_s, abs=20e-6)

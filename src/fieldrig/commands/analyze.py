@@ -31,6 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="measurement parameters (MeasureConfig fields) to override")
     parser.add_argument("--no-motion-field", action="store_true",
                         help="skip the 3D reconstruction")
+    parser.add_argument("--gauge", action="append", default=[], metavar="FILE",
+                        help="pressure-gauge record(s), .csv or .h5 (repeat): compared with "
+                             "the optical velocity where the front passes each (Table II)")
 
 
 def load_config(path: str | None) -> MeasureConfig:
@@ -114,14 +117,26 @@ def run(args: argparse.Namespace) -> int:
     else:
         raise FieldrigError("nothing to analyse: give SHOT.h5, or --station S.toml with "
                             "--raw NAME=FILE.raw per camera")
+    gauges = []
+    if args.gauge:
+        from fieldrig.measure.gauges import read_gauges
+
+        gauges = read_gauges(args.gauge)
     loaded = time.perf_counter()
     config = load_config(args.config)
     measurement = analyze(station, events, detonation_hint_us=fire, distances_m=args.at,
                           config=config, motion_field=not args.no_motion_field)
     result = measurement.result
+    if gauges:
+        from fieldrig.measure.gauges import compare
+        from fieldrig.measure.summary import gauge_table
+
+        result.gauges = compare(measurement, gauges)
     result.timings_s["load"] = loaded - start
     result.timings_s["total"] = time.perf_counter() - start
     print(summary_table(result))
+    if result.gauges:
+        print(gauge_table(result))
     if args.json:
         Path(args.json).write_text(result.model_dump_json(indent=1))
         print(f"wrote {args.json}")

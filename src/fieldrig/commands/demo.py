@@ -50,14 +50,24 @@ def run(args: argparse.Namespace) -> int:
     print(f"recorded {shot.event_count / 1e6:.1f} M events to {shot_path} "
           f"({simulated - start:.1f} s)", flush=True)
 
+    from fieldrig.measure.gauges import compare, read_gauges
+    from fieldrig.measure.summary import gauge_table
+    from fieldrig.sim.gauges import write_gauges
+
+    gauge_files = write_gauges(shot.truth, config.gauges, out / "gauges")
+    print(f"wrote {len(config.gauges.gauges)} gauge records to {out / 'gauges'} (CSV and HDF5)")
+
     station_rec, events, fire = load_shot(str(shot_path))
     measurement = analyze(station_rec, events, detonation_hint_us=fire, distances_m=args.at)
     analysed = time.perf_counter()
     result = measurement.result
+    result.gauges = compare(measurement, read_gauges([p for p in gauge_files if p.suffix == ".h5"]))
     truth = shot.truth
     truth_velocity = {d: float(physics.empirical_velocity(d, truth.charge_kg)) for d in args.at}
     print(f"analysed in {analysed - simulated:.1f} s\n")
     print(summary_table(result, truth_velocity, truth.charge_kg))
+    print()
+    print(gauge_table(result))
     if truth.detonation_time_us is not None and result.detonation_us is not None:
         print(f"true detonation: {truth.detonation_time_us} us "
               f"(measured {result.detonation_us - truth.detonation_time_us:+.0f} us off)")

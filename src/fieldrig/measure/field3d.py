@@ -44,7 +44,7 @@ def surface_radius(coefficients: np.ndarray, directions: np.ndarray) -> np.ndarr
     return basis(directions, degree) @ np.asarray(coefficients)
 
 
-def _limb_points(polar: PolarMap, sectors: np.ndarray, radii: np.ndarray) -> np.ndarray:
+def limb_points(polar: PolarMap, sectors: np.ndarray, radii: np.ndarray) -> np.ndarray:
     """Tangent points N (k, 3) of the limb of radius ``radii[i]`` on the centre line
     of ``sectors[i]`` (Eq. 17: |N - C|^2 = zeta^2 - r^2, |N - Q| = r)."""
     d = polar.distances_at_radii(sectors, radii)
@@ -71,7 +71,7 @@ def reconstruct(measurement: Measurement) -> MotionField | None:
                 continue
             r = np.array([float(f.psi.radius(t)) for f in covering])
             sectors = np.array([f.front.sector for f in covering])
-            offset = _limb_points(measurement.fronts[name].polar, sectors, r) - q
+            offset = limb_points(measurement.fronts[name].polar, sectors, r) - q
             directions.append(offset / np.linalg.norm(offset, axis=1, keepdims=True))
             radii.append(r)
             names += [name] * len(covering)
@@ -109,7 +109,7 @@ def _project(polar: PolarMap, coefficients: np.ndarray, radius_guess: float) -> 
     sectors = np.arange(len(polar.sector_centres_deg))
     r = np.full(sectors.size, radius_guess)
     for _ in range(3):
-        offset = _limb_points(polar, sectors, r) - q
+        offset = limb_points(polar, sectors, r) - q
         n = offset / np.linalg.norm(offset, axis=1, keepdims=True)
         r = surface_radius(coefficients, n)
     points = q + r[:, None] * n

@@ -136,6 +136,38 @@ class MotionField(_Model):
     times: list[MotionFieldTime]
 
 
+class GaugeComparison(_Model):
+    """One pressure gauge beside the optical measurement where the front passes it (Table II)."""
+
+    name: str
+    position_m: tuple[float, float, float]
+    distance_m: float
+    """From the charge."""
+    arrival_s: float
+    """Time of arrival on the gauge record (from its trigger, the fire pulse)."""
+    rise_us: float
+    """10-90 % rise time of the leading edge."""
+    peak_kpa: float
+    """Peak overpressure: the decay's Friedlander fit at the arrival."""
+    raw_peak_kpa: float
+    """The record's largest sample (ringing included)."""
+    noise_kpa: float
+    gauge_velocity_mps: float
+    """Rankine-Hugoniot (Eq. 19) of ``peak_kpa``."""
+    gauge_charge_kg: float
+    """Eq. 19-20 inverted from ``gauge_velocity_mps`` at ``distance_m``."""
+    optical_velocity_mps: float | None
+    """Median over the sectors whose limb passes near the gauge ("Ours*")."""
+    optical_sectors: int
+    optical_angle_deg: float | None
+    """Median angle between those sectors' limb points and the gauge, from the charge."""
+    optical_arrival_s: float | None
+    """When those sectors' fronts reach the gauge's distance, after the detonation."""
+    empirical_velocity_mps: float | None
+    """Eq. 19-20 at the station's nominal charge."""
+    empirical_kpa: float | None
+
+
 class AnalysisResult(_Model):
     """Everything ``fieldrig analyze`` reports (the DESIGN.md contract and more)."""
 
@@ -154,6 +186,8 @@ class AnalysisResult(_Model):
     nominal_charge_kg: float | None = None
     cameras: dict[str, CameraResult]
     motion_field: MotionField | None = None
+    gauges: list[GaugeComparison] = Field(default_factory=list)
+    """Pressure gauges given to the analysis (``fieldrig analyze --gauge``)."""
     parameters: dict = Field(default_factory=dict)
     """The MeasureConfig used."""
     timings_s: dict[str, float] = Field(default_factory=dict)
