@@ -86,7 +86,7 @@ def test_bad_hdf5_records_name_the_group(tmp_path):
     path = tmp_path / "g.h5"
     with h5py.File(path, "w") as f:
         f.create_group("p4").create_dataset("time_s", data=np.arange(200.0))
-    with pytest.raises(GaugeError, match="g.h5:/p4: no dataset 'overpressure_kpa'"):
+    with pytest.raises(GaugeError, match=r"g\.h5:/p4: no dataset 'overpressure_kpa'"):
         read_gauge_hdf5(path)
 
 
