@@ -262,3 +262,44 @@ def test_gauges_beside_the_optical_measurement(default_analysis, tmp_path):
         assert row.optical_sectors >= 2
         assert row.optical_velocity_mps == pytest.approx(row.gauge_velocity_mps, rel=0.005)
         assert row.optical_arrival_s == pytest.approx(row.arrival_s, abs=20e-6)
+
+
+def test_html_report_in_a_real_browser(default_analysis, tmp_path):
+    """report.html beside its PNGs: every figure the paper has (event frames, 3D field,
+    projections, gauges) is on the page, loads in Debian's chromium with the network
+    blocked, and the page names no address outside its directory."""
+    import re
+    import shutil
+    import subprocess
+
+    from fieldrig.measure.gauges import compare, read_gauges
+    from fieldrig.measure.page import write_page
+    from fieldrig.sim import SimConfig
+    from fieldrig.sim.gauges import write_gauges
+
+    truth, measurement = default_analysis
+    gauges = read_gauges([p for p in write_gauges(truth, SimConfig().gauges, tmp_path / "g")
+                          if p.suffix == ".h5"])
+    measurement.result.gauges = compare(measurement, gauges)
+    page = write_page(measurement, tmp_path / "report", gauges)
+    text = page.read_text()
+    images = re.findall(r'<img src="([^"]+)"', text)
+    for name in ("frames_left.png", "frames_middle.png", "frames_right.png", "field_surfaces.png",
+                 "field_frames.png", "gauges.png", "motion_field.png"):
+        assert name in images
+    assert not re.search(r"(https?:)?//", text.replace("<!DOCTYPE html>", ""))
+    assert all((page.parent / name).is_file() for name in images)
+    assert "Pressure gauges" in text and "95 % interval" in text
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        pytest.skip("Debian's chromium is not installed (.ci/run installs it)")
+    probe = page.parent / "probe.html"  # the page plus a counter of the images that loaded
+    probe.write_text(text.replace("</body>", '<script>window.addEventListener("load", () => {'
+                                  "const i = [...document.images]; document.body.dataset.images = "
+                                  'i.filter(x => x.complete && x.naturalWidth > 0).length + "/" + '
+                                  "i.length; });</script></body>"))
+    dom = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu",
+                          "--host-resolver-rules=MAP * ~NOTFOUND", "--virtual-time-budget=10000",
+                          "--dump-dom", probe.as_uri()], capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    assert f'data-images="{len(images)}/{len(images)}"' in dom

@@ -24,7 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--raw", action="append", default=[], metavar="NAME=FILE.raw",
                         help="one Prophesee EVT3/EVT2 recording per camera (repeat)")
     parser.add_argument("--json", metavar="OUT.json", help="write the result here")
-    parser.add_argument("--report", metavar="DIR", help="also write PNG plots here")
+    parser.add_argument("--report", metavar="DIR",
+                        help="also write the report here: report.html beside its PNG plots")
     parser.add_argument("--at", nargs="+", type=float, default=[4.0, 6.0, 8.0], metavar="M",
                         help="distances (m) for velocity and charge (default: 4 6 8)")
     parser.add_argument("--config", metavar="PARAMS.toml",
@@ -141,10 +142,9 @@ def run(args: argparse.Namespace) -> int:
         Path(args.json).write_text(result.model_dump_json(indent=1))
         print(f"wrote {args.json}")
     if args.report:
-        from fieldrig.measure.report import write_report
+        from fieldrig.measure.page import write_page
 
-        for path in write_report(measurement, args.report):
-            print(f"wrote {path}")
+        print(f"wrote {write_page(measurement, args.report, gauges)} and its plots")
     n = sum(len(e) for e in events.values())
     print(f"{n / 1e6:.1f} M events in {result.timings_s['total']:.2f} s "
           f"({n / 1e6 / max(result.timings_s['total'], 1e-9):.1f} M events/s)")

@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from fieldrig import physics
     from fieldrig.commands.analyze import load_shot
     from fieldrig.measure import analyze, summary_table
-    from fieldrig.measure.report import write_report
+    from fieldrig.measure.page import write_page
     from fieldrig.sim import default_station_path, resolve_config, simulate_shot
     from fieldrig.sim.record import fit_shot_clocks, record_shot
     from fieldrig.station import load_station
@@ -61,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
     measurement = analyze(station_rec, events, detonation_hint_us=fire, distances_m=args.at)
     analysed = time.perf_counter()
     result = measurement.result
-    result.gauges = compare(measurement, read_gauges([p for p in gauge_files if p.suffix == ".h5"]))
+    gauges = read_gauges([p for p in gauge_files if p.suffix == ".h5"])
+    result.gauges = compare(measurement, gauges)
     truth = shot.truth
     truth_velocity = {d: float(physics.empirical_velocity(d, truth.charge_kg)) for d in args.at}
     print(f"analysed in {analysed - simulated:.1f} s\n")
@@ -72,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"true detonation: {truth.detonation_time_us} us "
               f"(measured {result.detonation_us - truth.detonation_time_us:+.0f} us off)")
     (out / "analysis.json").write_text(result.model_dump_json(indent=1))
-    paths = write_report(measurement, out / "report", truth_velocity, truth.charge_kg)
-    print(f"\nwrote {out / 'analysis.json'} and {len(paths)} plots in {out / 'report'} "
+    page = write_page(measurement, out / "report", gauges, truth_velocity, truth.charge_kg,
+                      title=f"Simulated shot, seed {args.seed}")
+    print(f"\nwrote {out / 'analysis.json'} and {page} with its plots "
           f"({time.perf_counter() - start:.1f} s in all)")
     return 0

@@ -75,7 +75,9 @@ class GaugePick:
     noise_kpa: float
     baseline_kpa: float
     decay_s: float
-    """Friedlander positive-phase duration of the fit."""
+    """Friedlander positive-phase duration T+ of the fit."""
+    decay_b: float
+    """Friedlander decay constant b of the fit."""
     fit_rms_kpa: float
 
 
@@ -229,11 +231,11 @@ def pick(record: GaugeRecord) -> GaugePick:
     start = np.array([max(float(p[top] - baseline), 1e-3), 4 * FIT_SPAN_US * 1e-6, 1.0])
     fit = least_squares(residual, start, bounds=([0, 1.5 * RING_SKIP_US * 1e-6, 0.0], [np.inf, 1.0, 20.0]),
                         loss="soft_l1", f_scale=3 * noise)
-    peak, duration, _ = fit.x
+    peak, duration, decay = fit.x
     rise = crossing(0.9 * peak) - crossing(0.1 * peak)
     return GaugePick(arrival_s=arrival, peak_kpa=float(peak), raw_peak_kpa=float(p[top] - baseline),
                      rise_s=float(rise), noise_kpa=noise, baseline_kpa=baseline,
-                     decay_s=float(duration), fit_rms_kpa=float(np.sqrt(np.mean(residual(fit.x) ** 2))))
+                     decay_s=float(duration), decay_b=float(decay), fit_rms_kpa=float(np.sqrt(np.mean(residual(fit.x) ** 2))))
 
 
 def compare(measurement: Measurement, records: Sequence[GaugeRecord]) -> list[GaugeComparison]:
