@@ -80,6 +80,41 @@ class GaugeSettings(_Strict):
     """Recorded span around the detonation (the recorder triggers on the fire pulse)."""
 
 
+class Effects(_Strict):
+    """Harder scenes: effects beyond the default scene, each off at its default
+    (docs/simulator.md; their velocity bias in docs/measurement.md)."""
+
+    front_thickness_px: float = Field(default=0.0, ge=0)
+    """Refractive zone behind the front: each pixel's response spreads over the band
+    plus this many pixels of the front's passage."""
+    refraction_shift_px: float = Field(default=0.0, ge=0)
+    """The front's refractive profile shifts the background texture by this much ahead
+    of it (schlieren): pixels start firing that many pixels before the limb."""
+    refraction_texture: float = Field(default=0.0, ge=0, le=1)
+    """Share of a pixel's front response set by the texture's gradient there (a shifted
+    texture changes the image only where it has edges): 0 = none, 1 = all."""
+    pixel_latency_us: float = Field(default=0.0, ge=0)
+    """Mean fixed latency of a pixel (log-normal across pixels, longer where dimmer)."""
+    refractory_us: float = Field(default=0.0, ge=0)
+    """After an event a pixel is blind this long: a burst holds at most its width /
+    refractory period + 1 events."""
+    threshold_mismatch: float = Field(default=0.0, ge=0, le=0.5)
+    """Relative standard deviation of the pixels' contrast thresholds: a higher one
+    fires fewer events and later in the band."""
+    ground_reflection: float = Field(default=0.0, ge=0, le=2)
+    """Strength (events, relative to the direct front) of the front reflected by the
+    ground, a sphere about the charge's mirror image below the ground."""
+    wind_mps: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """The products cloud drifts with this wind (world frame)."""
+    occlusion: dict[str, Annotated[list[float], Field(min_length=4, max_length=4)]] = Field(
+        default_factory=dict)
+    """Camera -> [x0, y0, x1, y1]: pixels hidden by an object (no blast events there)."""
+
+    @property
+    def any(self) -> bool:
+        return self != Effects()
+
+
 class SimConfig(_Strict):
     """Everything the simulated rig needs beyond the station file."""
 
@@ -153,6 +188,8 @@ class SimConfig(_Strict):
     """Camera -> given clock parameters (the rest are drawn from the seed)."""
     faults: Faults = Field(default_factory=Faults)
     """Fault injection (none by default)."""
+    effects: Effects = Field(default_factory=Effects)
+    """Harder scenes (none by default)."""
     gauges: GaugeSettings = Field(default_factory=GaugeSettings)
     """Pressure gauges whose records `fieldrig demo` writes (sim/gauges.py)."""
 

@@ -49,7 +49,7 @@ MAX_STAMP_TABLE_US = 1 << 16
 log = logging.getLogger(__name__)
 
 # Tags that keep the random streams of different sources apart.
-_TEXTURE, _FRONT, _FLASH, _CLOUD, _HOT, _BACKGROUND, _LED = range(1, 8)
+_TEXTURE, _FRONT, _FLASH, _CLOUD, _HOT, _BACKGROUND, _LED, _EFFECTS, _REFLECTION = range(1, 10)
 
 
 def camera_key(seed: int, name: str) -> int:
@@ -148,10 +148,14 @@ class SensorModel:
         tex = texture(w, h, config.texture_scale_px, rng).ravel()
         self.gain = 1.0 + config.texture_contrast * (2.0 * tex - 1.0)
         """Per-pixel response, in [1 - c, 1 + c]."""
+        self._texture = tex
+        self.shown = self._unoccluded()
+        """Per pixel: not hidden by an occluding object (effects.occlusion)."""
         self.limb = limb_geometry(camera, front, xs.astype(float), ys.astype(float))
         self._front = self._front_bursts(rng)
         self._flash = self._flash_bursts(rng) if config.flash else None
         self._cloud = self._cloud_pixels() if config.cloud else None
+        self._reflection = self._reflected_bursts() if config.effects.ground_reflection > 0 else None
         self._cloud_end_us = round(config.cloud_duration_ms * 1e3)
         self._hot = self._hot_pixels(rng)
         self.led_pixels, self._led_means = self._led_blob(led_position_m)
@@ -184,9 +188,88 @@ class SensorModel:
         transit = cfg.band_px * metres_per_px / speed * 1e6
         n_total = rng.poisson(cfg.front_events_per_pixel * self.gain[idx])
         n_on = rng.binomial(n_total, cfg.on_fraction)
-        return Bursts(self._x_all[idx], self._y_all[idx], arrival, transit,
-                      n_on.astype(np.int32), arrival + transit, transit,
-                      (n_total - n_on).astype(np.int32), _keys(self.key ^ _FRONT, len(idx)))
+        on_start, off_start = arrival, arrival + transit
+        on_width, off_width = transit, transit
+        n_off = n_total - n_on
+        if cfg.effects.any:
+            us_per_px = metres_per_px / speed * 1e6
+            on_start, on_width, n_on, n_off, lag = self._front_effects(idx, arrival, transit, us_per_px)
+            off_start, off_width = on_start + on_width, on_width
+            keep = self.shown[idx]
+            return Bursts(self._x_all[idx][keep], self._y_all[idx][keep], (on_start + lag)[keep],
+                          on_width[keep], n_on[keep].astype(np.int32), (off_start + lag)[keep],
+                          off_width[keep], n_off[keep].astype(np.int32),
+                          _keys(self.key ^ _FRONT, len(idx))[keep])
+        return Bursts(self._x_all[idx], self._y_all[idx], on_start, on_width,
+                      n_on.astype(np.int32), off_start, off_width,
+                      n_off.astype(np.int32), _keys(self.key ^ _FRONT, len(idx)))
+
+    def _front_effects(self, idx: np.ndarray, arrival: np.ndarray, transit: np.ndarray,
+                       us_per_px: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The harder scene's front (effects): (on_start, width, n_on, n_off, latency);
+        its own random stream, so the default scene's draws stay as they are."""
+        cfg = self.config
+        fx = cfg.effects
+        rng = np.random.default_rng([self.config.seed, self._name_crc, _EFFECTS])
+        n = idx.size
+        width = transit + fx.front_thickness_px * us_per_px
+        start = arrival - fx.refraction_shift_px * us_per_px
+        scale = np.ones(n)
+        if fx.refraction_texture > 0:
+            h, w = self.camera.height, self.camera.width
+            gy, gx = np.gradient(self._texture.reshape(h, w))
+            edge = np.hypot(gx, gy).ravel()[idx]
+            edge = edge / max(float(edge.mean()), 1e-12)
+            scale *= (1 - fx.refraction_texture) + fx.refraction_texture * edge
+        if fx.threshold_mismatch > 0:
+            threshold = np.clip(rng.normal(1.0, fx.threshold_mismatch, n), 0.3, 3.0)
+            scale /= threshold
+            # a higher threshold needs more of the band's contrast before the first event
+            start = start + np.clip(threshold - 1.0, 0.0, 1.0) * width
+        n_total = rng.poisson(cfg.front_events_per_pixel * self.gain[idx] * scale)
+        n_on = rng.binomial(n_total, cfg.on_fraction)
+        n_off = n_total - n_on
+        if fx.refractory_us > 0:
+            cap = np.floor(width / fx.refractory_us).astype(np.int64) + 1
+            n_on, n_off = np.minimum(n_on, cap), np.minimum(n_off, cap)
+        lag = np.zeros(n)
+        if fx.pixel_latency_us > 0:
+            sigma = 0.5  # log-normal spread; the mean over pixels is pixel_latency_us
+            lag = fx.pixel_latency_us * rng.lognormal(-sigma**2 / 2, sigma, n) / self.gain[idx]
+        return start, width, n_on, n_off, lag
+
+    def _unoccluded(self) -> np.ndarray:
+        shown = np.ones(self.camera.width * self.camera.height, bool)
+        box = self.config.effects.occlusion.get(self.camera.name)
+        if box is not None:
+            x0, y0, x1, y1 = box
+            x, y = self._x_all.astype(float), self._y_all.astype(float)
+            shown &= ~((x >= min(x0, x1)) & (x <= max(x0, x1)) & (y >= min(y0, y1)) & (y <= max(y0, y1)))
+        return shown
+
+    def _reflected_bursts(self) -> Bursts:
+        """The front reflected by the ground: a sphere about the charge's mirror image,
+        seen above the ground, ``ground_reflection`` times the direct front's events."""
+        cfg, front = self.config, self.front
+        mirror = Front(center=front.center * np.array([1, 1, -1]) + np.array([0, 0, 2 * front.ground_z_m]),
+                       charge_kg=front.charge_kg, ground_z_m=front.ground_z_m)
+        w, h = self.camera.width, self.camera.height
+        ys, xs = np.divmod(np.arange(w * h), w)
+        limb = limb_geometry(self.camera, mirror, xs.astype(float), ys.astype(float))
+        # the reflection exists above the ground once the incident front has reached it
+        fires = (limb.visible(front.ground_z_m) & (limb.tangent_radius < mirror.max_radius())
+                 & (limb.tangent_radius > front.center[2] - front.ground_z_m) & self.shown)
+        idx = np.flatnonzero(fires)
+        arrival = mirror.arrival_us(limb.tangent_radius[idx])
+        gy, gx = np.gradient(limb.tangent_radius.reshape(h, w))
+        speed = physics.empirical_velocity(np.maximum(limb.tangent_radius[idx], 1e-3), front.charge_kg)
+        transit = cfg.band_px * np.hypot(gx, gy).ravel()[idx] / speed * 1e6
+        rng = np.random.default_rng([cfg.seed, self._name_crc, _REFLECTION])
+        n_total = rng.poisson(cfg.effects.ground_reflection * cfg.front_events_per_pixel * self.gain[idx])
+        n_on = rng.binomial(n_total, cfg.on_fraction)
+        return Bursts(self._x_all[idx], self._y_all[idx], arrival, transit, n_on.astype(np.int32),
+                      arrival + transit, transit, (n_total - n_on).astype(np.int32),
+                      _keys(self.key ^ _REFLECTION, len(idx)))
 
     def _flash_bursts(self, rng: np.random.Generator) -> Bursts:
         n = self.camera.width * self.camera.height
@@ -196,7 +279,7 @@ class SensorModel:
         on_start = rng.exponential(FLASH_RISE_US, n)
         off_start = rng.uniform(*FLASH_OFF_START_US, n)
         keys = _keys(self.key ^ _FLASH, n)
-        fires = np.flatnonzero((n_on + n_off) > 0)
+        fires = np.flatnonzero(((n_on + n_off) > 0) & self.shown)
         return Bursts(self._x_all[fires], self._y_all[fires], on_start[fires],
                       np.full(len(fires), FLASH_ON_WIDTH_US), n_on[fires], off_start[fires],
                       np.full(len(fires), FLASH_OFF_WIDTH_US), n_off[fires], keys[fires])
@@ -204,13 +287,41 @@ class SensorModel:
     def _cloud_pixels(self) -> PoissonPixels:
         cfg, limb = self.config, self.limb
         r_max = cfg.cloud_radius_m
-        inside = limb.visible(self.front.ground_z_m) & (limb.tangent_radius < r_max)
+        wind = np.asarray(cfg.effects.wind_mps, float)
+        if np.any(wind != 0):
+            return self._drifting_cloud(wind)
+        inside = limb.visible(self.front.ground_z_m) & (limb.tangent_radius < r_max) & self.shown
         idx = np.flatnonzero(inside)
         # r(t) = r_max (1 - exp(-t / tau)) reaches the pixel's tangent radius at:
         enter = -cfg.cloud_growth_ms * 1e3 * np.log1p(-limb.tangent_radius[idx] / r_max)
         rate = cfg.cloud_hz * 1e-6 * self.gain[idx]
         return PoissonPixels(self._x_all[idx], self._y_all[idx], enter, rate,
                              _keys(self.key ^ _CLOUD, len(idx)))
+
+    def _drifting_cloud(self, wind: np.ndarray, step_us: float = 200.0) -> PoissonPixels:
+        """The cloud carried by the wind: a pixel enters it when its ray first passes
+        within r(t) of the moving centre (c + wind t), above ground; it stays in."""
+        cfg, front = self.config, self.front
+        r_max, tau = cfg.cloud_radius_m, cfg.cloud_growth_ms * 1e3
+        times = np.arange(step_us, cfg.cloud_duration_ms * 1e3, step_us)
+        reach = r_max + float(np.linalg.norm(wind)) * times[-1] * 1e-6
+        candidates = np.flatnonzero((self.limb.tangent_radius < reach) & self.shown)
+        rays = self.camera.ray(self._x_all[candidates].astype(float), self._y_all[candidates].astype(float))
+        enter = np.full(candidates.size, np.inf)
+        for lo in range(0, candidates.size, 4096):
+            part = slice(lo, lo + 4096)
+            centre = front.center + wind * times[:, None] * 1e-6 - self.camera.position  # (m, 3)
+            along = rays[part] @ centre.T  # (n, m)
+            closest = self.camera.position + rays[part, None, :] * along[..., None]
+            distance = np.linalg.norm(closest - (centre + self.camera.position)[None], axis=-1)
+            inside = ((distance < r_max * (1 - np.exp(-times / tau))[None])
+                      & (closest[..., 2] > front.ground_z_m) & (along > 0))
+            first = np.argmax(inside, axis=1)
+            enter[part] = np.where(inside.any(axis=1), times[first], np.inf)
+        keep = np.isfinite(enter)
+        idx = candidates[keep]
+        return PoissonPixels(self._x_all[idx], self._y_all[idx], enter[keep],
+                             cfg.cloud_hz * 1e-6 * self.gain[idx], _keys(self.key ^ _CLOUD, idx.size))
 
     def _hot_pixels(self, rng: np.random.Generator) -> PoissonPixels:
         n_pixels = self.camera.width * self.camera.height
@@ -239,7 +350,8 @@ class SensorModel:
             horizon = self.config.prerender_ms * 1e3
         else:
             margin = _kernels.JITTER_CLIP * self.config.latency_jitter_us + 1.0
-            ends = [b.latest_us + margin for b in (self._flash, self._front) if b is not None]
+            ends = [b.latest_us + margin for b in (self._flash, self._front, self._reflection)
+                    if b is not None]
             if self._cloud is not None:
                 ends.append(self._cloud_end_us)
             horizon = max(ends, default=0.0)
@@ -290,6 +402,7 @@ class SensorModel:
         cloud_end = min(rel1, self._cloud_end_us)
         sources = [self._flash.events(jitter, 0.0, rel0, rel1) if self._flash else None,
                    self._front.events(jitter, 0.0, rel0, rel1),
+                   self._reflection.events(jitter, 0.0, rel0, rel1) if self._reflection else None,
                    self._cloud.events(rel0, cloud_end) if self._cloud and cloud_end > rel0 else None]
         return [part for part in sources if part is not None]
 

@@ -53,7 +53,7 @@ def survey_layout(station: Station, count: int = 24, seed: int = 1, margin_px: f
     for _ in range(100 * count):
         if len(points) == count:
             break
-        candidate = np.array([centre[0] + rng.uniform(-14.0, 14.0), centre[1] + rng.uniform(-2.0, 18.0),
+        candidate = np.array([centre[0] + rng.uniform(-14.0, 14.0), centre[1] + rng.uniform(-8.0, 18.0),
                               station.blast.ground_z_m + rng.uniform(0.3, 8.0)])
         seen = True
         for camera in station.camera:

@@ -21,6 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="surveyed marker points: name,x_m,y_m,z_m,start_s,end_s")
     parser.add_argument("--out", metavar="STATION.toml", help="calibrated station file to write")
     parser.add_argument("--json", metavar="REPORT.json", help="per-camera and per-point report")
+    parser.add_argument("--plot", metavar="PLOT.png",
+                        help="markers and their reprojection residuals per camera")
     parser.add_argument("--flicker-hz", type=float,
                         help="marker flicker rate (default: the station's [led] flicker_hz)")
     parser.add_argument("--simulate", metavar="DIR",
@@ -62,6 +64,31 @@ def table_i(station: Station, results: dict[str, CameraCalibration],
         add("truth: optical centre", lambda n: fmt(cams[n].position_m, 3))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     return "\n".join("  ".join(c.ljust(widths[i]) for i, c in enumerate(r)) for r in rows)
+
+
+def residual_plot(station: Station, results: dict[str, CameraCalibration], path: str):
+    """Each camera's markers (as extracted) and their reprojection residuals x 200."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(results), figsize=(5.5 * len(results), 3.6),
+                             constrained_layout=True, squeeze=False)
+    for ax, (name, c) in zip(axes[0], results.items(), strict=True):
+        camera = station.cameras[name]
+        r = c.solution.residuals_px
+        ax.quiver(c.pixels[:, 0], c.pixels[:, 1], r[:, 0], r[:, 1], angles="xy", scale_units="xy",
+                  scale=1 / 200, color="tab:red", width=0.004)
+        ax.plot(c.pixels[:, 0], c.pixels[:, 1], "k.", ms=4)
+        ax.set_xlim(0, camera.width)
+        ax.set_ylim(camera.height, 0)
+        ax.set_aspect("equal")
+        ax.set_title(f"{name}: {len(c.points)} markers, reprojection mean "
+                     f"{c.solution.reprojection_px.mean():.2f} px (arrows x200)", fontsize=9)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def report(results: dict[str, CameraCalibration]) -> dict:
@@ -107,6 +134,7 @@ def run(args: argparse.Namespace) -> int:
         args.survey = str(write_survey(out_dir / "survey.csv", survey.points))
         args.out = args.out or str(out_dir / "station_calibrated.toml")
         args.json = args.json or str(out_dir / "calibration.json")
+        args.plot = args.plot or str(out_dir / "calibration.png")
         print(f"wrote {args.recording} and {args.survey}")
     if not args.recording or not args.survey:
         raise FieldrigError("give SURVEY.h5 and --survey POINTS.csv (or --simulate DIR)")
@@ -126,6 +154,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(report(results), indent=1))
         print(f"wrote {args.json}")
+    if args.plot:
+        print(f"wrote {residual_plot(calibrated, results, args.plot)}")
     if args.simulate and args.effect:
         _effect(truth, args.seed, args.effect, args.markers, Path(args.simulate))
     return 0
