@@ -25,7 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--raw", action="append", default=[], metavar="NAME=FILE.raw",
                         help="one Prophesee EVT3/EVT2 recording per camera (repeat)")
     parser.add_argument("--json", metavar="OUT.json", help="write the result here")
-    parser.add_argument("--report", metavar="DIR", help="also write PNG plots here")
+    parser.add_argument("--report", metavar="DIR",
+                        help="also write the report here: report.html beside its PNG plots")
     parser.add_argument("--at", nargs="+", type=float, default=[4.0, 6.0, 8.0], metavar="M",
                         help="distances (m) for velocity and charge (default: 4 6 8)")
     parser.add_argument("--config", metavar="PARAMS.toml",
@@ -35,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--strict-sync", action="store_true",
                         help="refuse (exit 1) when a camera's clock cannot be placed on the "
                              "master timeline, instead of measuring it per view only")
+    parser.add_argument("--gauge", action="append", default=[], metavar="FILE",
+                        help="pressure-gauge record(s), .csv or .h5 (repeat): compared with "
+                             "the optical velocity where the front passes each (Table II)")
 
 
 def load_config(path: str | None) -> MeasureConfig:
@@ -157,24 +161,35 @@ def run(args: argparse.Namespace) -> int:
     else:
         raise FieldrigError("nothing to analyse: give SHOT.h5, or --station S.toml with "
                             "--raw NAME=FILE.raw per camera")
+    gauges = []
+    if args.gauge:
+        from fieldrig.measure.gauges import read_gauges
+
+        gauges = read_gauges(args.gauge)
     loaded = time.perf_counter()
     config = load_config(args.config)
     measurement = analyze(station, events, detonation_hint_us=fire, distances_m=args.at,
                           config=config, motion_field=not args.no_motion_field, clocks=clocks)
     result = measurement.result
+    if gauges:
+        from fieldrig.measure.gauges import compare
+        from fieldrig.measure.summary import gauge_table
+
+        result.gauges = compare(measurement, gauges)
     result.timings_s["load"] = loaded - start
     result.timings_s["total"] = time.perf_counter() - start
     print(summary_table(result))
     for line in clock_warnings(clocks):
         print(line)
+    if result.gauges:
+        print(gauge_table(result))
     if args.json:
         Path(args.json).write_text(result.model_dump_json(indent=1))
         print(f"wrote {args.json}")
     if args.report:
-        from fieldrig.measure.report import write_report
+        from fieldrig.measure.page import write_page
 
-        for path in write_report(measurement, args.report):
-            print(f"wrote {path}")
+        print(f"wrote {write_page(measurement, args.report, gauges)} and its plots")
     n = sum(len(e) for e in events.values())
     print(f"{n / 1e6:.1f} M events in {result.timings_s['total']:.2f} s "
           f"({n / 1e6 / max(result.timings_s['total'], 1e-9):.1f} M events/s)")
