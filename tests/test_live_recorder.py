@@ -174,3 +174,46 @@ def test_a_failed_write_ends_the_shot_with_the_reason(recording_host):
     assert failed and "No space left" in failed[0].reason
     assert closed and "No space left" in closed[0].fault and writer.closed
     assert recorder.shot is None and recorder.rings["left"].empty()  # later data is let go
+
+
+def test_with_the_daemon_gone_the_recorder_writes_what_the_rings_hold_and_leaves_the_file_open(
+        station, tmp_path, rings):
+    """A daemon killed mid-shot: its recorder process writes what it had been handed and
+    exits, the file incomplete (as after a crash, for recovery), nothing of it lost."""
+    import logging
+    import multiprocessing
+
+    from fieldrig.recording import ShotReader
+
+    cameras = [c.name for c in station.camera]
+    shared = {c: rings(c, 1 << 20) for c in cameras}
+    progress = host.RecorderProgress.create(cameras)
+    context = multiprocessing.get_context("spawn")
+    ours, theirs = context.Pipe()
+    child = context.Process(target=host.host_main, daemon=True, args=(
+        theirs, [r.spec for r in shared.values()], progress.name, station, host.shot_writer,
+        60.0, 0, logging.WARNING))  # no timed flush within the test
+    child.start()
+    theirs.close()
+    try:
+        assert ours.poll(120) and isinstance(ours.recv(), host.Ready)
+        path = tmp_path / "s1.h5"
+        ours.send(host.Arm("s1", ShotWindow(pre_trigger_ms=0, post_trigger_ms=1000)))
+        ours.send(host.Fire("s1", path, 0, {}, host.shot_writer))
+        assert ours.poll(60) and isinstance(ours.recv(), host.Opened)
+        rng = np.random.default_rng(6)
+        sent = {c: [packet(c, k * 1000, 500, rng) for k in range(20)] for c in cameras}
+        for c in cameras:
+            for p in sent[c]:
+                assert shared[c].put(p)
+        ours.close()  # the daemon is gone
+        child.join(60)
+        assert child.exitcode == 1
+        with ShotReader(path) as shot:
+            assert not shot.complete
+            for c in cameras:
+                np.testing.assert_array_equal(shot.events(c), np.concatenate([p.events for p in sent[c]]))
+    finally:
+        if child.is_alive():
+            child.kill()
+        progress.close()
