@@ -114,7 +114,9 @@ def test_disk_full_ends_the_shot_in_a_visible_fault(rig):
     shot_id = rig.arm(ShotWindow(post_trigger_ms=2000), "alice")
     time.sleep(0.03)
     rig.fire("alice")
-    wait_for(lambda: rig.machine.state == ShotState.RECORDING)
+    wait_for(lambda: rig.machine.state == ShotState.RECORDING and
+             rig.status()["recorder"]["cameras"]["middle"]["written_events"] > 0,
+             what="events written")
     (rig.settings.shots_dir / "disk-full").touch()
     wait_for(lambda: rig.shots_finalized == 1, what="fault summary")
     assert rig.machine.state == ShotState.IDLE
@@ -133,7 +135,8 @@ def test_the_recorder_process_dying_mid_shot_is_seen_and_stated(rig):
     time.sleep(0.03)
     rig.fire("alice")
     wait_for(lambda: rig.machine.state == ShotState.RECORDING, what="recording")
-    wait_for(lambda: rig.recorder.flushes >= 1, what="a timed flush")
+    wait_for(lambda: rig.status()["recorder"]["cameras"]["middle"]["flushed_events"] > 0,
+             what="a timed flush with events")
     status = rig.status()["recorder"]
     assert status["alive"] and status["fault"] is None
     os.kill(status["pid"], signal.SIGKILL)

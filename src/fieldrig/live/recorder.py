@@ -37,12 +37,13 @@ from pydantic import BaseModel
 from fieldrig.clock import ClockModel
 from fieldrig.events import EVENT_DTYPE, Packet
 from fieldrig.live import recorder_host as host
-from fieldrig.live.bus import SubscriptionStats
+from fieldrig.live.bus import PacketBus, SubscriptionStats
 from fieldrig.live.recorder_host import WriterFactory, shot_writer
 from fieldrig.live.shm_ring import (
     DROPPED_EVENTS,
     DROPPED_PACKETS,
     HIGH_WATER,
+    NO_TIME,
     OFFERED_T_END,
     TAKEN_EVENTS,
     PacketRing,
@@ -173,7 +174,7 @@ class RingSink:
 class Recorder:
     """The recorder process and its supervision (module doc)."""
 
-    def __init__(self, bus: Any, machine: ShotMachine, station: Station, shots_dir: Path,
+    def __init__(self, bus: PacketBus, machine: ShotMachine, station: Station, shots_dir: Path,
                  writer_factory: WriterFactory, clocks: Callable[[], dict[str, ClockModel]],
                  live_cameras: Callable[[], set[str]],
                  on_closed: Callable[[ShotOutcome], None],
@@ -236,6 +237,8 @@ class Recorder:
         self._stop.set()
         self._thread.join(5.0)
         self.sink.close()
+        if self._shot is not None:
+            self._shot.ended_by = "daemon stopped"
         if self.process.is_alive():
             self._send(host.Stop())
             self.process.join(30.0)
@@ -296,8 +299,7 @@ class Recorder:
                 if self.fault is None:
                     self.process.join(1.0)
                     self._died()
-                self._stop.wait(_POLL_S)
-                continue
+                return  # nothing left to supervise
             shot = self._shot
             if shot is not None:
                 self._count_drops(shot)
@@ -324,7 +326,7 @@ class Recorder:
             self._shot = None
             shot.events, shot.triggers = message.events, message.triggers
             shot.fault = shot.fault or message.fault
-            if shot.fault is None:
+            if shot.fault is None and shot.ended_by != "daemon stopped":
                 with self.machine.lock:  # the close follows the state the shot left in
                     if self.machine.state == ShotState.IDLE:
                         shot.ended_by = "disarmed"
@@ -405,7 +407,7 @@ class Recorder:
         for camera, ring in self.sink.rings.items():
             row = self.progress.camera(camera)
             offered = int(ring.header[OFFERED_T_END])
-            received = offered if offered > -(1 << 62) else None
+            received = offered if offered != NO_TIME else None
             flushed = row["flushed_through_us"]
             at_risk = None
             shot = self._shot
