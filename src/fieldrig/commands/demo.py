@@ -24,11 +24,16 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from fieldrig import physics
-    from fieldrig.commands.analyze import load_shot
+    from fieldrig.commands.analyze import load_shot, shot_clocks
     from fieldrig.measure import analyze, summary_table
     from fieldrig.measure.report import write_report
     from fieldrig.sim import default_station_path, resolve_config, simulate_shot
-    from fieldrig.sim.record import fit_shot_clocks, record_shot
+    from fieldrig.sim.record import (
+        fit_shot_clocks,
+        record_shot,
+        simulate_preshot,
+        store_preshot_check,
+    )
     from fieldrig.station import load_station
 
     start = time.perf_counter()
@@ -42,16 +47,21 @@ def run(args: argparse.Namespace) -> int:
           flush=True)
     # 30 ms: 2 ms before detonation, and the front passes 11.5 m at 26.4 ms (600 g).
     shot = simulate_shot(station, config, duration_ms=30.0)
-    clocks, failures = fit_shot_clocks(shot)
+    preshot = simulate_preshot(shot) if station.led is not None and config.led else None
+    clocks, failures = fit_shot_clocks(shot, preshot)
     for camera, reason in failures.items():
         print(f"  clock fit failed for {camera}: {reason} (using the true clock)")
     shot_path = record_shot(shot, out / f"shot_seed{args.seed}.h5", clocks)
+    if preshot is not None:  # so that `fieldrig sync-check` on the demo's shot has its window
+        check = store_preshot_check(shot_path, shot, preshot, clocks)
+        print(f"pre-shot LED sync check {check.status} (stored in the shot file)")
     simulated = time.perf_counter()
     print(f"recorded {shot.event_count / 1e6:.1f} M events to {shot_path} "
           f"({simulated - start:.1f} s)", flush=True)
 
     station_rec, events, fire = load_shot(str(shot_path))
-    measurement = analyze(station_rec, events, detonation_hint_us=fire, distances_m=args.at)
+    measurement = analyze(station_rec, events, detonation_hint_us=fire, distances_m=args.at,
+                          clocks=shot_clocks(str(shot_path)))
     analysed = time.perf_counter()
     result = measurement.result
     truth = shot.truth
