@@ -100,6 +100,10 @@ def _offset_error_us(clock_json, truth_clock, t_local: np.ndarray) -> np.ndarray
 
 def _check(result, shot, sources: dict[str, str], tolerance_us: float | None):
     charge = shot.truth.charge_kg
+    print("velocity error %:", [round(100 * (r["velocity_mps"] / float(physics.empirical_velocity(
+        r["distance_m"], charge)) - 1), 3) for r in result["velocity_at"]],
+        "charge error %:", [round(100 * (r["charge_kg"] / charge - 1), 2)
+                            for r in result["charge_equivalent"]])
     for row in result["velocity_at"]:
         expected = float(physics.empirical_velocity(row["distance_m"], charge))
         assert row["velocity_mps"] == pytest.approx(expected, rel=0.01), row["distance_m"]
@@ -116,6 +120,8 @@ def _check(result, shot, sources: dict[str, str], tolerance_us: float | None):
         t_local = truth.to_local(np.array([shot.t0_us, fire, shot.t1_us], float))
         error = np.abs(_offset_error_us(clock, truth, t_local))
         bound = tolerance_us if tolerance_us is not None else clock["uncertainty_us"]
+        print(f"{name}: {source} offset error <= {error.max():.3f} us "
+              f"(uncertainty {clock['uncertainty_us']})")
         assert error.max() <= bound, (name, error, clock)
 
 
@@ -151,7 +157,9 @@ def test_cable_without_edges(tmp_path, station, cable_shot):
                                 sync={"left": "cable", "right": "cable"})
     assert code == 0
     _check(result, cable_shot, {"left": "cable", "right": "cable"}, 1.0)
-    assert "not checked: no trigger edges" in result["cameras"]["left"]["clock"]["reason"]
+    reason = result["cameras"]["left"]["clock"]["reason"]
+    assert "no trigger edges on this camera" in reason
+    assert "not verified by the LED: only 0 LED periods" in reason
 
 
 def test_a_cut_trigger_line_leaves_that_view_per_view_only(tmp_path, station, free_running, capsys):

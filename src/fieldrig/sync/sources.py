@@ -196,8 +196,8 @@ class _Context:
         t_master = _rising(theirs, self.master.trigger_channel)
         if len(t_mine) == 0 or len(t_master) == 0:
             return ClockPlacement(**fields, reason=(
-                "timestamps taken as common (sync cable); not checked: no trigger edges on "
-                f"{'this camera' if len(t_mine) == 0 else 'the master'} (the LED check verifies)"))
+                "timestamps taken as common (sync cable); no trigger edges on "
+                f"{'this camera' if len(t_mine) == 0 else 'the master'} to check them by"))
         difference = _nearest_differences(t_mine, t_master, self.train.period_us / 2)
         if len(difference) < MIN_MATCHED:
             return _unplaced("cable", cam, f"only {len(difference)} trigger edges line up with the "
