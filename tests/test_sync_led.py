@@ -124,15 +124,21 @@ def residual_rigs(station: Station):
     return out
 
 
+def fitted_led_window(station: Station, windows, t0_us: int, t1_us: int):
+    """The clock fit of simulated windows' edges, and their events in [t0, t1) moved by it."""
+    fit = fit_clock_report(station, {name: w[1] for name, w in windows.items()})
+    assert fit.ok, fit.failures
+    events = {}
+    for name, (local, _) in windows.items():
+        on_master = local.copy()
+        on_master["t"] = fit.models[name].to_master(local["t"])
+        events[name] = on_master[(on_master["t"] >= t0_us) & (on_master["t"] < t1_us)]
+    return fit, events
+
+
 def test_simulated_residual_offsets_reported_and_failed(station: Station, residual_rigs):
     for _rig, residual, windows in residual_rigs:
-        fit = fit_clock_report(station, {name: w[1] for name, w in windows.items()})
-        assert fit.ok, fit.failures
-        events = {}
-        for name, (local, _) in windows.items():
-            on_master = local.copy()
-            on_master["t"] = fit.models[name].to_master(local["t"])
-            events[name] = on_master[(on_master["t"] >= 1_000_000) & (on_master["t"] < 1_200_000)]
+        fit, events = fitted_led_window(station, windows, 1_000_000, 1_200_000)
         report = sync_check(station, events, fit.models, clock_fit=fit)
         for name in ("left", "right"):
             row = report.cameras[name]

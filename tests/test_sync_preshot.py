@@ -8,7 +8,9 @@ import json
 import pytest
 
 from fieldrig.cli import main
-from fieldrig.sync import fit_clock_report, sync_check
+from fieldrig.sync import sync_check
+
+from .test_sync_led import fitted_led_window
 
 FIT_US = 250_000
 """Pulses over 250 ms for the clock fit; the LED window is the last 200 ms of it."""
@@ -21,13 +23,7 @@ def test_sub_microsecond_residuals_recovered_by_the_led_check(station, residual)
 
     rig = SimRig(station, SimConfig(seed=3, faults={"trigger_residual_us": residual}))
     windows = {name: rig.window(name, 0, FIT_US) for name in station.cameras}
-    fit = fit_clock_report(station, {name: w[1] for name, w in windows.items()})
-    assert fit.ok, fit.failures
-    events = {}
-    for name, (local, _) in windows.items():
-        on_master = local.copy()
-        on_master["t"] = fit.models[name].to_master(local["t"])
-        events[name] = on_master[on_master["t"] >= FIT_US - 200_000]
+    fit, events = fitted_led_window(station, windows, FIT_US - 200_000, FIT_US)
     report = sync_check(station, events, fit.models, clock_fit=fit)
     for name, injected in residual.items():
         row = report.cameras[name]
