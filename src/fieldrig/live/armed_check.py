@@ -30,11 +30,13 @@ class ArmedSyncCheck:
         self._done: dict[str, threading.Event] = {}
 
     def start(self, shot_id: str) -> None:
-        """Start the check of ``shot_id`` unless it already ran or runs."""
+        """Start the check of ``shot_id`` unless it already ran or runs. One shot is armed
+        at a time, and the one before was recorded (or disarmed unfired): it is forgotten."""
         with self._lock:
             if shot_id in self._done:
                 return
-            self._done[shot_id] = threading.Event()
+            self._done = {shot_id: threading.Event()}
+            self._reports = {}
         threading.Thread(target=self._check, args=(shot_id,), name=f"armed-sync-{shot_id}",
                          daemon=True).start()
 

@@ -415,9 +415,7 @@ class LiveRig:
         was_connected, line_faults = True, self.controller.status().line_faults
         while not self._stop.wait(0.1):
             with self.machine.lock:
-                state, window, shot_id = self.machine.state, self.machine.window, self.machine.shot_id
-            if state == ShotState.ARMED and shot_id:
-                self.armed_check.start(shot_id)
+                state, window = self.machine.state, self.machine.window
             if state == ShotState.ARMED and window is not None and \
                     time.monotonic() - self._armed_at > window.timeout_s:
                 self.disarm("timer", f"auto-disarm: no fire pulse within {window.timeout_s:g} s")
