@@ -18,6 +18,8 @@ from .truth import ShotTruth
 DEFAULT_FIRE_US = 1_000_000
 """Master time of detonation when the config leaves it unset (1 s after the master starts)."""
 DEFAULT_PRE_TRIGGER_MS = 2.0
+MAX_DURATION_MS = 60_000.0
+"""A minute of simulated master time: far past any front, and memory stays bounded."""
 
 
 @dataclass(frozen=True)
@@ -46,9 +48,10 @@ def simulate_shot(station: Station, config: SimConfig | None = None, duration_ms
                   progress: Callable[[str], None] | None = None) -> SimulatedShot:
     """Simulate a shot: ``duration_ms`` of master time, ``pre_trigger_ms`` of it before
     detonation. ``progress(camera)`` is called after each camera is done."""
-    if duration_ms <= 0 or pre_trigger_ms < 0 or pre_trigger_ms >= duration_ms:
-        raise SimError(f"need 0 <= pre_trigger_ms < duration_ms, got pre_trigger_ms="
-                       f"{pre_trigger_ms}, duration_ms={duration_ms}")
+    # (Written so that NaN fails too.)
+    if not (0 < duration_ms <= MAX_DURATION_MS and 0 <= pre_trigger_ms < duration_ms):
+        raise SimError(f"need 0 <= pre_trigger_ms < duration_ms <= {MAX_DURATION_MS:g}, got "
+                       f"pre_trigger_ms={pre_trigger_ms}, duration_ms={duration_ms}")
     rig = SimRig(station, config)
     if rig.detonation_time_us is None:
         rig.detonate(DEFAULT_FIRE_US)

@@ -35,9 +35,11 @@ def run(args: argparse.Namespace) -> int:
     from fieldrig.station import load_station
 
     station = load_station(args.station) if args.station else None
-    total = os.path.getsize(args.raw) - read_header(args.raw).data_offset
-    with tqdm(total=total, unit="B", unit_scale=True, desc="convert",
-              disable=args.no_progress) as bar:
+    header = read_header(args.raw)  # a missing or bad file: one line, before any bar
+    total = os.path.getsize(args.raw) - header.data_offset
+    # Without a terminal (disable=None) or on error (leave=False) the bar leaves no line.
+    with tqdm(total=total, unit="B", unit_scale=True, desc="convert", leave=False,
+              disable=True if args.no_progress else None) as bar:
         result = raw_to_shot(args.raw, args.out, station=station, camera=args.camera,
                              shot_id=args.shot_id, label=args.label,
                              compression=args.compression or DEFAULT_COMPRESSION,

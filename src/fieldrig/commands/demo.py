@@ -25,6 +25,7 @@ def run(args: argparse.Namespace) -> int:
 
     from fieldrig import physics
     from fieldrig.commands.analyze import load_shot
+    from fieldrig.errors import FieldrigError
     from fieldrig.measure import analyze, summary_table
     from fieldrig.measure.report import write_report
     from fieldrig.sim import default_station_path, resolve_config, simulate_shot
@@ -33,7 +34,11 @@ def run(args: argparse.Namespace) -> int:
 
     start = time.perf_counter()
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise FieldrigError(f"{out}: cannot make the output directory: "
+                            f"{error.strerror or error}") from None
     station_path = Path(args.station) if args.station else default_station_path()
     station = load_station(station_path)
     config = resolve_config(station.sim, {"seed": args.seed}, source=f"{station_path} [sim]")

@@ -23,8 +23,9 @@ def run(args: argparse.Namespace) -> int:
 
     with ShotReader(args.shot) as reader:
         total = reader.event_count(args.camera)
-    with tqdm(total=total, unit="ev", unit_scale=True, desc="export",
-              disable=args.no_progress) as bar:
+    # Without a terminal (disable=None) or on error (leave=False) the bar leaves no line.
+    with tqdm(total=total, unit="ev", unit_scale=True, desc="export", leave=False,
+              disable=True if args.no_progress else None) as bar:
         epoch = shot_to_raw(args.shot, args.camera, args.out, progress=bar.update)
     print(f"{args.out}: {total} events of camera {args.camera!r}; times are relative to "
           f"{epoch} us on the shot's master timeline (header key {EPOCH_KEY})")

@@ -55,15 +55,20 @@ def compose_rig(station: Any, settings: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     import uvicorn
+    from pydantic import ValidationError
 
+    from fieldrig.errors import FieldrigError
     from fieldrig.service.app import create_app
     from fieldrig.service.auth import TokenStore
     from fieldrig.service.settings import ServiceSettings
-    from fieldrig.station import load_station
+    from fieldrig.station import describe_validation, load_station
 
     overrides = {"station": args.station, "host": args.host, "port": args.port,
                  "tokens_file": args.tokens, "shots_dir": args.shots_dir, "speed": args.speed}
-    settings = ServiceSettings(**{k: v for k, v in overrides.items() if v is not None})
+    try:
+        settings = ServiceSettings(**{k: v for k, v in overrides.items() if v is not None})
+    except ValidationError as error:  # an option or a FIELDRIG_* variable
+        raise FieldrigError(f"settings: {describe_validation(error)}") from None
     # Refuse a bad station or tokens file with one line, before the server starts.
     station = load_station(settings.station)
     if settings.tokens_file is not None:

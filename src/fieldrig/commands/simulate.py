@@ -53,15 +53,18 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     station_path = Path(args.station) if args.station else default_station_path()
     station = load_station(station_path)
-    overrides = {**_parse_sets(args.set), "seed": args.seed, "charge_kg": args.charge_kg}
+    # --seed and --charge-kg when given; else what --set says (it was dropped before).
+    options = {"seed": args.seed, "charge_kg": args.charge_kg}
+    overrides = {**_parse_sets(args.set), **{k: v for k, v in options.items() if v is not None}}
     config = resolve_config(station.sim, overrides, source=f"{station_path} [sim]")
     cameras = [c.name for c in station.camera]
 
-    with tqdm(total=len(cameras), desc="simulate", unit="camera", leave=False) as bar:
+    # disable=None: no bar unless stderr is a terminal, so that errors stay one line.
+    with tqdm(total=len(cameras), desc="simulate", unit="camera", leave=False, disable=None) as bar:
         shot = simulate_shot(station, config, duration_ms=args.duration_ms,
                              pre_trigger_ms=args.pre_trigger_ms, progress=lambda _: bar.update())
 
-    with tqdm(total=1, desc="fit clocks", leave=False) as bar:
+    with tqdm(total=1, desc="fit clocks", leave=False, disable=None) as bar:
         clocks, failures = fit_shot_clocks(shot)
         bar.update()
     for name, reason in failures.items():
@@ -70,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
               f"using the simulator's true clock")
 
     out = Path(args.out)
-    with tqdm(total=len(cameras), desc="record", unit="camera", leave=False) as bar:
+    with tqdm(total=len(cameras), desc="record", unit="camera", leave=False, disable=None) as bar:
         record_shot(shot, out, clocks, progress=lambda _: bar.update())
 
     elapsed = time.perf_counter() - start

@@ -23,6 +23,9 @@ def run(args: argparse.Namespace) -> int:
     from fieldrig.service.auth import TokenStore, hash_token
 
     path = Path(args.tokens_file)
+    if not args.name or not args.name.isprintable() or '"' in args.name or "\\" in args.name:
+        raise FieldrigError(f"--name {args.name!r}: give printable text without quotes or "
+                            "backslashes")
     if path.exists():
         TokenStore.load(path)  # refuse to append to a file the daemon could not read
     token = secrets.token_urlsafe(32)

@@ -22,7 +22,7 @@ class ServiceSettings(BaseSettings):
     tokens_file: Path | None = None
     """TOML file of bearer tokens (sha256) with roles; without it only /healthz answers."""
     shots_dir: Path = Path("shots")
-    speed: float = Field(default=1.0, gt=0)
+    speed: float = Field(default=1.0, gt=0, le=1000, allow_inf_nan=False)
     """Pace of simulated and replayed cameras (1 = real time)."""
     flush_interval_s: float = Field(default=1.0, gt=0)
     """At most this much recorded data is at risk in a crash."""
