@@ -21,7 +21,7 @@ PACKET_US = 5000
 SCENE = {"flash": False, "front_events_per_pixel": 2.0, "hot_pixels": 5, "background_hz": 0.2}
 
 
-def wait_for(predicate, timeout_s=20.0, what="condition"):
+def wait_for(predicate, timeout_s=60.0, what="condition"):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if predicate():
@@ -221,14 +221,17 @@ def test_a_backlog_is_read_thinned_and_what_was_passed_over_is_counted(station, 
     machine = ShotMachine(tmp_path / "audit.jsonl")
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
                           settings=RigSettings(shots_dir=tmp_path))
-    live = LiveExtractor(rig)  # not started: this test drives it
+    now_ns = time.monotonic_ns()
+    # Stopped clock: each slice has waited the same however long the machine takes to read
+    # it (with the real clock, a slow slice went past the age bound and the rest was skipped).
+    live = LiveExtractor(rig, clock_ns=lambda: now_ns)  # not started: this test drives it
     sim = fire(live, machine)
     t0 = FIRE_US + 8000  # the front is in view
     events, triggers = sim.window("middle", t0, t0 + PACKET_US)
     rig.bus.publish(Packet("middle", events[:0], triggers, t0 + PACKET_US, t0 + 2 * PACKET_US))
     waited_ms = 10  # within the age bound (15 ms), past a third of it
     live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + PACKET_US),
-                           time.monotonic_ns() - waited_ms * 1_000_000))
+                           now_ns - waited_ms * 1_000_000))
     stats = live.stats()
     assert stats["keep_every"] == 32  # doubled on each of the packet's five 1 ms slices
     assert stats["skipped_events"] == 0

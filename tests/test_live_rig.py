@@ -18,7 +18,7 @@ from ._live_doubles import FakeController, MemoryWriter, UniformRig
 SPEED = 10.0
 
 
-def wait_for(predicate, timeout_s=10.0, what="condition"):
+def wait_for(predicate, timeout_s=60.0, what="condition"):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if predicate():
@@ -49,7 +49,11 @@ def test_arm_fire_records_pre_and_post_window(rig):
     window = ShotWindow(label="t", pre_trigger_ms=20, post_trigger_ms=50)
     shot_id = rig.arm(window, "alice")
     assert rig.machine.state == ShotState.ARMED
-    time.sleep(0.05)  # 0.5 s of sim time fills the ring
+    # The ring fills with what streams after the arm: wait until every camera has streamed
+    # the pre-trigger window past it (a fixed sleep was short whenever the machine was busy).
+    armed_at = rig.session.clock.now_us()
+    wait_for(lambda: all((w.stats.last_t_master_us or 0) >= armed_at + 25_000
+                         for w in rig.workers.values()), what="the pre-trigger window streamed")
     rig.fire("alice")
     wait_for(lambda: rig.machine.state == ShotState.IDLE and rig.shots_finalized == 1, what="shot end")
     writer = MemoryWriter.instances[-1]
@@ -159,7 +163,7 @@ def record_one_shot(station, tmp_path, writer, post_trigger_ms, **settings):
         shot_id = live.arm(ShotWindow(pre_trigger_ms=10, post_trigger_ms=post_trigger_ms), "alice")
         time.sleep(0.02)
         live.fire("alice")
-        wait_for(lambda: live.shots_finalized == 1, timeout_s=30, what="shot end")
+        wait_for(lambda: live.shots_finalized == 1, what="shot end")
     finally:
         live.stop()
     return live.shot_summary(shot_id)

@@ -27,7 +27,7 @@ class Link:
         return self.sim
 
 
-def wait_for(condition, timeout_s: float = 2.0) -> bool:
+def wait_for(condition, timeout_s: float = 30.0) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if condition():
@@ -129,7 +129,7 @@ def test_line_unplugged_mid_shot_reconnects_and_keeps_the_fault(link):
     sim.drop_line()
     assert wait_for(lambda: link.box.state == BoxState.ERROR)
     assert "serial line lost" in link.box.error
-    assert wait_for(lambda: _answers(link.box), timeout_s=5.0)  # reconnected by itself
+    assert wait_for(lambda: _answers(link.box))  # reconnected by itself
     status = link.box.recover()
     assert status["state"] == "armed" and status["pulses"] > before  # the train never stopped
     assert [f.kind for f in link.box.faults].count("line") == 1

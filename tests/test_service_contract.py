@@ -119,3 +119,12 @@ def test_schemathesis_finds_nothing(daemon, tmp_path):
                "--no-color"]
     run = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert run.returncode == 0, run.stdout[-6000:] + run.stderr[-2000:]
+
+
+def test_the_docs_give_the_port_the_daemon_listens_on():
+    from fieldrig.service.settings import ServiceSettings
+
+    port = ServiceSettings.model_fields["port"].default
+    root = Path(__file__).resolve().parents[1]
+    assert f"127.0.0.1:{port} unless configured" in (root / "README.md").read_text()
+    assert f"[--port {port}]" in (root / "docs" / "daemon.md").read_text()

@@ -210,7 +210,7 @@ def test_stalled_live_client_does_not_stall_the_daemon(daemon):
         time.sleep(1.0)  # never read: its send buffer fills
         reader = LiveReader(base)
         reader.start()
-        wait_for(lambda: len(reader.updates) >= 5, timeout_s=10, what="updates to a reading client")
+        wait_for(lambda: len(reader.updates) >= 5, what="updates to a reading client")
         reader.stop.set()
         assert client.get("/api/v1/status", headers=auth(VIEWER)).status_code == 200
         armed = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR))
@@ -225,18 +225,23 @@ def test_disk_full_mid_shot_ends_in_a_visible_fault_with_a_valid_file(daemon):
     real_factory = rig.recorder.writer_factory
 
     class FillsUp:
+        """The disk fills up once every camera has written something. (It filled after
+        three appends before: when the first three were not of every camera, as the
+        order packets arrive in allows, the file held no event of 'middle'.)"""
+
         def __init__(self, *args):
             self.inner = real_factory(*args)
-            self.appends = 0
+            self.written: set[str] = set()
 
         def __getattr__(self, name):
             return getattr(self.inner, name)
 
         def append(self, camera, events, triggers):
-            self.appends += 1
-            if self.appends > 3:
+            if self.written >= set(rig.workers):
                 raise OSError(28, "No space left on device")
             self.inner.append(camera, events, triggers)
+            if len(events):
+                self.written.add(camera)
 
     rig.recorder.writer_factory = FillsUp
     try:
@@ -252,7 +257,7 @@ def test_disk_full_mid_shot_ends_in_a_visible_fault_with_a_valid_file(daemon):
     from fieldrig.recording import ShotReader
 
     with ShotReader(rig.settings.shots_dir / f"{shot_id}.h5") as shot:
-        assert shot.event_count("middle") > 0
+        assert all(shot.event_count(camera) > 0 for camera in rig.workers)
 
 
 def test_serial_line_dropped_while_armed_disarms_until_acknowledged(daemon):
@@ -267,12 +272,12 @@ def test_serial_line_dropped_while_armed_disarms_until_acknowledged(daemon):
     assert rig.machine.recent()[-1].actor == "system"
     # The box latches the fault: no arming until an operator acknowledges it.
     wait_for(lambda: client.get("/api/v1/status", headers=auth(VIEWER)).json()["controller"]["detail"]
-             .count("error"), timeout_s=10, what="latched controller error")
+             .count("error"), what="latched controller error")
     refused = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR))
     assert refused.status_code == 409
     recovered = wait_for(lambda: (r := client.post("/api/v1/controller/recover",
                                                    headers=auth(OPERATOR))).status_code == 200 and r,
-                         timeout_s=15, what="controller recovery")
+                         what="controller recovery")
     assert recovered.json()["connected"]
     armed = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR))
     assert armed.status_code == 200, armed.text

@@ -26,6 +26,7 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from statistics import median
 from typing import TYPE_CHECKING, Any
 
@@ -258,11 +259,15 @@ def _event_percentile(samples: np.ndarray, q: float) -> float | None:
 class LiveExtractor:
     """A bus consumer in its own thread; :meth:`latest` is what the HTTP stream shows."""
 
-    def __init__(self, rig: LiveRig, queue_events: int | None = None) -> None:
+    def __init__(self, rig: LiveRig, queue_events: int | None = None,
+                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        """``clock_ns`` tells how long a packet has waited since the bus took it (the
+        bus's clock); tests that drive :meth:`_consume` fix it."""
         from fieldrig.measure.config import MeasureConfig
         from fieldrig.measure.polar import PolarMap
 
         self.rig = rig
+        self._clock_ns = clock_ns
         self.config = MeasureConfig()
         self.subscription = rig.bus.subscribe(
             "live", queue_events or rig.settings.live_queue_events, lossless=False,
@@ -416,7 +421,7 @@ class LiveExtractor:
         start = 0
         max_age_ns = self.subscription.max_age_ns
         for end, cut in zip(ends, cuts, strict=True):
-            waited_ns = time.monotonic_ns() - delivery.arrived_ns
+            waited_ns = self._clock_ns() - delivery.arrived_ns
             more_waiting = self.subscription.queued() > 0
             if max_age_ns is not None and start < len(t) and more_waiting and waited_ns > max_age_ns:
                 # Starved mid-packet (a burst, a busy CPU) even thinned: newer packets wait;
