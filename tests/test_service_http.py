@@ -222,7 +222,7 @@ def test_stalled_live_client_does_not_stall_the_daemon(daemon):
         time.sleep(1.0)  # never read: its send buffer fills
         reader = LiveReader(base)
         reader.start()
-        wait_for(lambda: len(reader.updates) >= 5, timeout_s=10, what="updates to a reading client")
+        wait_for(lambda: len(reader.updates) >= 5, what="updates to a reading client")
         reader.stop.set()
         assert client.get("/api/v1/status", headers=auth(VIEWER)).status_code == 200
         armed = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR))
@@ -235,13 +235,16 @@ def test_stalled_live_client_does_not_stall_the_daemon(daemon):
 def test_disk_full_mid_shot_ends_in_a_visible_fault_with_a_valid_file(daemon):
     client, rig, _ = daemon
     real_factory = rig.recorder.writer_factory
-    # The writer runs in the recorder's process: it finds the disk full by a file's presence.
+    # The writer runs in the recorder's process: it finds the disk full by a file's presence,
+    # made once every camera has written events (so each keeps data from before the fault).
     rig.recorder.writer_factory = shot_writer_where_the_disk_fills
-    (rig.settings.shots_dir / "disk-full").write_text("3")  # full after 3 appends
     try:
         shot_id = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR)).json()["shot_id"]
         time.sleep(0.05)
         client.post("/api/v1/fire", headers=auth(OPERATOR))
+        wait_for(lambda: all(c["written_events"] > 0 for c in
+                             rig.status()["recorder"]["cameras"].values()), what="events written")
+        (rig.settings.shots_dir / "disk-full").touch()
         summary = wait_for(lambda: rig.shot_summary(shot_id), what="fault summary")
     finally:
         rig.recorder.writer_factory = real_factory
@@ -252,7 +255,7 @@ def test_disk_full_mid_shot_ends_in_a_visible_fault_with_a_valid_file(daemon):
     from fieldrig.recording import ShotReader
 
     with ShotReader(rig.settings.shots_dir / f"{shot_id}.h5") as shot:
-        assert shot.event_count("middle") > 0
+        assert all(shot.event_count(camera) > 0 for camera in rig.workers)
 
 
 def test_serial_line_dropped_while_armed_disarms_until_acknowledged(daemon):
@@ -267,12 +270,12 @@ def test_serial_line_dropped_while_armed_disarms_until_acknowledged(daemon):
     assert rig.machine.recent()[-1].actor == "system"
     # The box latches the fault: no arming until an operator acknowledges it.
     wait_for(lambda: client.get("/api/v1/status", headers=auth(VIEWER)).json()["controller"]["detail"]
-             .count("error"), timeout_s=10, what="latched controller error")
+             .count("error"), what="latched controller error")
     refused = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR))
     assert refused.status_code == 409
     recovered = wait_for(lambda: (r := client.post("/api/v1/controller/recover",
                                                    headers=auth(OPERATOR))).status_code == 200 and r,
-                         timeout_s=15, what="controller recovery")
+                         what="controller recovery")
     assert recovered.json()["connected"]
     armed = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR))
     assert armed.status_code == 200, armed.text
