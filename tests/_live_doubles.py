@@ -11,7 +11,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -142,19 +142,27 @@ def shot_writer_where_the_disk_fills(path: Path, station: Station, shot_id: str,
 
 
 class DiskFillsUp(ShotWriter):
-    """The real writer, whose disk is full once the file ``disk-full`` is beside the shot
-    (the test makes it; the writer runs in the recorder's process), after as many more
-    appends as the file says (none if it is empty)."""
+    """The real writer, whose disk fills up while the file ``disk-full`` is beside the shot
+    (the test makes it; the writer runs in the recorder's process): at the first flush
+    after every camera has appended events, so each camera keeps data from before the
+    fault whatever order its packets arrive in, every later append fails with ENOSPC."""
 
-    appends = 0
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.appended: set[str] = set()
+        self.full = False
 
     def append(self, camera: str, events: np.ndarray, triggers: np.ndarray | None = None) -> None:
-        flag = self.path.parent / "disk-full"
-        if flag.exists():
-            self.appends += 1
-            if self.appends > int(flag.read_text() or 0):
-                raise OSError(28, "No space left on device")
+        if self.full:
+            raise OSError(28, "No space left on device")
         super().append(camera, events, triggers)
+        if len(events):
+            self.appended.add(camera)
+
+    def flush(self) -> None:
+        super().flush()
+        if (self.path.parent / "disk-full").exists() and self.appended >= set(self.station.cameras):
+            self.full = True
 
 
 class SlowDisk(ShotWriter):

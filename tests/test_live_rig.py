@@ -115,13 +115,10 @@ def test_camera_unplugged_mid_shot_others_keep_recording(rig):
 
 
 def test_disk_full_ends_the_shot_in_a_visible_fault(rig):
-    shot_id = rig.arm(ShotWindow(post_trigger_ms=2000), "alice")
+    (rig.settings.shots_dir / "disk-full").touch()
+    shot_id = rig.arm(ShotWindow(post_trigger_ms=20_000), "alice")  # the fault comes first
     time.sleep(0.03)
     rig.fire("alice")
-    wait_for(lambda: rig.machine.state == ShotState.RECORDING and
-             rig.status()["recorder"]["cameras"]["middle"]["written_events"] > 0,
-             what="events written")
-    (rig.settings.shots_dir / "disk-full").touch()
     wait_for(lambda: rig.shots_finalized == 1, what="fault summary")
     assert rig.machine.state == ShotState.IDLE
     assert "No space left" in rig.machine.last_fault

@@ -235,16 +235,14 @@ def test_stalled_live_client_does_not_stall_the_daemon(daemon):
 def test_disk_full_mid_shot_ends_in_a_visible_fault_with_a_valid_file(daemon):
     client, rig, _ = daemon
     real_factory = rig.recorder.writer_factory
-    # The writer runs in the recorder's process: it finds the disk full by a file's presence,
-    # made once every camera has written events (so each keeps data from before the fault).
+    # The writer runs in the recorder's process: it finds the disk full by a file's presence.
     rig.recorder.writer_factory = shot_writer_where_the_disk_fills
+    (rig.settings.shots_dir / "disk-full").touch()
     try:
-        shot_id = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR)).json()["shot_id"]
+        window = {**WINDOW, "post_trigger_ms": 2000}  # the fault comes long before its end
+        shot_id = client.post("/api/v1/arm", json=window, headers=auth(OPERATOR)).json()["shot_id"]
         time.sleep(0.05)
         client.post("/api/v1/fire", headers=auth(OPERATOR))
-        wait_for(lambda: all(c["written_events"] > 0 for c in
-                             rig.status()["recorder"]["cameras"].values()), what="events written")
-        (rig.settings.shots_dir / "disk-full").touch()
         summary = wait_for(lambda: rig.shot_summary(shot_id), what="fault summary")
     finally:
         rig.recorder.writer_factory = real_factory
