@@ -30,6 +30,7 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from statistics import median
 from typing import TYPE_CHECKING, Any
 
@@ -192,11 +193,15 @@ class LiveExtractor:
     HTTP stream shows."""
 
     def __init__(self, rig: LiveRig, queue_events: int | None = None,
-                 config: MeasureConfig | None = None) -> None:
+                 config: MeasureConfig | None = None,
+                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        """``clock_ns`` tells how long a packet has waited since the bus took it (the
+        bus's clock); tests that drive :meth:`_consume` fix it."""
         from fieldrig.measure.config import MeasureConfig
         from fieldrig.measure.polar import PolarMap
 
         self.rig = rig
+        self._clock_ns = clock_ns
         self.machine = rig.machine
         self.station = rig.station
         settings = rig.settings
@@ -381,7 +386,7 @@ class LiveExtractor:
         start = 0
         max_age_ns = self.subscription.max_age_ns
         for end, cut in zip(ends, cuts, strict=True):
-            waited_ns = time.monotonic_ns() - delivery.arrived_ns
+            waited_ns = self._clock_ns() - delivery.arrived_ns
             more_waiting = self.subscription.queued() > 0
             if max_age_ns is not None and start < len(t) and more_waiting and \
                     waited_ns > max_age_ns and self.thinning.keep_every >= self.thinning.max_keep_every:

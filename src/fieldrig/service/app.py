@@ -15,6 +15,7 @@ from fieldrig import __version__
 from fieldrig.live.process import live_process, settle
 from fieldrig.live.rig import LiveRig
 from fieldrig.service.auth import TokenStore
+from fieldrig.service.errors import install_error_handlers
 from fieldrig.service.routers import control, health, live, shots
 from fieldrig.service.settings import ServiceSettings, get_settings
 
@@ -52,4 +53,5 @@ def create_app(build_rig: RigBuilder, settings: ServiceSettings | None = None) -
         app.include_router(module.router)
     # The live page's script and style sheet, from the package (no internet needed).
     app.mount("/static", StaticFiles(packages=[("fieldrig.service", "static")]), name="static")
+    install_error_handlers(app)
     return app

@@ -29,9 +29,10 @@ from pydantic import BaseModel
 from fieldrig import physics
 from fieldrig.live.rig import LiveRig
 from fieldrig.service.deps import RigDep, Viewer
+from fieldrig.service.errors import AUTH_RESPONSES
 from fieldrig.service.models import CameraDrops, CameraLive, LiveShot, LiveUpdate
 
-router = APIRouter(prefix="/api/v1", tags=["live"])
+router = APIRouter(prefix="/api/v1", tags=["live"], responses=AUTH_RESPONSES)
 
 
 def drops_by_cause(rig: LiveRig) -> dict[str, CameraDrops]:
