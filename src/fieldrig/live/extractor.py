@@ -524,7 +524,8 @@ class LiveExtractor:
                                 "sectors_ok": sum(1 for a in angles if a.status == "ok"),
                                 "first_events": track.census[name].n,
                                 "thinned_events": track.census[name].thinned}
-        rows, charges, combined = combine_cameras(cameras, DISTANCES_M, self.station.blast.charge_kg)
+        rows, charges, combined = combine_cameras(cameras, DISTANCES_M,
+                                                  self.station.blast.charge_kg, self.config)
         self.fits += 1
         self._publish(track)
         with self._lock:
