@@ -479,6 +479,8 @@ class LiveRig:
                         for name in self.workers},
             "audit": [t.model_dump(mode="json") for t in self.machine.recent(outcome.shot_id)],
         }
+        # (The armed LED check is written into the file: before the analysis opens it.)
+        summary["sync_check"] = self.armed_check.record(outcome.shot_id, outcome.path, self.station)
         analyse = self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None
         # The offline pass starts now, beside the live side's last fit (its own process).
         pending = None
@@ -486,7 +488,6 @@ class LiveRig:
             analysis = ThreadPoolExecutor(1, thread_name_prefix="analysis")
             pending = analysis.submit(self.analyzer, outcome.path)
             analysis.shutdown(wait=False)  # (the submitted analysis still runs)
-        summary["sync_check"] = self.armed_check.record(outcome.shot_id, outcome.path, self.station)
         if self.extractor is not None:
             summary["live"] = self.extractor.shot_summary(outcome.shot_id)
         self.latest_result = {**summary, "offline_pending": analyse}
