@@ -7,12 +7,11 @@ condition; every request the page makes is checked to stay on the daemon.
 from __future__ import annotations
 
 import io
-import threading
 from pathlib import Path
 
 import pytest
 
-from tests.test_service_http import LIGHT_SIM, OPERATOR, VIEWER, _free_port, wait_for
+from tests.test_service_http import OPERATOR, VIEWER, running_daemon
 
 CHROMIUM = Path("/usr/bin/chromium")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -28,37 +27,8 @@ if not CHROMIUM.exists():
 
 @pytest.fixture(scope="module")
 def daemon(station, tmp_path_factory):
-    import httpx
-    import uvicorn
-
-    from fieldrig.commands.serve import compose_rig
-    from fieldrig.service.app import create_app
-    from fieldrig.service.auth import hash_token
-    from fieldrig.service.settings import ServiceSettings
-
-    root = tmp_path_factory.mktemp("page")
-    tokens = root / "tokens.toml"
-    tokens.write_text(f'[[token]]\nname = "bunker"\nrole = "operator"\nsha256 = "{hash_token(OPERATOR)}"\n'
-                      f'[[token]]\nname = "laptop"\nrole = "viewer"\nsha256 = "{hash_token(VIEWER)}"\n')
-    light = station.model_copy(update={"sim": LIGHT_SIM})
-    settings = ServiceSettings(station=Path("unused.toml"), port=_free_port(), tokens_file=tokens,
-                               shots_dir=root / "shots", speed=0.5, flush_interval_s=0.2,
-                               live_max_age_s=60.0, live_max_keep_every=1)
-    app = create_app(lambda s: compose_rig(light, s), settings)
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=settings.port,
-                                           log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    base = f"http://127.0.0.1:{settings.port}/"
-    wait_for(lambda: server.started, what="uvicorn start")
-    rig = app.state.rig
-    with httpx.Client(base_url=base, timeout=30.0) as client:
-        wait_for(lambda: client.get("/healthz").status_code == 200, what="healthy rig")
-        wait_for(lambda: all(w.stats.clock_locked and w.stats.events for w in rig.workers.values()),
-                 what="clocks locked")
-    yield rig, base
-    server.should_exit = True
-    thread.join(15)
+    with running_daemon(station, tmp_path_factory.mktemp("page")) as (_, rig, base):
+        yield rig, f"{base}/"
 
 
 @pytest.fixture(scope="module")

@@ -10,6 +10,7 @@ import json
 import socket
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -50,7 +51,14 @@ def wait_for(predicate, timeout_s=60.0, what="condition"):
 
 @pytest.fixture(scope="module")
 def daemon(station, tmp_path_factory):
-    root = tmp_path_factory.mktemp("daemon")
+    with running_daemon(station, tmp_path_factory.mktemp("daemon")) as running:
+        yield running
+
+
+@contextmanager
+def running_daemon(station, root: Path):
+    """The daemon on a free loopback port, the simulated rig healthy and locked:
+    (client, rig, base URL). The browser tests serve their page from it too."""
     tokens = root / "tokens.toml"
     tokens.write_text(f'[[token]]\nname = "bunker"\nrole = "operator"\nsha256 = "{hash_token(OPERATOR)}"\n'
                       f'[[token]]\nname = "laptop"\nrole = "viewer"\nsha256 = "{hash_token(VIEWER)}"\n')

@@ -203,25 +203,26 @@ def _live_vs_offline(quick: bool) -> list[BenchResult]:
         finally:
             rig.stop()
     spread = lambda xs, d: ", ".join(f"{x:.{d}f}" for x in xs)  # noqa: E731
+    load = _load()
     return [
         BenchResult(NAME, "sim shot in real time: runs with live within 0.5 % of offline at 4/6/8 m",
                     float(within), f"of {runs}", target=float(runs),
                     note=f"largest |live - offline| velocity per run (%): {spread(velocity, 2)}; "
                          f"events skipped / thinned per run (M): {spread(skipped, 1)} / "
-                         f"{spread(thinned, 1)} of about 21"),
+                         f"{spread(thinned, 1)} of about 21; {load}"),
         BenchResult(NAME, "sim shot in real time: live radius vs offline, 3-11 m, largest",
                     float(np.nanmax(radius)) if not all(np.isnan(radius)) else float("nan"), "%",
                     target=1.0, lower_is_better=True,
                     note=f"per run: {spread(radius, 2)}; the median sector's: "
                          f"{spread(radius_median, 2)} (live Psi at the offline curve's times, "
-                         "every sector both fitted)"),
+                         f"every sector both fitted); {load}"),
         BenchResult(NAME, "sim shot in real time: live latency p99, worst run",
                     float(np.nanmax(latency)), "ms", target=50.0, lower_is_better=True,
-                    note=f"per run: {spread(latency, 0)}"),
+                    note=f"per run: {spread(latency, 0)}; {load}"),
         BenchResult(NAME, "sim shot: offline result on the stream after the shot file closed, worst",
                     float(max(result_s)), "s", target=5.0, lower_is_better=True,
                     note=f"per run: {spread(result_s, 1)} (summary closed_at -> analysed_at; "
-                         "the stream sends it within one tick, 0.1 s)"),
+                         f"the stream sends it within one tick, 0.1 s); {load}"),
     ]
 
 

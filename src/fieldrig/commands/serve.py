@@ -27,7 +27,7 @@ def compose_rig(station: Any, settings: Any) -> Any:
     from fieldrig.live.adapters import AdapterEnvironment, build_adapters
     from fieldrig.live.extractor import LiveExtractor
     from fieldrig.live.offline import ProcessAnalyzer
-    from fieldrig.live.rig import LiveRig, RigSettings
+    from fieldrig.live.rig import LiveRig
 
     environment = AdapterEnvironment(station, speed=settings.speed)
     adapters = build_adapters(station, environment, camera_adapters())
@@ -41,10 +41,7 @@ def compose_rig(station: Any, settings: Any) -> Any:
         box.configure(station.controller, station.led.flicker_hz if station.led else None)
         box.start()
         controller = PulseBoxControl(box, station.controller.pulse_period_us)
-    rig_settings = RigSettings(shots_dir=settings.shots_dir, flush_interval_s=settings.flush_interval_s,
-                               live_max_age_s=settings.live_max_age_s,
-                               live_max_keep_every=settings.live_max_keep_every)
-    rig = LiveRig(station, adapters, controller, settings=rig_settings,
+    rig = LiveRig(station, adapters, controller, settings=settings,
                   analyzer=ProcessAnalyzer(), extractor_factory=LiveExtractor,
                   environment=environment)
     if controller.fire_time is None:  # hardware: the fire is named by the master's own edges

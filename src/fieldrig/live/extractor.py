@@ -5,7 +5,7 @@ packet (kernel ``collect_first_events``: the census of measure's ``pixel_census`
 ``first_events_per_pixel = 1``). At most every ``CHAIN_PERIOD_S`` while the shot runs,
 and once more when its window closes, the census so far goes through the offline
 chain's code with the offline pass's :class:`~fieldrig.measure.config.MeasureConfig`
-(``RigSettings.measure``): ``measure.extract.extract_first_events`` (the ROI of Eq. 5-7,
+(the station file's ``[measure]``): ``measure.extract.extract_first_events`` (the ROI of Eq. 5-7,
 the slope-iterative search of Eq. 8-11) and ``measure.analysis.sector_psi`` (Psi) give
 every sector's r(t) so far; at the close ``measure.analysis.fit_camera`` and
 ``combine_cameras`` give velocity per distance with the Eq. 21 bounds and the charge,
