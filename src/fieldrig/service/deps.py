@@ -10,6 +10,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from fieldrig.live.rig import LiveRig
 from fieldrig.service.auth import Principal, Role, TokenStore
+from fieldrig.service.view import RigView
 
 bearer = HTTPBearer(auto_error=False, description="Token from the daemon's tokens file")
 
@@ -51,5 +52,8 @@ def require(role: Role) -> Callable[[Principal], Principal]:
 
 
 RigDep = Annotated[LiveRig, Depends(get_rig)]
+"""The whole rig: the control router's."""
+RigViewDep = Annotated[RigView, Depends(get_rig)]
+"""The rig as the viewer-facing routers may read it (fieldrig.service.view)."""
 Viewer = Annotated[Principal, Depends(require("viewer"))]
 Operator = Annotated[Principal, Depends(require("operator"))]

@@ -9,16 +9,16 @@ from fastapi import APIRouter, Response, status
 from fastapi.responses import HTMLResponse, PlainTextResponse
 
 from fieldrig.live.acquisition import CameraState
-from fieldrig.live.rig import LiveRig
-from fieldrig.service.deps import RigDep
+from fieldrig.service.deps import RigViewDep
 from fieldrig.service.models import Health
 from fieldrig.service.routers.live import drops_by_cause
+from fieldrig.service.view import RigView
 
 router = APIRouter(tags=["health"])
 
 
 @router.get("/healthz", response_model=Health, responses={503: {"model": Health}})
-def healthz(rig: RigDep, response: Response) -> Health:
+def healthz(rig: RigViewDep, response: Response) -> Health:
     """200 when every camera streams and the controller answers; 503 naming what is not."""
     problems = [f"camera {n!r} {w.stats.state.value}" for n, w in rig.workers.items()
                 if w.stats.state != CameraState.STREAMING]
@@ -46,7 +46,7 @@ def _number(value: float) -> str:
     return repr(value)
 
 
-def prometheus_text(rig: LiveRig) -> str:
+def prometheus_text(rig: RigView) -> str:
     """The rig's counters in the Prometheus text exposition format (written by hand)."""
     lines: list[str] = []
 
@@ -121,7 +121,7 @@ def prometheus_text(rig: LiveRig) -> str:
 @router.get("/metrics", response_class=PlainTextResponse,
             responses={200: {"content": {"text/plain": {}},
                              "description": "Prometheus text exposition format 0.0.4"}})
-def metrics(rig: RigDep) -> PlainTextResponse:
+def metrics(rig: RigViewDep) -> PlainTextResponse:
     return PlainTextResponse(prometheus_text(rig), media_type="text/plain; version=0.0.4")
 
 

@@ -27,15 +27,15 @@ from fastapi.responses import StreamingResponse
 from pydantic import BaseModel
 
 from fieldrig import physics
-from fieldrig.live.rig import LiveRig
-from fieldrig.service.deps import RigDep, Viewer
+from fieldrig.service.deps import RigViewDep, Viewer
 from fieldrig.service.errors import AUTH_RESPONSES
 from fieldrig.service.models import CameraDrops, CameraLive, LiveShot, LiveUpdate
+from fieldrig.service.view import RigView
 
 router = APIRouter(prefix="/api/v1", tags=["live"], responses=AUTH_RESPONSES)
 
 
-def drops_by_cause(rig: LiveRig) -> dict[str, CameraDrops]:
+def drops_by_cause(rig: RigView) -> dict[str, CameraDrops]:
     """Per camera, events lost or not read within shot windows, by cause (CameraDrops)."""
     recorder = next((s for s in rig.bus.stats() if s.name == "recorder"), None)
     live = rig.extractor.stats() if rig.extractor is not None else {}
@@ -47,7 +47,7 @@ def drops_by_cause(rig: LiveRig) -> dict[str, CameraDrops]:
             for name, w in rig.workers.items()}
 
 
-def live_snapshot(rig: LiveRig) -> LiveUpdate:
+def live_snapshot(rig: RigView) -> LiveUpdate:
     """What one live update holds: the rig's state per camera and the live estimate."""
     with rig.machine.lock:
         shot = LiveShot(state=rig.machine.state.value, shot_id=rig.machine.shot_id,
@@ -84,25 +84,25 @@ class SharedSnapshot:
         self._tracks: tuple[str | None, str] = (None, "null")
         self._result: tuple[str | None, str] = (None, "null")
 
-    def body_at(self, rig: LiveRig, tick: int) -> str:
+    def body_at(self, rig: RigView, tick: int) -> str:
         if tick != self.tick:
             self.snapshot = live_snapshot(rig)
             self.tick, self.body = tick, self.snapshot.model_dump_json()
         return self.body
 
-    def tracks_body(self, rig: LiveRig, key: str | None) -> str:
+    def tracks_body(self, rig: RigView, key: str | None) -> str:
         if key != self._tracks[0]:
             tracks = rig.extractor.tracks() if rig.extractor is not None else None
             self._tracks = (key, tracks.model_dump_json() if tracks is not None else "null")
         return self._tracks[1]
 
-    def result_body(self, rig: LiveRig, key: str | None) -> str:
+    def result_body(self, rig: RigView, key: str | None) -> str:
         if key != self._result[0]:
             self._result = (key, json.dumps(rig.latest_result, default=str))
         return self._result[1]
 
 
-async def _events(request: Request, rig: LiveRig, hz: float) -> AsyncIterator[bytes]:
+async def _events(request: Request, rig: RigView, hz: float) -> AsyncIterator[bytes]:
     shared: SharedSnapshot = request.app.state.live_snapshot
     period = 1.0 / hz
     sent = None
@@ -148,7 +148,7 @@ class NominalCurve(BaseModel):
 
 
 @router.get("/live/nominal", response_model=NominalCurve)
-def nominal_curve(rig: RigDep, who: Viewer) -> NominalCurve:
+def nominal_curve(rig: RigViewDep, who: Viewer) -> NominalCurve:
     """The empirical radius and velocity curves of the nominal charge, 1 to 16 m."""
     charge = rig.station.blast.charge_kg
     if charge is None:
@@ -164,7 +164,7 @@ def nominal_curve(rig: RigDep, who: Viewer) -> NominalCurve:
             responses={200: {"content": {"text/event-stream": {}},
                              "description": "server-sent events: `live` each update, `tracks` "
                                             "and `result` when they change"}})
-async def live(request: Request, rig: RigDep, who: Viewer) -> StreamingResponse:
+async def live(request: Request, rig: RigViewDep, who: Viewer) -> StreamingResponse:
     """The rig's state, the live estimate, the shot's whole tracks and its result, as
     server-sent events."""
     hz = request.app.state.settings.live_hz

@@ -8,7 +8,7 @@ from fastapi import APIRouter, HTTPException, status
 from fastapi import Path as PathParameter
 from fastapi.responses import FileResponse
 
-from fieldrig.service.deps import RigDep, Viewer
+from fieldrig.service.deps import RigViewDep, Viewer
 from fieldrig.service.errors import AUTH_RESPONSES, NOT_FOUND_RESPONSES
 from fieldrig.service.models import ShotList, ShotSummary, Status
 
@@ -20,18 +20,18 @@ ShotId = Annotated[str, PathParameter(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127
 
 
 @router.get("/status", response_model=Status)
-def get_status(rig: RigDep, who: Viewer) -> Status:
+def get_status(rig: RigViewDep, who: Viewer) -> Status:
     """State of the shot, every camera, the controller, the bus and its drops."""
     return Status.model_validate(rig.status())
 
 
 @router.get("/shots", response_model=ShotList)
-def list_shots(rig: RigDep, who: Viewer) -> ShotList:
+def list_shots(rig: RigViewDep, who: Viewer) -> ShotList:
     return ShotList(shots=[ShotSummary.model_validate(s) for s in rig.shots()])
 
 
 @router.get("/shots/{shot_id}", response_model=ShotSummary, responses=NOT_FOUND_RESPONSES)
-def shot_summary(shot_id: ShotId, rig: RigDep, who: Viewer) -> ShotSummary:
+def shot_summary(shot_id: ShotId, rig: RigViewDep, who: Viewer) -> ShotSummary:
     summary = rig.shot_summary(shot_id)
     if summary is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"no shot {shot_id!r}")
@@ -41,7 +41,7 @@ def shot_summary(shot_id: ShotId, rig: RigDep, who: Viewer) -> ShotSummary:
 @router.get("/shots/{shot_id}/file", response_class=FileResponse,
             responses={200: {"content": {"application/x-hdf5": {}}, "description": "the shot file"},
                        **NOT_FOUND_RESPONSES})
-def shot_file(shot_id: ShotId, rig: RigDep, who: Viewer) -> FileResponse:
+def shot_file(shot_id: ShotId, rig: RigViewDep, who: Viewer) -> FileResponse:
     """The HDF5 shot file (SWMR: readable while it is still being written)."""
     path = rig.shot_file(shot_id)
     if path is None:
