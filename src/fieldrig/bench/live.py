@@ -159,7 +159,7 @@ def _live_vs_offline(quick: bool) -> list[BenchResult]:
 
     from fieldrig.commands.serve import compose_rig
     from fieldrig.live.process import settle
-    from fieldrig.live.shot import ShotWindow
+    from fieldrig.live.shot import ShotWindow, TransitionRefused
     from fieldrig.service.settings import ServiceSettings
     from fieldrig.sim import default_station_path
     from fieldrig.station import load_station
@@ -167,7 +167,7 @@ def _live_vs_offline(quick: bool) -> list[BenchResult]:
     runs = 2 if quick else 10
     station = load_station(default_station_path())
     velocity, radius, radius_median, latency, result_s, within = [], [], [], [], [], 0
-    skipped, thinned = [], []
+    skipped, thinned, refusals = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         settings = ServiceSettings(station=default_station_path(), shots_dir=Path(tmp), speed=1.0)
         rig = compose_rig(station, settings)
@@ -179,7 +179,12 @@ def _live_vs_offline(quick: bool) -> list[BenchResult]:
                 _wait(lambda: rig.machine.state.value == "idle", 120)
                 shot_id = rig.arm(ShotWindow(label=f"bench{run}", post_trigger_ms=60), "bench")
                 time.sleep(0.1)
-                rig.fire("bench")
+                try:
+                    rig.fire("bench")
+                except TransitionRefused as refused:  # the LED check while armed failed
+                    refusals.append(str(refused))
+                    rig.disarm("bench", "fire refused")
+                    continue
                 _wait(lambda shot=shot_id: (rig.latest_result or {}).get("shot_id") == shot
                       and not rig.latest_result.get("offline_pending")
                       and rig.shot_summary(shot) is not None, 300)
@@ -206,24 +211,31 @@ def _live_vs_offline(quick: bool) -> list[BenchResult]:
     load = _load()
     return [
         BenchResult(NAME, "sim shot in real time: runs with live within 0.5 % of offline at 4/6/8 m",
-                    float(within), f"of {runs}", target=float(runs),
+                    float(within), f"of {runs - len(refusals)} fired ({len(refusals)} refused "
+                    "by the LED check while armed)", target=float(runs),
                     note=f"largest |live - offline| velocity per run (%): {spread(velocity, 2)}; "
                          f"events skipped / thinned per run (M): {spread(skipped, 1)} / "
                          f"{spread(thinned, 1)} of about 21; {load}"),
         BenchResult(NAME, "sim shot in real time: live radius vs offline, 3-11 m, largest",
-                    float(np.nanmax(radius)) if not all(np.isnan(radius)) else float("nan"), "%",
+                    _worst(radius), "%",
                     target=1.0, lower_is_better=True,
                     note=f"per run: {spread(radius, 2)}; the median sector's: "
                          f"{spread(radius_median, 2)} (live Psi at the offline curve's times, "
                          f"every sector both fitted); {load}"),
         BenchResult(NAME, "sim shot in real time: live latency p99, worst run",
-                    float(np.nanmax(latency)), "ms", target=50.0, lower_is_better=True,
+                    _worst(latency), "ms", target=50.0, lower_is_better=True,
                     note=f"per run: {spread(latency, 0)}; {load}"),
         BenchResult(NAME, "sim shot: offline result on the stream after the shot file closed, worst",
-                    float(max(result_s)), "s", target=5.0, lower_is_better=True,
+                    _worst(result_s), "s", target=5.0, lower_is_better=True,
                     note=f"per run: {spread(result_s, 1)} (summary closed_at -> analysed_at; "
                          f"the stream sends it within one tick, 0.1 s); {load}"),
     ]
+
+
+def _worst(values: list[float]) -> float:
+    """The largest of the runs' values that are numbers (NaN when none is)."""
+    numbers = [v for v in values if not np.isnan(v)]
+    return max(numbers) if numbers else float("nan")
 
 
 def _largest_difference(compared: list[dict]) -> float:
