@@ -76,6 +76,8 @@ back the estimate of its first millisecond, and the thinning follows the backlog
 THIN_BLOCK = 64
 """Thinned, the extractor reads runs of this many events and passes over the runs between."""
 LATENCY_SAMPLES = 20_000
+KEEP_SHOTS = 20
+"""Finished shots whose live result stays at hand (the summary has it for good)."""
 DISTANCES_M = (4.0, 6.0, 8.0)
 """Where the shot's live result gives velocity (``fieldrig analyze``'s default)."""
 
@@ -530,6 +532,9 @@ class LiveExtractor:
         self._publish(track)
         with self._lock:
             skipped = self._skipped_in_shot.pop(track.shot_id, 0)
+        for old in list(self._finished)[:-KEEP_SHOTS + 1]:  # the newest shots only
+            del self._finished[old]
+            self._started.discard(old)
         self._finished[track.shot_id] = {
             "shot_id": track.shot_id,
             "velocity_at": [row.model_dump(mode="json") for row in rows],
