@@ -159,6 +159,7 @@ def _live_vs_offline(quick: bool) -> list[BenchResult]:
 
     from fieldrig.commands.serve import compose_rig
     from fieldrig.live.process import settle
+    from fieldrig.live.rig import ArmRefused
     from fieldrig.live.shot import ShotWindow, TransitionRefused
     from fieldrig.service.settings import ServiceSettings
     from fieldrig.sim import default_station_path
@@ -177,7 +178,11 @@ def _live_vs_offline(quick: bool) -> list[BenchResult]:
             _wait(lambda: all(w.stats.clock_locked and w.stats.packets for w in rig.workers.values()), 60)
             for run in range(runs):
                 _wait(lambda: rig.machine.state.value == "idle", 120)
-                shot_id = rig.arm(ShotWindow(label=f"bench{run}", post_trigger_ms=60), "bench")
+                try:
+                    shot_id = rig.arm(ShotWindow(label=f"bench{run}", post_trigger_ms=60), "bench")
+                except ArmRefused as refused:  # a sync check that failed (a loaded machine)
+                    refusals.append(str(refused))
+                    continue
                 time.sleep(0.1)
                 try:
                     rig.fire("bench")
@@ -211,8 +216,8 @@ def _live_vs_offline(quick: bool) -> list[BenchResult]:
     load = _load()
     return [
         BenchResult(NAME, "sim shot in real time: runs with live within 0.5 % of offline at 4/6/8 m",
-                    float(within), f"of {runs - len(refusals)} fired ({len(refusals)} refused "
-                    "by the LED check while armed)", target=float(runs),
+                    float(within), f"of {runs - len(refusals)} fired ({len(refusals)} arms or fires refused "
+                    "by a failed sync check)", target=float(runs),
                     note=f"largest |live - offline| velocity per run (%): {spread(velocity, 2)}; "
                          f"events skipped / thinned per run (M): {spread(skipped, 1)} / "
                          f"{spread(thinned, 1)} of about 21; {load}"),
