@@ -294,6 +294,8 @@ def test_thinned_reading_keeps_the_velocity_in_a_noisy_scene(station, tmp_path, 
     live._finish(live._track)
     result = live._finished["s1"]
     assert (result["thinned_events"] > 0) == (keep_every > 1)
+    # What was passed over was read again at the close: the result is that of reading all.
+    assert result["revisited_events"] >= result["thinned_events"]
     for row in result["velocity_at"]:
         expected = float(physics.empirical_velocity(row["distance_m"], station.blast.charge_kg))
         # Measured, one camera: +0.2 to +0.3 % reading everything, +0.0 to +1.7 % thinned.

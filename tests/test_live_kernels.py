@@ -101,3 +101,32 @@ def test_collect_first_events_matches_the_reference_across_calls(keep_every, blo
     assert got == expected and len(got) > 100
     assert passed_total == passed_ref
     assert (passed_total > 0) == (keep_every > 1)
+
+
+def test_revisiting_thinned_slices_gives_the_census_of_reading_everything():
+    from fieldrig.live._kernels import collect_first_events, revisit_first_events
+
+    rng = np.random.default_rng(7)
+    height, width = 20, 150
+    sector_lut = rng.integers(-1, 5, (height, width)).astype(np.int16)
+    n = 8000
+    x = rng.integers(0, width, n).astype(np.uint16)
+    y = rng.integers(0, height, n).astype(np.uint16)
+    t = np.sort(rng.integers(0, 10_000, n)).astype(np.int64)
+    t0, t_end, size = 1500, 9000, height * width + 1
+
+    def census(keep_every):
+        seen = np.zeros((height, -(-width // 64)), np.uint64)
+        out = np.zeros(size, np.int32), np.zeros(size, np.int64), np.zeros(size, np.int16)
+        count, _ = collect_first_events(seen, sector_lut, x, y, t, t0, t_end, keep_every, 3,
+                                        *out, 0)
+        return seen, out, count
+
+    _, full, n_full = census(1)
+    seen, thin, n_thin = census(8)
+    assert n_thin < n_full
+    index = np.full(height * width, -1, np.int64)
+    index[thin[0][:n_thin]] = np.arange(n_thin)
+    n_after = revisit_first_events(index, seen, sector_lut, x, y, t, t0, t_end, *thin, n_thin)
+    got = sorted(zip(*(a[:n_after].tolist() for a in thin), strict=True))
+    assert got == sorted(zip(*(a[:n_full].tolist() for a in full), strict=True))

@@ -80,3 +80,36 @@ def collect_first_events(seen: np.ndarray, sector_of_pixel: np.ndarray, x: np.nd
                 return n, passed_over + gap_end - (start + block)
             passed_over += gap_end - (start + block)
     return n, passed_over
+
+
+@numba.njit(cache=True)
+def revisit_first_events(index: np.ndarray, seen: np.ndarray, sector_of_pixel: np.ndarray,
+                         x: np.ndarray, y: np.ndarray, t: np.ndarray, t0: np.int64,
+                         t_end: np.int64, out_pixel: np.ndarray, out_t: np.ndarray,
+                         out_sector: np.ndarray, n: np.int64) -> int:
+    """Read again, in full, events that :func:`collect_first_events` read thinned: a pixel
+    not taken yet is appended (from position ``n``); one taken from a later event gets this
+    earlier time. ``index[y * width + x]`` is the pixel's position in ``out_*`` (-1: none),
+    kept up to date. Afterwards ``out_*`` is the census of reading everything, except for its
+    order: sort it by time. Returns the new ``n``."""
+    width = sector_of_pixel.shape[1]
+    lo = first_at_or_after(t, t0)
+    for i in range(lo, t.shape[0]):
+        if t[i] >= t_end:
+            break
+        xi, yi = x[i], y[i]
+        sector = sector_of_pixel[yi, xi]
+        if sector < 0:
+            continue
+        p = np.int64(yi) * width + xi
+        k = index[p]
+        if k < 0:
+            index[p] = n
+            seen[yi, xi >> 6] |= np.uint64(1) << np.uint64(xi & 63)
+            out_pixel[n] = p
+            out_t[n] = t[i]
+            out_sector[n] = sector
+            n += 1
+        elif t[i] < out_t[k]:
+            out_t[k] = t[i]
+    return n

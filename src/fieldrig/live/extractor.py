@@ -17,9 +17,11 @@ in its output:
 - while the front runs, the outer monitoring window sits where the front has surely
   passed: at ``REACH_FRACTION`` of the nominal charge's radius at the newest time
   (``outer_window_m`` per camera); at the close it is the configured one;
-- behind, the extractor reads a sample of each packet (:class:`Thinning`,
-  ``keep_every``, ``thinned_events``), and skips packets older than
-  ``RigSettings.live_max_age_s`` (``skipped_events``);
+- behind, the extractor reads a sample of each packet (:class:`Thinning`, ``keep_every``,
+  ``thinned_events``); what it passed over is read again in full once it has caught up,
+  at the latest at the close (``revisited_events``), so the shot's result is that of
+  reading everything. Packets older than ``RigSettings.live_max_age_s`` are skipped
+  (``skipped_events``): those are lost to the live pass;
 - hot pixels are counted over the pre-trigger data held since the arm (offline: over
   the whole recording); the flash is taken at the fire (offline: found in the rate).
 """
@@ -38,7 +40,7 @@ import numpy as np
 
 from fieldrig import physics
 from fieldrig.events import EVENT_DTYPE, Packet
-from fieldrig.live._kernels import collect_first_events, time_cuts
+from fieldrig.live._kernels import collect_first_events, revisit_first_events, time_cuts
 from fieldrig.live.bus import BusClosed, Delivery
 from fieldrig.live.estimates import (
     CameraEstimate,
@@ -129,9 +131,34 @@ class _Census:
         self.n = 0
         self.hot = np.zeros((height, width), np.bool_)
         self.thinned = 0
+        self.deferred: list[np.ndarray] = []
+        """Slices read thinned, to be read again in full once the extractor has caught up."""
+        self.revisited = 0
         self.newest_us = 0
         self.chained_n = -1
         """``n`` at the last chain run (-1: none yet)."""
+
+    def revisit(self, sector_of_pixel: np.ndarray, t0: int, t_end: int) -> int:
+        """Read the deferred slices again in full (kernel ``revisit_first_events``), then put
+        the census back in time order; the events read again."""
+        if not self.deferred:
+            return 0
+        n = self.n
+        index = np.full(sector_of_pixel.size, -1, np.int64)
+        index[self.pixel[:n]] = np.arange(n)
+        count = 0
+        for events in self.deferred:
+            n = revisit_first_events(index, self.seen, sector_of_pixel, events["x"], events["y"],
+                                     events["t"], np.int64(t0), np.int64(t_end), self.pixel,
+                                     self.t, self.sector, np.int64(n))
+            count += len(events)
+        self.deferred = []
+        order = np.argsort(self.t[:n], kind="stable")
+        self.pixel[:n], self.t[:n], self.sector[:n] = (self.pixel[:n][order], self.t[:n][order],
+                                                       self.sector[:n][order])
+        self.n = n
+        self.revisited += count
+        return count
 
 
 class _ShotTrack:
@@ -266,6 +293,7 @@ class LiveExtractor:
         front.sort(order="t")
         self._take(track, name, front, keep_every=1)
         track.census[name].newest_us = int(front["t"][-1])
+        track.census[name].deferred.append(front)  # as if read thinned: the revisit compiles too
         self._finish(track)
         self._finished.clear()
         self._latest = self._tracks = None
@@ -310,7 +338,8 @@ class LiveExtractor:
                 self._synced_ns = time.monotonic_ns()
             if delivery is not None:
                 self._consume(delivery)
-            else:  # idle: run the chain on what the last packets added
+            else:  # idle: read again what was read thinned, run the chain on what came
+                self._revisit(self._track)
                 self._refit(force_chain=True)
 
     def _sync_shot(self) -> None:
@@ -408,6 +437,15 @@ class LiveExtractor:
         if self.subscription.queued() < CAUGHT_UP_EVENTS:
             self._refit()
 
+    def _revisit(self, track: _ShotTrack | None) -> None:
+        """Caught up (or at the close): every slice read thinned is read again in full, so
+        the shot's census (and result) is that of reading everything; the estimates follow."""
+        if track is None:
+            return
+        for name, census in track.census.items():
+            if census.revisit(self.polars[name].sector, track.start_us, track.end_us):
+                track.dirty.add(name)
+
     def _take(self, track: _ShotTrack, name: str, events: np.ndarray, keep_every: int) -> None:
         census = track.census[name]
         census.n, passed_over = collect_first_events(
@@ -418,6 +456,7 @@ class LiveExtractor:
         self._thinned += passed_over
         if passed_over:
             self._thinned_by_camera[name] = self._thinned_by_camera.get(name, 0) + passed_over
+            census.deferred.append(events)
         track.keep_every_max = max(track.keep_every_max, keep_every)
 
     # --- the chain --------------------------------------------------------------------
@@ -512,6 +551,7 @@ class LiveExtractor:
         from fieldrig.measure.result import CameraResult
 
         started = time.perf_counter()
+        self._revisit(track)
         cameras: dict[str, CameraResult] = {}
         per_camera: dict[str, dict[str, Any]] = {}
         for name in track.census:
@@ -547,6 +587,7 @@ class LiveExtractor:
                            for a in camera.angles if a.status == "ok"]
                     for name, camera in cameras.items()},
             "thinned_events": sum(c.thinned for c in track.census.values()),
+            "revisited_events": sum(c.revisited for c in track.census.values()),
             "keep_every_max": track.keep_every_max, "skipped_events": skipped,
             "final_fit_s": time.perf_counter() - started,
             "method": "measure's chain (extract_first_events, fit_camera, combine_cameras) on "
