@@ -3,6 +3,9 @@ in-process (its clock injected) for fairness and the timer flush."""
 
 from __future__ import annotations
 
+import contextlib
+import os
+
 import numpy as np
 import pytest
 
@@ -217,3 +220,24 @@ def test_with_the_daemon_gone_the_recorder_writes_what_the_rings_hold_and_leaves
         if child.is_alive():
             child.kill()
         progress.close()
+
+
+def test_segments_left_by_a_dead_daemon_are_removed_and_a_live_ones_kept(rings):
+    import subprocess
+    import sys
+    from multiprocessing import shared_memory
+
+    from fieldrig.live.shm_ring import remove_stale_segments
+
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    left = shared_memory.SharedMemory(name=f"fieldrig-ring-{gone.pid}-0", create=True, size=64)
+    left.close()
+    ours = rings("left", 10)  # named after this (running) process
+    try:
+        assert f"fieldrig-ring-{gone.pid}-0" in remove_stale_segments()
+        assert ours.spec.name.startswith(f"fieldrig-ring-{os.getpid()}-")
+        PacketRing.attach(ours.spec).close()  # still there
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            shared_memory.SharedMemory(name=f"fieldrig-ring-{gone.pid}-0").unlink()

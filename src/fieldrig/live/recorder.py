@@ -47,6 +47,7 @@ from fieldrig.live.shm_ring import (
     OFFERED_T_END,
     TAKEN_EVENTS,
     PacketRing,
+    remove_stale_segments,
 )
 from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow, Transition, TransitionRefused
 from fieldrig.station import Station
@@ -192,6 +193,7 @@ class Recorder:
         self.fault: str | None = None
         """None while the recorder process runs; else what happened to it (module doc)."""
         cameras = [c.name for c in station.camera]
+        remove_stale_segments()
         self.sink = RingSink(cameras, queue_events,
                              wanted=lambda: machine.state in _RECORDING, on_drop=self._on_drop)
         self.progress = host.RecorderProgress.create(cameras)

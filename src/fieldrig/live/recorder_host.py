@@ -37,7 +37,7 @@ from fieldrig.clock import ClockModel
 from fieldrig.errors import FieldrigError
 from fieldrig.events import EVENT_DTYPE, TRIGGER_DTYPE, Packet
 from fieldrig.live.ring import PreTriggerRing
-from fieldrig.live.shm_ring import NO_TIME, PacketRing, RingSpec, close_segment
+from fieldrig.live.shm_ring import NO_TIME, PacketRing, RingSpec, close_segment, create_segment
 from fieldrig.live.shot import ShotWindow
 from fieldrig.station import Station
 
@@ -169,7 +169,7 @@ class RecorderProgress:
 
     @classmethod
     def create(cls, cameras: list[str]) -> RecorderProgress:
-        memory = shared_memory.SharedMemory(create=True, size=8 * _PROGRESS_COLUMNS * (1 + len(cameras)))
+        memory = create_segment("progress", 8 * _PROGRESS_COLUMNS * (1 + len(cameras)))
         progress = cls(cameras, memory, owner=True)
         progress.table[:] = 0.0
         progress.table[1:, [FLUSHED_THROUGH_US, TAKEN_THROUGH_US]] = np.nan

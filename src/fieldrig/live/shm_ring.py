@@ -19,8 +19,11 @@ producer counts it as dropped (events and packets, in the header), never waits.
 from __future__ import annotations
 
 import contextlib
+import logging
+import os
 from dataclasses import dataclass
 from multiprocessing import shared_memory
+from pathlib import Path
 
 import numpy as np
 
@@ -35,6 +38,14 @@ _HEADER_SLOTS = 16
 _EV_POS, _EV_N, _TR_POS, _TR_N, _T_START, _T_END = range(6)
 _DESCRIPTOR_COLUMNS = 6
 NO_TIME = -(1 << 62)
+
+log = logging.getLogger(__name__)
+
+SEGMENT_PREFIX = "fieldrig-"
+"""Segments are named ``fieldrig-<what>-<pid of the daemon>-<n>``: a daemon killed with its
+children (its resource tracker too) leaves them in /dev/shm, and the next one removes
+them (:func:`remove_stale_segments`); tmpfs pages are memory."""
+_SHM_DIR = Path("/dev/shm")
 
 _RAW_EVENT = np.dtype((np.void, EVENT_DTYPE.itemsize))
 _RAW_TRIGGER = np.dtype((np.void, TRIGGER_DTYPE.itemsize))
@@ -95,7 +106,7 @@ class PacketRing:
         if capacity_events <= 0 or capacity_packets <= 0 or capacity_triggers <= 0:
             raise ValueError(f"ring of camera {camera!r}: capacities must be positive")
         probe = RingSpec("", camera, capacity_events, capacity_packets, capacity_triggers)
-        memory = shared_memory.SharedMemory(create=True, size=probe.nbytes)
+        memory = create_segment("ring", probe.nbytes)
         spec = RingSpec(memory.name, camera, capacity_events, capacity_packets, capacity_triggers)
         ring = cls(spec, memory, owner=True)
         ring.header[:] = 0
@@ -230,6 +241,44 @@ class PacketRing:
         self.header = self._descriptors = None  # type: ignore[assignment]
         self._events_raw = self._events = self._triggers_raw = self._triggers = None  # type: ignore[assignment]
         close_segment(self._memory, self._owner)
+
+
+def create_segment(what: str, nbytes: int) -> shared_memory.SharedMemory:
+    """A new segment named after this process (see :data:`SEGMENT_PREFIX`)."""
+    for n in range(1 << 16):
+        name = f"{SEGMENT_PREFIX}{what}-{os.getpid()}-{n}"
+        try:
+            return shared_memory.SharedMemory(name=name, create=True, size=nbytes)
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free shared-memory name {SEGMENT_PREFIX}{what}-{os.getpid()}-*")
+
+
+def remove_stale_segments() -> list[str]:
+    """Remove the segments of daemons no longer running; their names."""
+    removed: list[str] = []
+    if not _SHM_DIR.is_dir():
+        return removed
+    for path in _SHM_DIR.glob(f"{SEGMENT_PREFIX}*"):
+        parts = path.name.split("-")
+        if len(parts) != 4 or not parts[2].isdigit() or _alive(int(parts[2])):
+            continue
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+            removed.append(path.name)
+    if removed:
+        log.warning("removed shared memory left by a daemon that died: %s", ", ".join(removed))
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def close_segment(memory: shared_memory.SharedMemory, owner: bool) -> None:
