@@ -11,7 +11,6 @@ Numbers on a shared 2-core machine are depressed by whatever else runs.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import signal
@@ -398,8 +397,8 @@ def drill_daemon(shots_dir: str, rate_ev_s: float) -> None:
                           "drill")
         rings = {name: ring.spec.name for name, ring in rig.recorder.sink.rings.items()}
         rig.fire("drill")
-        print(json.dumps({"file": str(Path(shots_dir) / f"{shot_id}.h5"), "rings": rings,
-                          "progress": rig.recorder.progress.name}), flush=True)
+        print(json.dumps({"file": str(Path(shots_dir) / f"{shot_id}.h5"), "rings": rings}),
+              flush=True)
         while True:
             time.sleep(1.0)
 
@@ -409,12 +408,11 @@ def _drill_once(rate_ev_s: float, shots_dir: Path, after_s: float) -> dict[str, 
     camera, ms of master time it had received beyond what its file holds."""
     import subprocess
     import sys
-    from multiprocessing import shared_memory
 
     import h5py
     import hdf5plugin  # noqa: F401  (the file's filter, for plain h5py)
 
-    from fieldrig.live.shm_ring import OFFERED_T_END, PacketRing, RingSpec
+    from fieldrig.live.shm_ring import OFFERED_T_END, remove_stale_segments
 
     code = f"from fieldrig.bench.live import drill_daemon; drill_daemon({str(shots_dir)!r}, {rate_ev_s!r})"
     daemon = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
@@ -428,16 +426,11 @@ def _drill_once(rate_ev_s: float, shots_dir: Path, after_s: float) -> dict[str, 
     finally:
         os.killpg(daemon.pid, signal.SIGKILL)  # the daemon, its recorder, its resource tracker
         daemon.wait(30)
-    received = {}
-    for camera, name in started["rings"].items():
-        ring = PacketRing.attach(RingSpec(name, camera, 1, 1, 1))  # only the header is read
-        received[camera] = int(ring.header[OFFERED_T_END])
-        ring._owner = True  # nobody else is left to remove it
-        ring.close()
-    with contextlib.suppress(FileNotFoundError):
-        progress = shared_memory.SharedMemory(name=started["progress"])
-        progress.close()
-        progress.unlink()
+    # The header of each ring, as the daemon left it (read as a file: attaching would
+    # register the segment with this process's resource tracker).
+    received = {camera: int(np.fromfile(f"/dev/shm/{name}", np.int64, OFFERED_T_END + 1)[-1])
+                for camera, name in started["rings"].items()}
+    remove_stale_segments()  # the dead daemon's rings and progress
     at_risk = {}
     with h5py.File(started["file"], "r", swmr=True) as f:
         for camera, t in received.items():
