@@ -241,3 +241,57 @@ def test_segments_left_by_a_dead_daemon_are_removed_and_a_live_ones_kept(rings):
     finally:
         with contextlib.suppress(FileNotFoundError):
             shared_memory.SharedMemory(name=f"fieldrig-ring-{gone.pid}-0").unlink()
+
+
+@pytest.mark.parametrize("fire_in_shared_memory", [True, False])
+def test_a_fire_read_late_loses_nothing_silently(station, tmp_path, rings, fire_in_shared_memory):
+    """The Fire message comes after the cameras streamed past the pre-trigger ring's span.
+    With the fire time in shared memory (as the daemon writes it) the ring keeps everything;
+    without it, what the ring let go of the window is counted as dropped."""
+    cameras = [c.name for c in station.camera]
+    progress = host.RecorderProgress.create(cameras)
+    sent: list = []
+    try:
+        recorder = host.RecorderHost({c: rings(c, 1 << 20) for c in cameras}, progress, station,
+                                     sent.append, flush_interval_s=0.25, ring_margin_us=0)
+        MemoryWriter.instances.clear()
+        recorder.handle(host.Arm("s1", ShotWindow(pre_trigger_ms=2, post_trigger_ms=100)))
+        fire_us = 10_000
+        if fire_in_shared_memory:
+            progress.table[0, host.FIRE_TIME_US] = fire_us
+        rng = np.random.default_rng(7)
+        sent_packets = [packet("left", k * 1000, 10, rng) for k in range(40)]  # to 40 ms
+        for p in sent_packets:
+            recorder.rings["left"].put(p)
+            recorder.step()
+        recorder.handle(host.Fire("s1", tmp_path / "s1.h5", fire_us, {}, MemoryWriter))
+        writer = MemoryWriter.instances[-1]
+        opened = next(m for m in sent if isinstance(m, host.Opened))
+        in_window = np.concatenate([p.events for p in sent_packets])
+        in_window = in_window[in_window["t"] >= fire_us - 2000]
+        written = len(writer.camera_events("left"))
+        if fire_in_shared_memory:
+            assert written == len(in_window) and opened.dropped == {}
+        else:
+            assert written < len(in_window)
+            assert opened.dropped["left"] >= len(in_window) - written
+            assert writer.dropped == opened.dropped
+    finally:
+        progress.close()
+
+
+def test_packets_that_come_before_the_arm_message_are_kept(station, tmp_path, rings):
+    cameras = [c.name for c in station.camera]
+    progress = host.RecorderProgress.create(cameras)
+    try:
+        recorder = host.RecorderHost({c: rings(c, 1 << 20) for c in cameras}, progress, station,
+                                     lambda message: None, flush_interval_s=0.25, ring_margin_us=0)
+        MemoryWriter.instances.clear()
+        first = packet("left", 0, 10, np.random.default_rng(8))
+        recorder.rings["left"].put(first)  # the daemon armed; its message not yet read
+        recorder.step()
+        recorder.handle(host.Arm("s1", ShotWindow(pre_trigger_ms=5, post_trigger_ms=10)))
+        recorder.handle(host.Fire("s1", tmp_path / "s1.h5", 1000, {}, MemoryWriter))
+        np.testing.assert_array_equal(MemoryWriter.instances[-1].camera_events("left"), first.events)
+    finally:
+        progress.close()

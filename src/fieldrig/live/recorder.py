@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from pydantic import BaseModel
 
 from fieldrig.clock import ClockModel
@@ -265,6 +266,7 @@ class Recorder:
         """Tell the process at once (this runs in the thread that moved the state)."""
         machine = self.machine
         if record.to_state == ShotState.ARMED:
+            self.progress.table[0, host.FIRE_TIME_US] = np.nan
             with self._drops_lock:
                 self._dropped_spans.clear()
                 self._drops_unsent = {}
@@ -274,6 +276,7 @@ class Recorder:
             with machine.lock:
                 shot_id, window, fire_us = machine.shot_id, machine.window, machine.fire_time_us
             assert shot_id is not None and window is not None and fire_us is not None
+            self.progress.table[0, host.FIRE_TIME_US] = fire_us  # before the message: see there
             self._shot = ShotOutcome(shot_id, self.shots_dir / f"{shot_id}.h5", window, fire_us)
             self._last_progress = time.monotonic()
             self._send(host.Fire(shot_id, self._shot.path, fire_us, self.clocks(),
@@ -315,6 +318,10 @@ class Recorder:
 
     def _receive(self, message: Any) -> None:
         if isinstance(message, host.Opened):
+            shot = self._shot
+            if shot is not None and shot.shot_id == message.shot_id:
+                for camera, n in message.dropped.items():  # already in the file
+                    shot.dropped[camera] = shot.dropped.get(camera, 0) + n
             with contextlib.suppress(TransitionRefused):  # disarmed meanwhile: Close is sent
                 self.machine.transition(ShotState.RECORDING, "recorder", "pre-trigger window written",
                                         expect={ShotState.TRIGGERED})

@@ -24,6 +24,7 @@ import logging
 import os
 import tempfile
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from multiprocessing import shared_memory
@@ -46,6 +47,9 @@ log = logging.getLogger(__name__)
 TURN_EVENTS = 2_000_000
 """At most this many events (32 MB) of one camera per turn."""
 _IDLE_WAIT_S = 0.002
+_EARLY_SPAN_US = 1_200_000
+"""Kept of what comes before the Arm message (the longest pre-trigger window and margin):
+the daemon puts packets in the rings only once a shot is armed."""
 """With every ring empty, wait this long for a message before looking again."""
 
 
@@ -124,6 +128,8 @@ class Ready:
 @dataclass(frozen=True)
 class Opened:
     shot_id: str
+    dropped: dict[str, int]
+    """Events of the window the pre-trigger ring had let go (a fire known too late)."""
 
 
 @dataclass(frozen=True)
@@ -145,13 +151,16 @@ class Closed:
 # --- progress in shared memory ----------------------------------------------------------
 RECEIVED, WRITTEN, FLUSHED, FLUSHED_THROUGH_US, TAKEN_THROUGH_US, LAST_FLUSH_S = range(6)
 """Columns of a camera's row (float64: counts below 2**53 are exact)."""
-FLUSHES, HEARTBEAT_S, PID, RING_EVENTS = range(4)
-"""Columns of row 0, the process's own."""
+FLUSHES, HEARTBEAT_S, PID, RING_EVENTS, FIRE_TIME_US = range(5)
+"""Columns of row 0, the process's own; except ``FIRE_TIME_US``, which the daemon writes
+as the fire becomes known (NaN otherwise): the recorder stops letting its pre-trigger ring
+forget at once, however late it reads the :class:`Fire` message."""
 _PROGRESS_COLUMNS = 6
 
 
 class RecorderProgress:
-    """The recorder process's progress, one row per camera, written by the recorder only.
+    """The recorder process's progress, one row per camera, written by the recorder (but
+    for ``FIRE_TIME_US``, the daemon's).
 
     Times: ``*_S`` are ``time.monotonic()`` (one clock for every process of the machine);
     ``*_US`` master time, NaN until known. ``FLUSHED_THROUGH_US`` is the end of the last
@@ -173,6 +182,7 @@ class RecorderProgress:
         progress = cls(cameras, memory, owner=True)
         progress.table[:] = 0.0
         progress.table[1:, [FLUSHED_THROUGH_US, TAKEN_THROUGH_US]] = np.nan
+        progress.table[0, FIRE_TIME_US] = np.nan
         return progress
 
     @classmethod
@@ -237,11 +247,36 @@ class _Shot:
     events: dict[str, int] = field(default_factory=dict)
     triggers: dict[str, int] = field(default_factory=dict)
     unflushed_through: dict[str, int] = field(default_factory=dict)
+    forgotten: dict[str, int] = field(default_factory=dict)
 
     def bounds(self) -> tuple[int, int]:
         assert self.fire_time_us is not None
         return (self.fire_time_us - int(self.window.pre_trigger_ms * 1000),
                 self.fire_time_us + int(self.window.post_trigger_ms * 1000))
+
+
+class _Forgotten:
+    """Spans of the packets the pre-trigger ring let go (the newest few seconds of them)."""
+
+    _KEEP_US = 5_000_000
+
+    def __init__(self) -> None:
+        self.spans: dict[str, deque[tuple[int, int, int]]] = {}
+
+    def add(self, packet: Packet) -> None:
+        spans = self.spans.setdefault(packet.camera, deque())
+        spans.append((packet.t_start, packet.t_end, len(packet.events)))
+        while spans and spans[0][1] < packet.t_end - self._KEEP_US:
+            spans.popleft()
+
+    def counted(self, t0: int, t1: int) -> dict[str, int]:
+        """Per camera, events of the packets let go that overlap ``[t0, t1)``."""
+        out = {}
+        for camera, spans in self.spans.items():
+            n = sum(k for start, end, k in spans if end > t0 and start < t1)
+            if n:
+                out[camera] = n
+        return out
 
 
 class RecorderHost:
@@ -261,15 +296,22 @@ class RecorderHost:
         self.turn_events = turn_events
         self.shot: _Shot | None = None
         self.ring: PreTriggerRing | None = None
+        self._forgotten = _Forgotten()
         self.last_flush = clock()
         self.flushes = 0
 
     # -- control ---------------------------------------------------------------------
     def handle(self, message: Any) -> None:
         if isinstance(message, Arm):
+            early = self.ring if self.shot is None else None  # put before this message came
             self._end_shot("re-armed")
             self.shot = _Shot(message.shot_id, message.window)
-            self.ring = PreTriggerRing(int(message.window.pre_trigger_ms * 1000) + self.ring_margin_us)
+            self._forgotten = _Forgotten()
+            span_us = int(message.window.pre_trigger_ms * 1000) + self.ring_margin_us
+            self.ring = PreTriggerRing(span_us, on_discard=self._forgotten.add)
+            for packets in (early.since(-(1 << 62)) if early is not None else {}).values():
+                for packet in packets:
+                    self.ring.push(packet)
         elif isinstance(message, Fire):
             self._open(message)
         elif isinstance(message, Dropped):
@@ -299,17 +341,19 @@ class RecorderHost:
             return
         self.last_flush = self.clock()
         ring, self.ring = self.ring, None
-        t0, _ = shot.bounds()
+        t0, t1 = shot.bounds()
         if ring is not None:
-            oldest = ring.oldest_us()
+            for camera, n in self._forgotten.counted(t0, t1).items():
+                log.error("camera %r: %d events of the window were let go by the pre-trigger "
+                          "ring before the fire was known (counted as dropped)", camera, n)
+                shot.forgotten[camera] = n
+                if not self._guarded(lambda w, c=camera, k=n: w.count_dropped(c, k)):
+                    return
             for camera, packets in ring.since(t0).items():
-                if oldest.get(camera, t0) > t0:
-                    log.warning("camera %r: pre-trigger ring starts %d us after the window",
-                                camera, oldest[camera] - t0)
                 self._write(camera, packets)
                 if shot.writer is None:  # the write failed: Failed and Closed are sent
                     return
-        self.send(Opened(shot.shot_id))
+        self.send(Opened(shot.shot_id, dict(shot.forgotten)))
 
     def _guarded(self, action: Callable[[ShotFileWriter], None]) -> bool:
         shot = self.shot
@@ -384,7 +428,11 @@ class RecorderHost:
         shot = self.shot
         if shot is not None and shot.writer is not None:
             self._write(camera, packets)
-        elif self.ring is not None:  # armed: keep the newest span, out of the shared ring
+        else:  # armed: keep the newest span, out of the shared ring
+            if self.ring is None:  # the Arm message is still on its way
+                self.ring = PreTriggerRing(_EARLY_SPAN_US)
+            if not np.isnan(self.progress.table[0, FIRE_TIME_US]):
+                self.ring.span_us = 1 << 62  # fired: nothing may go before the file is open
             for packet in packets:
                 self.ring.push(_own_copy(packet))
 

@@ -30,11 +30,14 @@ class PreTriggerRing(Generic[Entry]):
     each packet's arrival time with it).
     """
 
-    def __init__(self, span_us: int, packet_of: Callable[[Entry], Packet] = _the_packet) -> None:
+    def __init__(self, span_us: int, packet_of: Callable[[Entry], Packet] = _the_packet,
+                 on_discard: Callable[[Packet], None] | None = None) -> None:
         if span_us < 0:
             raise ValueError("span_us must be >= 0")
         self.span_us = span_us
         self.packet_of = packet_of
+        self.on_discard = on_discard
+        """Called with each packet let go (the recorder counts those of a shot's window)."""
         self._entries: dict[str, deque[Entry]] = {}
         self.events = 0
         self.discarded_events = 0
@@ -49,6 +52,8 @@ class PreTriggerRing(Generic[Entry]):
             old = self.packet_of(queue.popleft())
             self.events -= len(old.events)
             self.discarded_events += len(old.events)
+            if self.on_discard is not None:
+                self.on_discard(old)
 
     def since(self, t_us: int) -> dict[str, list[Entry]]:
         """Per camera, the entries whose packets reach past ``t_us`` (callers clip the first)."""
