@@ -49,6 +49,7 @@ from fieldrig.live.shm_ring import (
     TAKEN_EVENTS,
     PacketRing,
     remove_stale_segments,
+    shm_room_bytes,
 )
 from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow, Transition, TransitionRefused
 from fieldrig.station import Station
@@ -124,6 +125,14 @@ class RingSink:
     def __init__(self, cameras: list[str], queue_events: int, wanted: Callable[[], bool],
                  on_drop: Callable[[Packet], None]) -> None:
         per_camera = max(1, queue_events // max(1, len(cameras)))
+        room = shm_room_bytes()
+        need = len(cameras) * per_camera * EVENT_DTYPE.itemsize
+        if room is not None and need > room * 0.8:
+            # A write past the room of /dev/shm would kill the daemon (SIGBUS), not fail.
+            fitted = max(1, int(room * 0.8) // (len(cameras) * EVENT_DTYPE.itemsize))
+            log.warning("/dev/shm has %d MB free; the recorder's rings get %d MB instead of %d MB",
+                        room >> 20, (fitted * len(cameras) * EVENT_DTYPE.itemsize) >> 20, need >> 20)
+            per_camera = fitted
         self.rings = {camera: PacketRing.create(camera, per_camera) for camera in cameras}
         self.wanted = wanted
         self.on_drop = on_drop

@@ -254,6 +254,16 @@ def create_segment(what: str, nbytes: int) -> shared_memory.SharedMemory:
     raise FileExistsError(f"no free shared-memory name {SEGMENT_PREFIX}{what}-{os.getpid()}-*")
 
 
+def shm_room_bytes() -> int | None:
+    """Bytes free in /dev/shm (None where there is none to ask): segments are sparse, and
+    a write past the room left there is a SIGBUS, not an error."""
+    try:
+        stats = os.statvfs(_SHM_DIR)
+    except OSError:
+        return None
+    return stats.f_bavail * stats.f_frsize
+
+
 def remove_stale_segments() -> list[str]:
     """Remove the segments of daemons no longer running; their names."""
     removed: list[str] = []
