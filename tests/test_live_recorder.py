@@ -295,3 +295,16 @@ def test_packets_that_come_before_the_arm_message_are_kept(station, tmp_path, ri
         np.testing.assert_array_equal(MemoryWriter.instances[-1].camera_events("left"), first.events)
     finally:
         progress.close()
+
+
+def test_the_rings_fit_the_room_left_in_dev_shm(monkeypatch, caplog):
+    import fieldrig.live.recorder as recorder
+
+    monkeypatch.setattr(recorder, "shm_room_bytes", lambda: 100 << 20)
+    sink = recorder.RingSink(["left", "right"], 1 << 30, wanted=lambda: True,
+                             on_drop=lambda packet: None)
+    try:
+        total = sum(r.spec.capacity_events for r in sink.rings.values()) * EVENT_DTYPE.itemsize
+        assert total <= 80 << 20 and "/dev/shm has 100 MB free" in caplog.text
+    finally:
+        sink.release()
