@@ -397,8 +397,9 @@ def drill_daemon(shots_dir: str, rate_ev_s: float) -> None:
                           "drill")
         rings = {name: ring.spec.name for name, ring in rig.recorder.sink.rings.items()}
         rig.fire("drill")
-        print(json.dumps({"file": str(Path(shots_dir) / f"{shot_id}.h5"), "rings": rings}),
-              flush=True)
+        window_start = rig.machine.fire_time_us - 20_000
+        print(json.dumps({"file": str(Path(shots_dir) / f"{shot_id}.h5"), "rings": rings,
+                          "window_start_us": window_start}), flush=True)
         while True:
             time.sleep(1.0)
 
@@ -436,8 +437,9 @@ def _drill_once(rate_ev_s: float, shots_dir: Path, after_s: float) -> dict[str, 
         for camera, t in received.items():
             events = f[f"cameras/{camera}/events"]
             n = events.shape[0]
-            held = int(events[n - 1]["t"]) if n else None
-            at_risk[camera] = (t - held) / 1000 if held is not None else float("inf")
+            # Nothing flushed yet: everything received of the window is at risk.
+            held = int(events[n - 1]["t"]) if n else started["window_start_us"]
+            at_risk[camera] = (t - held) / 1000
     for path in shots_dir.glob("*"):
         path.unlink()
     return at_risk
