@@ -433,6 +433,8 @@ def _drill_once(rate_ev_s: float, shots_dir: Path, after_s: float) -> dict[str, 
                 for camera, name in started["rings"].items()}
     remove_stale_segments()  # the dead daemon's rings and progress
     at_risk = {}
+    if not Path(started["file"]).exists():  # killed before the recorder made it
+        return {camera: (t - started["window_start_us"]) / 1000 for camera, t in received.items()}
     with h5py.File(started["file"], "r", swmr=True) as f:
         for camera, t in received.items():
             events = f[f"cameras/{camera}/events"]
