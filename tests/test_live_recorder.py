@@ -144,25 +144,26 @@ def test_the_flush_follows_the_clock_not_the_appends(recording_host):
     rng = np.random.default_rng(4)
     progress = recorder.progress
     row = progress.rows["middle"]
+    assert writer.flushes == 1  # at the open: the pre-trigger window (empty here) is durable
     recorder.rings["middle"].put(packet("middle", 0, 100, rng))
     clock.now += 0.1
     recorder.step()
-    assert writer.flushes == 0 and np.isnan(progress.table[row, host.FLUSHED_THROUGH_US])
+    assert writer.flushes == 1 and np.isnan(progress.table[row, host.FLUSHED_THROUGH_US])
     clock.now += 0.2  # 0.3 s since the fire: due, though only 100 events came
     recorder.step()
-    assert writer.flushes == 1
+    assert writer.flushes == 2
     assert progress.table[row, host.FLUSHED_THROUGH_US] == 1000
     assert progress.table[row, host.LAST_FLUSH_S] == clock.now
-    assert progress.table[0, host.FLUSHES] == 1
+    assert progress.table[0, host.FLUSHES] == 2
     # Many appends within one interval: still one flush per interval.
     for k in range(1, 8):
         recorder.rings["middle"].put(packet("middle", k * 1000, 100, rng))
         clock.now += 0.03
         recorder.step()
-    assert writer.flushes == 1 and progress.table[row, host.FLUSHED_THROUGH_US] == 1000
+    assert writer.flushes == 2 and progress.table[row, host.FLUSHED_THROUGH_US] == 1000
     clock.now += 0.05  # 0.26 s since the last flush
     recorder.step()
-    assert writer.flushes == 2 and progress.table[row, host.FLUSHED_THROUGH_US] == 8000
+    assert writer.flushes == 3 and progress.table[row, host.FLUSHED_THROUGH_US] == 8000
     assert progress.table[row, host.FLUSHED] == progress.table[row, host.WRITTEN] == 800
 
 

@@ -339,7 +339,6 @@ class RecorderHost:
         except (OSError, FieldrigError) as error:
             self._failed(f"opening {message.path}: {error}")
             return
-        self.last_flush = self.clock()
         ring, self.ring = self.ring, None
         t0, t1 = shot.bounds()
         if ring is not None:
@@ -353,6 +352,10 @@ class RecorderHost:
                 self._write(camera, packets)
                 if shot.writer is None:  # the write failed: Failed and Closed are sent
                     return
+        self.last_flush = -float("inf")  # the pre-trigger window is made durable at once
+        self._maybe_flush()
+        if shot.writer is None:
+            return
         self.send(Opened(shot.shot_id, dict(shot.forgotten)))
 
     def _guarded(self, action: Callable[[ShotFileWriter], None]) -> bool:
