@@ -15,13 +15,13 @@ import shutil
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, PrivateAttr
 
 from fieldrig.errors import FieldrigError
 from fieldrig.events import EVENT_DTYPE
@@ -33,6 +33,7 @@ from fieldrig.live.acquisition import (
     TrackedClock,
 )
 from fieldrig.live.adapters import CameraAdapter, CameraError
+from fieldrig.live.armed_check import ArmedSyncCheck
 from fieldrig.live.bus import PacketBus
 from fieldrig.live.controller import ControllerError, ControllerStatus, ShotController
 from fieldrig.live.pulses import MasterPulses
@@ -92,12 +93,29 @@ class RigSettings(BaseModel):
     an older or failed one is run again, which takes the check's span of data."""
 
 
+@dataclass(frozen=True)
+class LedEvidence:
+    """What an LED check used: kept so that the shot file can hold it (fieldrig.sync.stored)."""
+
+    events: dict[str, np.ndarray]
+    triggers: dict[str, np.ndarray]
+    """As the recorder keeps them (the packets' edges)."""
+    report: Any
+    """The fieldrig.sync SyncReport."""
+    window_us: tuple[int, int]
+
+
 class SyncReport(BaseModel):
     ok: bool
     method: str
     at: str
     cameras: dict[str, dict[str, Any]]
     detail: str = ""
+    _led: LedEvidence | None = PrivateAttr(default=None)
+
+    @property
+    def led(self) -> LedEvidence | None:
+        return self._led
 
 
 SyncCheck = Callable[["LiveRig"], SyncReport]
@@ -137,6 +155,7 @@ def led_sync_check(rig: LiveRig, span_ms: float = 60.0, timeout_s: float = 5.0) 
 
     subscription = rig.bus.subscribe(f"sync-check-{time.monotonic_ns()}", 50_000_000)
     chunks: dict[str, list[np.ndarray]] = {name: [] for name in rig.workers}
+    edges: dict[str, list[np.ndarray]] = {name: [] for name in rig.workers}
     first: dict[str, int] = {}
     last: dict[str, int] = {}
     deadline = time.monotonic() + timeout_s
@@ -155,6 +174,7 @@ def led_sync_check(rig: LiveRig, span_ms: float = 60.0, timeout_s: float = 5.0) 
             first.setdefault(packet.camera, packet.t_start)
             last[packet.camera] = packet.t_end
             chunks[packet.camera].append(packet.events)
+            edges[packet.camera].append(packet.triggers)
     finally:
         rig.bus.unsubscribe(subscription)
     t0 = max(first.values(), default=0)
@@ -168,8 +188,11 @@ def led_sync_check(rig: LiveRig, span_ms: float = 60.0, timeout_s: float = 5.0) 
     report = sync_check(rig.station, events, clocks, clock_fit=fit)
     cameras = {name: row.model_dump() for name, row in report.cameras.items()}
     failing = [f"{name}: {row.reason}" for name, row in report.cameras.items() if row.status != "PASS"]
-    return SyncReport(ok=report.passed, method="led", at=_now(), cameras=cameras,
-                      detail="; ".join(failing))
+    result = SyncReport(ok=report.passed, method="led", at=_now(), cameras=cameras,
+                        detail="; ".join(failing))
+    triggers = {name: np.concatenate(parts) for name, parts in edges.items() if parts}
+    result._led = LedEvidence(events, triggers, report, (t0, t0 + span_us))
+    return result
 
 
 def _now() -> str:
@@ -213,6 +236,8 @@ class LiveRig:
         self._last_sync_at = 0.0
         self.started_at = time.time()
         self.clocks = clock_factory or TrackedClocks(station)
+        self.armed_check = ArmedSyncCheck(
+            self.sync_check, refuse_on_fail=station.led is None or station.led.on_check_fail == "refuse")
         self.master_pulses = MasterPulses(
             PulseTrain(station.controller.pulse_period_us, station.controller.pulse_width_us),
             station.master.trigger_channel)
@@ -302,8 +327,11 @@ class LiveRig:
         if not status.connected:
             problems.append(f"pulse controller not connected: {status.detail}")
         report = self._sync_for_arming()
-        if not report.ok:
+        if not report.ok and self.armed_check.refuse_on_fail:
             problems.append(f"sync check failed: {report.detail}")
+        elif not report.ok:
+            log.warning("arming despite a failed sync check (led.on_check_fail = 'warn'): %s",
+                        report.detail)
         need = self.shot_bytes_estimate(window)
         free = shutil.disk_usage(self.settings.shots_dir).free
         if free < need + self.settings.min_free_bytes:
@@ -347,6 +375,7 @@ class LiveRig:
             raise ArmRefused([str(error)]) from None
         self._armed_at = time.monotonic()
         self.machine.begin(shot_id, window, actor, f"armed: {window.label or 'no label'}")
+        self.armed_check.start(shot_id)
         return shot_id
 
     def disarm(self, actor: str, reason: str = "disarm requested") -> bool:
@@ -367,6 +396,10 @@ class LiveRig:
         with self.machine.lock:
             if self.machine.state != ShotState.ARMED:
                 raise TransitionRefused(f"shot is {self.machine.state.value}, not armed")
+            shot_id = self.machine.shot_id
+        refusal = self.armed_check.fire_refusal(shot_id) if shot_id else None
+        if refusal:
+            raise TransitionRefused(f"fire refused: {refusal} (station led.on_check_fail)")
         log.info("fire requested by %s", actor)
         self.controller.fire()
 
@@ -442,6 +475,7 @@ class LiveRig:
                         for name in self.workers},
             "audit": [t.model_dump(mode="json") for t in self.machine.recent(outcome.shot_id)],
         }
+        summary["sync_check"] = self.armed_check.record(outcome.shot_id, outcome.path, self.station)
         if self.extractor is not None:
             summary["live"] = self.extractor.shot_summary(outcome.shot_id)
         if self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None:
