@@ -309,3 +309,16 @@ def test_the_rings_fit_the_room_left_in_dev_shm(monkeypatch, caplog):
         assert total <= 80 << 20 and "/dev/shm has 100 MB free" in caplog.text
     finally:
         sink.release()
+
+
+def test_a_close_writes_what_the_daemon_had_received_first(recording_host):
+    recorder, _, sent = recording_host
+    writer = MemoryWriter.instances[-1]
+    rng = np.random.default_rng(9)
+    queued = [packet("right", k * 1000, 50, rng) for k in range(5)]
+    for p in queued:
+        recorder.rings["right"].put(p)
+    recorder.handle(host.Close("s1", "disarmed"))
+    closed = next(m for m in sent if isinstance(m, host.Closed))
+    assert closed.events == {"right": 250} and writer.closed
+    np.testing.assert_array_equal(writer.camera_events("right"), np.concatenate([p.events for p in queued]))

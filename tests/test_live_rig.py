@@ -166,8 +166,9 @@ def test_disarm_while_recording_keeps_what_was_recorded(rig):
     rig.arm(ShotWindow(post_trigger_ms=5000), "alice")
     time.sleep(0.03)
     rig.fire("alice")
-    wait_for(lambda: rig.machine.state == ShotState.RECORDING)
-    time.sleep(0.05)
+    wait_for(lambda: rig.machine.state == ShotState.RECORDING and
+             rig.status()["recorder"]["cameras"]["left"]["received_through_us"] >
+             rig.machine.fire_time_us + 1000, what="data past the fire")
     assert rig.disarm("bob")
     wait_for(lambda: rig.shots_finalized == 1)
     summary = rig.shots()[0]

@@ -319,10 +319,9 @@ class RecorderHost:
                 self._guarded(lambda w: w.count_dropped(message.camera, message.events))
         elif isinstance(message, Close):
             if self.shot is not None and self.shot.shot_id == message.shot_id:
-                if self.shot.writer is not None:
-                    for camera, clock in message.clocks.items():
-                        self._guarded(lambda w, c=camera, k=clock: w.set_clock(c, k))
-                self._end_shot(message.ended_by)
+                for camera, clock in message.clocks.items():
+                    self._guarded(lambda w, c=camera, k=clock: w.set_clock(c, k))
+                self.close(message.ended_by)
         else:
             raise TypeError(f"recorder: unknown message {message!r}")
 
@@ -392,6 +391,10 @@ class RecorderHost:
         self.send(Closed(shot.shot_id, dict(shot.events), dict(shot.triggers), fault))
 
     def close(self, ended_by: str) -> None:
+        """End the open shot with what the rings hold: what the daemon received before the
+        close is the shot's (a disarm keeps it), and it puts nothing more once it is over."""
+        while self.shot is not None and self.shot.writer is not None and self.step():
+            pass
         self._end_shot(ended_by)
 
     def write_what_is_left(self) -> None:
