@@ -100,6 +100,11 @@ def load_raw(station_path: str, raw: list[str]) -> tuple[Station, dict[str, np.n
 def run(args: argparse.Namespace) -> int:
     import time
 
+    from fieldrig.recording.superblock import check_intact
+
+    if args.shot:  # a truncated file is named before the slow imports
+        check_intact(args.shot)
+
     from fieldrig.errors import FieldrigError
     from fieldrig.measure import analyze, summary_table
 

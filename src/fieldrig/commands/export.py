@@ -16,6 +16,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fieldrig.recording.superblock import check_intact
+
+    check_intact(args.shot)  # a truncated file is named before the slow imports
+
     from tqdm import tqdm
 
     from fieldrig.recording import ShotReader

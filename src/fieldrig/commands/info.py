@@ -50,6 +50,10 @@ def format_info(info: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fieldrig.recording.superblock import check_intact
+
+    check_intact(args.shot)  # a truncated file is named before the slow imports
+
     from fieldrig.recording import ShotReader
 
     with ShotReader(args.shot) as reader:

@@ -35,6 +35,10 @@ def choose_window(start_us: int, end_us: int, fire_us: int | None, window_us: in
 
 
 def run(args: argparse.Namespace) -> int:
+    from fieldrig.recording.superblock import check_intact
+
+    check_intact(args.shot)  # a truncated file is named before the slow imports
+
     import json
 
     from fieldrig.errors import FieldrigError

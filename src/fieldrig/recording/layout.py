@@ -5,6 +5,7 @@ docs/recording.md describes every group, dataset and attribute; keep the two in 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from typing import Any
 
@@ -55,6 +56,14 @@ INDEX_CHUNK = 4096
 
 class RecordingError(FieldrigError):
     """A shot file that cannot be written or read; the message names the file and camera."""
+
+
+def io_reason(error: Exception) -> str:
+    """One line for an I/O error: HDF5's own messages run over several lines."""
+    if isinstance(error, OSError) and error.errno:
+        return f"{os.strerror(error.errno)} (errno {error.errno})"
+    text = str(error).strip()
+    return text.splitlines()[0] if text else type(error).__name__
 
 
 COMPRESSIONS: dict[str, Callable[[], dict[str, Any]]] = {

@@ -22,7 +22,9 @@ from fieldrig.recording.layout import (
     STATE_DATASET,
     TRUTH_GROUP,
     RecordingError,
+    io_reason,
 )
+from fieldrig.recording.superblock import check_intact
 from fieldrig.recording.tree import read_tree
 from fieldrig.station import Station, StationError, parse_station
 
@@ -46,18 +48,15 @@ class ShotReader:
         self._truth_read = False
 
     def _open(self) -> h5py.File:
-        if not self.path.exists():
-            raise RecordingError(f"{self.path}: no such file")
-        if not h5py.is_hdf5(self.path):
-            raise RecordingError(f"{self.path}: not an HDF5 file, so not a fieldrig shot")
+        # Checked before HDF5 opens it: an SWMR reader of a truncated file retries its
+        # metadata reads for minutes, a plain one fails at once.
+        superblock = check_intact(self.path)
         try:
-            return h5py.File(self.path, "r", swmr=True)
-        except OSError:
-            pass  # files from other writers may predate SWMR's file format
-        try:
-            return h5py.File(self.path, "r")
+            # SWMR only where a writer has the file open (or was killed): a closed file
+            # opened plainly fails fast on damaged metadata instead of retrying.
+            return h5py.File(self.path, "r", swmr=superblock.open_for_write)
         except OSError as error:
-            raise RecordingError(f"{self.path}: cannot open: {error}") from None
+            raise RecordingError(f"{self.path}: cannot open: {io_reason(error)}") from None
 
     def _check_layout(self) -> None:
         attrs = self._file.attrs

@@ -14,7 +14,6 @@ import contextlib
 import datetime
 import json
 import logging
-import os
 import threading
 import time
 from collections import deque
@@ -51,6 +50,7 @@ from fieldrig.recording.layout import (
     WRITE_BATCH_CHUNKS,
     RecordingError,
     filter_options,
+    io_reason,
 )
 from fieldrig.recording.tree import write_tree
 from fieldrig.station import Station
@@ -64,14 +64,6 @@ def _clock_json(camera: str, clock: ClockModel) -> bytes:
         raise RecordingError(f"camera {camera!r}: clock model JSON is {len(text)} bytes, "
                              f"more than the {CLOCK_JSON_BYTES} the file reserves")
     return text
-
-
-def _reason(error: Exception) -> str:
-    """One line for an I/O error: HDF5's own messages run over several lines."""
-    if isinstance(error, OSError) and error.errno:
-        return f"{os.strerror(error.errno)} (errno {error.errno})"
-    text = str(error).strip()
-    return text.splitlines()[0] if text else type(error).__name__
 
 
 def _write_rows(dataset: h5py.Dataset, block: np.ndarray, start: int) -> None:
@@ -375,7 +367,7 @@ class ShotWriter:
             # No chunk cache: whole chunks go straight to the filter (about 10 % faster).
             self._file = h5py.File(self.path, "w", libver="latest", rdcc_nbytes=0)
         except OSError as error:
-            raise RecordingError(f"{self.path}: cannot create shot file: {_reason(error)}") from None
+            raise RecordingError(f"{self.path}: cannot create shot file: {io_reason(error)}") from None
         try:
             self._create_layout(shot_id, label, truth, compression, chunk_events, index_step_us,
                                 filters)
@@ -440,7 +432,7 @@ class ShotWriter:
 
     def _fail(self, error: Exception, camera: str | None, doing: str) -> RecordingError:
         where = f"camera {camera!r}: " if camera else ""
-        self._failed = f"{where}{doing} failed: {_reason(error)}"
+        self._failed = f"{where}{doing} failed: {io_reason(error)}"
         log.error("%s: %s", self.path, self._failed)
         return RecordingError(f"{self.path}: {self._failed}; data flushed before this point "
                               f"stays readable")
@@ -519,7 +511,7 @@ class ShotWriter:
                     self._file.close()
                 except (OSError, RuntimeError) as error:
                     raise RecordingError(f"{self.path}: closing the shot file failed: "
-                                         f"{_reason(error)}") from error
+                                         f"{io_reason(error)}") from error
             if not self._failed:
                 self._write_final_attributes()
 
@@ -534,4 +526,4 @@ class ShotWriter:
         except OSError as error:
             # The state datasets already hold these values; readers use those.
             raise RecordingError(f"{self.path}: shot data is complete, but writing the final "
-                                 f"attributes failed: {_reason(error)}") from error
+                                 f"attributes failed: {io_reason(error)}") from error
