@@ -6,12 +6,17 @@ import argparse
 import json
 
 NAME = "info"
-HELP = "Summarise a shot file: station, cameras, events, time span, rates, clocks, drops."
+HELP = ("Summarise a shot file: station, cameras, events, time span, rates, clocks, drops; "
+        "--verify reads and checks every chunk.")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("shot", metavar="SHOT.h5", help="shot file")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.add_argument("--verify", action="store_true",
+                        help="read every chunk: checksums, decompression, time order and the "
+                             "index against the events; exit 1 naming each damaged part")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (--verify)")
 
 
 def _us(t: int | None) -> str:
@@ -29,6 +34,7 @@ def format_info(info: dict) -> str:
         f"  created    {info['created_utc']} by {info['software']}",
         f"  fire time  {_us(info['fire_time_us'])}",
         f"  truth      {'yes (simulated shot)' if info['truth'] else 'no'}",
+        f"  checksums  {'Fletcher32 per chunk' if info['checksums'] else 'none (older file)'}",
     ]
     for name, camera in info["cameras"].items():
         counters = camera["counters"]
@@ -58,5 +64,18 @@ def run(args: argparse.Namespace) -> int:
 
     with ShotReader(args.shot) as reader:
         info = reader.info()
-    print(json.dumps(info, indent=2) if args.json else format_info(info))
-    return 0
+        print(json.dumps(info, indent=2) if args.json else format_info(info))
+        if not args.verify:
+            return 0
+        from tqdm import tqdm
+
+        total = sum(camera["events"] for camera in info["cameras"].values())
+        with tqdm(total=total, unit="ev", unit_scale=True, desc="verify",
+                  disable=args.no_progress) as bar:
+            problems = reader.verify(progress=bar.update)
+    for line in problems:
+        print(line)
+    print(f"verify: {len(problems)} problem(s) in {args.shot}" if problems else
+          f"verify: every chunk of {args.shot} is intact ({total:,} events, checksums "
+          f"{'checked' if info['checksums'] else 'absent: decompression and order checked'})")
+    return 1 if problems else 0

@@ -19,10 +19,14 @@ from concurrent.futures import ThreadPoolExecutor
 import hdf5plugin
 import numpy as np
 
+from fieldrig.recording import _kernels
 from fieldrig.recording.layout import BITSHUFFLE_BLOCK_EVENTS as BLOCK_EVENTS
 
 HEADER_BYTES = 12
 """The filter's chunk header: uncompressed bytes (u8 BE), block size in bytes (u4 BE)."""
+CHECKSUM_BYTES = 4
+"""HDF5's Fletcher32 filter, after bitshuffle in the pipeline, appends its checksum of
+the compressed bytes (u4 LE); the writer appends the same (docs/adr/0006)."""
 POOL_THREADS = 2
 """One per core of the target machine: compression runs on whichever is idle."""
 
@@ -62,12 +66,13 @@ def pool() -> ThreadPoolExecutor:
 def out_buffer(n_elements: int, element_bytes: int) -> np.ndarray:
     """A buffer large enough for one compressed chunk, header included."""
     assert _LIB is not None
-    return np.empty(HEADER_BYTES + _LIB.bshuf_compress_lz4_bound(n_elements, element_bytes,
-                                                                 BLOCK_EVENTS), np.uint8)
+    bound = _LIB.bshuf_compress_lz4_bound(n_elements, element_bytes, BLOCK_EVENTS)
+    return np.empty(HEADER_BYTES + bound + CHECKSUM_BYTES, np.uint8)
 
 
 def compress_chunk(chunk: np.ndarray, out: np.ndarray) -> memoryview:
-    """Compress one whole chunk (contiguous) into ``out``; the bytes to store.
+    """Compress one whole chunk (contiguous) into ``out`` and append its Fletcher32
+    checksum; the bytes to store, those of HDF5's pipeline bitshuffle + fletcher32.
 
     Raises RuntimeError if bitshuffle reports an error (its negative code).
     """
@@ -78,4 +83,6 @@ def compress_chunk(chunk: np.ndarray, out: np.ndarray) -> memoryview:
                                       BLOCK_EVENTS)
     if written < 0:
         raise RuntimeError(f"bitshuffle compression failed (code {written})")
-    return memoryview(out)[:HEADER_BYTES + written]
+    end = HEADER_BYTES + written
+    struct.pack_into("<I", out, end, _kernels.fletcher32(out[:end]))
+    return memoryview(out)[:end + CHECKSUM_BYTES]

@@ -62,7 +62,7 @@ def io_reason(error: Exception) -> str:
     """One line for an I/O error: HDF5's own messages run over several lines."""
     if isinstance(error, OSError) and error.errno:
         return f"{os.strerror(error.errno)} (errno {error.errno})"
-    text = str(error).strip()
+    text = str(error.args[0] if isinstance(error, KeyError) and error.args else error).strip()
     return text.splitlines()[0] if text else type(error).__name__
 
 
@@ -83,10 +83,16 @@ DIRECT_COMPRESSION = "bitshuffle-lz4"
 """The filter the writer applies itself, off HDF5's lock (docs/adr/0005); HDF5 runs the others."""
 
 
+CHECKSUMS: dict[str, Any] = {"fletcher32": True}
+"""Every chunked dataset carries HDF5's Fletcher32 checksum per chunk (docs/adr/0006):
+HDF5 checks it on every read, so a damaged chunk is an error, never different data."""
+
+
 def filter_options(compression: str) -> dict[str, Any]:
-    """``create_dataset`` keyword arguments for a compression name from :data:`COMPRESSIONS`."""
+    """``create_dataset`` keyword arguments for a compression name from :data:`COMPRESSIONS`,
+    checksums included."""
     try:
-        return COMPRESSIONS[compression]()
+        return {**COMPRESSIONS[compression](), **CHECKSUMS}
     except KeyError:
         raise RecordingError(f"unknown compression {compression!r}; "
                              f"choose from {', '.join(COMPRESSIONS)}") from None

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import json
+import logging
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -28,7 +31,54 @@ from fieldrig.recording.superblock import check_intact
 from fieldrig.recording.tree import read_tree
 from fieldrig.station import Station, StationError, parse_station
 
+log = logging.getLogger(__name__)
+
 _CAMERA_DATASETS = ("events", "triggers", "index", "state")
+HDF5_ERRORS = (OSError, KeyError, RuntimeError, ValueError)
+"""What h5py raises on damaged bytes: a chunk whose checksum or decompression fails
+(OSError), an object header with a bad checksum (KeyError on opening it), ..."""
+SWMR_READ_ATTEMPTS = 24
+"""Reads of a metadata block an SWMR reader tries before it reports a bad checksum.
+HDF5's default, 100, backs off exponentially between tries (from 1 ns, doubling): on a
+damaged block a reader waited past 60 s. 24 tries end within 20 ms (measured), and
+still wait out a block the writer is rewriting while it is read."""
+
+
+def _hdf5_library() -> ctypes.CDLL | None:
+    """The HDF5 library h5py loaded (found in this process's memory map, Linux)."""
+    try:
+        with open("/proc/self/maps") as maps:
+            for line in maps:
+                path = line.rsplit(" ", 1)[-1].strip()
+                name = os.path.basename(path)
+                if name.startswith("libhdf5") and "_hl" not in name and ".so" in name:
+                    return ctypes.CDLL(path)
+    except OSError:
+        pass
+    return None
+
+
+def _swmr_access() -> h5py.h5p.PropFAID:
+    """File access for an SWMR reader, with :data:`SWMR_READ_ATTEMPTS` (h5py does not
+    expose ``H5Pset_metadata_read_attempts``; it is called in h5py's own library)."""
+    access = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    library = _hdf5_library()
+    if library is None:
+        log.warning("HDF5 library not found: SWMR reads of a damaged file may retry for minutes")
+        return access
+    set_attempts = library.H5Pset_metadata_read_attempts
+    set_attempts.argtypes = [ctypes.c_int64, ctypes.c_uint]
+    set_attempts.restype = ctypes.c_int
+    if set_attempts(access.id, SWMR_READ_ATTEMPTS) < 0:
+        log.warning("H5Pset_metadata_read_attempts failed: SWMR reads keep HDF5's default")
+    return access
+
+
+def _chunk_reason(error: Exception) -> str:
+    text = io_reason(error)
+    if "filter returned failure" in text:  # HDF5 does not say which filter
+        return "its checksum or decompression failed"
+    return text
 
 
 class ShotReader:
@@ -39,8 +89,9 @@ class ShotReader:
         self.path = Path(path)
         self._file = self._open()
         try:
-            self._check_layout()
-            self._station = self._parse_station()
+            with self._damage_named("metadata"):
+                self._check_layout()
+                self._station = self._parse_station()
         except BaseException:
             self._file.close()
             raise
@@ -53,10 +104,22 @@ class ShotReader:
         superblock = check_intact(self.path)
         try:
             # SWMR only where a writer has the file open (or was killed): a closed file
-            # opened plainly fails fast on damaged metadata instead of retrying.
-            return h5py.File(self.path, "r", swmr=superblock.open_for_write)
-        except OSError as error:
+            # opened plainly fails at once on damaged metadata.
+            if not superblock.open_for_write:
+                return h5py.File(self.path, "r")
+            flags = h5py.h5f.ACC_RDONLY | h5py.h5f.ACC_SWMR_READ
+            return h5py.File(h5py.h5f.open(os.fsencode(self.path), flags, fapl=_swmr_access()))
+        except (OSError, KeyError, RuntimeError) as error:
             raise RecordingError(f"{self.path}: cannot open: {io_reason(error)}") from None
+
+    @contextlib.contextmanager
+    def _damage_named(self, what: str) -> Iterator[None]:
+        """HDF5's errors on damaged bytes as one line naming the file and ``what``."""
+        try:
+            yield
+        except HDF5_ERRORS as error:
+            raise RecordingError(f"{self.path}: {what} cannot be read (the file is damaged): "
+                                 f"{io_reason(error)}") from None
 
     def _check_layout(self) -> None:
         attrs = self._file.attrs
@@ -135,6 +198,13 @@ class ShotReader:
         return bool(self._file[STATE_DATASET][0]["complete"])
 
     @property
+    def checksums(self) -> bool:
+        """Every chunk of events, trigger edges and index carries a Fletcher32 checksum
+        (files written before checksums were added have none)."""
+        return all(group[name].fletcher32 for group in self._file[CAMERAS_GROUP].values()
+                   for name in ("events", "triggers", "index"))
+
+    @property
     def fire_time_us(self) -> int | None:
         t = int(self._file[STATE_DATASET][0]["fire_time_us"])
         return None if t == NO_FIRE_TIME else t
@@ -164,11 +234,13 @@ class ShotReader:
 
     def clock(self, camera: str) -> ClockModel:
         """The camera's local -> master clock model as of the last flush."""
-        return ClockModel.model_validate_json(self._group(camera)["state"][0]["clock"])
+        with self._damage_named(f"camera {camera!r}: state"):
+            return ClockModel.model_validate_json(self._group(camera)["state"][0]["clock"])
 
     def counters(self, camera: str) -> dict[str, int]:
         """Events received by the recorder, written to the file, dropped upstream."""
-        state = self._group(camera)["state"][0]
+        with self._damage_named(f"camera {camera!r}: state"):
+            state = self._group(camera)["state"][0]
         return {name: int(state[name]) for name in ("received", "written", "dropped")}
 
     # -- data ------------------------------------------------------------------------------
@@ -176,16 +248,23 @@ class ShotReader:
         return int(self._group(camera)["events"].shape[0])
 
     def triggers(self, camera: str) -> np.ndarray:
-        return self._group(camera)["triggers"][()]
+        with self._damage_named(f"camera {camera!r}: trigger edges"):
+            return self._group(camera)["triggers"][()]
 
     def index(self, camera: str) -> np.ndarray:
         """The time index: rows of (bin start t in us, offset of first event at or after t)."""
-        return self._group(camera)["index"][()]
+        with self._damage_named(f"camera {camera!r}: time index"):
+            return self._group(camera)["index"][()]
 
     def window_offsets(self, camera: str, t0_us: int | None, t1_us: int | None
                        ) -> tuple[int, int]:
         """Offsets bracketing the events with ``t0_us <= t < t1_us``, from the index alone
         (at most one index step wider on each side, plus any part not yet indexed)."""
+        with self._damage_named(f"camera {camera!r}: time index"):
+            return self._window_offsets(camera, t0_us, t1_us)
+
+    def _window_offsets(self, camera: str, t0_us: int | None, t1_us: int | None
+                        ) -> tuple[int, int]:
         group = self._group(camera)
         n = int(group["events"].shape[0])
         index = group["index"]
@@ -216,9 +295,10 @@ class ShotReader:
     def events(self, camera: str, t0_us: int | None = None, t1_us: int | None = None
                ) -> np.ndarray:
         """Events with ``t0_us <= t < t1_us`` (either bound optional), reading only the
-        chunks the time index points to."""
+        chunks the time index points to. A damaged chunk among them is a RecordingError
+        naming the camera and the chunk's time range, never other data."""
         start, stop = self.window_offsets(camera, t0_us, t1_us)
-        block = self._events_dataset(camera)[start:stop]
+        block = self._read_events(camera, self._events_dataset(camera), start, stop)
         lo = 0 if t0_us is None else int(np.searchsorted(block["t"], t0_us, "left"))
         hi = len(block) if t1_us is None else int(np.searchsorted(block["t"], t1_us, "left"))
         return block[lo:max(lo, hi)]
@@ -229,16 +309,127 @@ class ShotReader:
             raise RecordingError(f"chunk_events must be positive, got {chunk_events}")
         dataset = self._events_dataset(camera)
         for start in range(0, dataset.shape[0], chunk_events):
-            yield dataset[start:start + chunk_events]
+            yield self._read_events(camera, dataset, start, start + chunk_events)
+
+    # -- damage ----------------------------------------------------------------------------
+    def _read_events(self, camera: str, dataset: h5py.Dataset, start: int, stop: int
+                     ) -> np.ndarray:
+        try:
+            return dataset[start:stop]
+        except HDF5_ERRORS as error:
+            raise RecordingError(self._first_damage(camera, dataset, start, stop, error)) from None
+
+    def _first_damage(self, camera: str, dataset: h5py.Dataset, start: int, stop: int,
+                      error: Exception) -> str:
+        """The first chunk of ``[start, stop)`` that cannot be read, as one line."""
+        chunk, n = dataset.chunks[0], dataset.shape[0]
+        for first in range(start // chunk * chunk, min(stop, n), chunk):
+            end = min(first + chunk, n)
+            try:
+                dataset[first:end]
+            except HDF5_ERRORS as chunk_error:
+                return self._chunk_damage(camera, dataset, first, end, chunk_error)
+        return (f"{self.path}: camera {camera!r}: events {start:,}-{stop - 1:,} cannot be "
+                f"read: {io_reason(error)}")
+
+    def _chunk_damage(self, camera: str, dataset: h5py.Dataset, first: int, end: int,
+                      error: Exception) -> str:
+        return (f"{self.path}: camera {camera!r}: events {first:,}-{end - 1:,} are damaged "
+                f"({_chunk_reason(error)}), {self._time_range(camera, dataset, first, end)}")
+
+    def _time_range(self, camera: str, dataset: h5py.Dataset, first: int, end: int) -> str:
+        """Master times the events ``[first, end)`` lie within: from the index, else from
+        the events next to them."""
+        lo = hi = None
+        with contextlib.suppress(*HDF5_ERRORS):
+            index = self._group(camera)["index"][()]
+            # Events at or after a row's offset have t >= the row's t, those before it t <.
+            k = int(np.searchsorted(index["offset"], first, "right")) - 1
+            lo = int(index["t"][k]) if k >= 0 else None
+            j = int(np.searchsorted(index["offset"], end, "left"))
+            hi = int(index["t"][j]) if j < len(index) else None
+        if lo is None and first > 0:
+            with contextlib.suppress(*HDF5_ERRORS):
+                lo = int(dataset[first - 1]["t"])
+        if hi is None and end < dataset.shape[0]:
+            with contextlib.suppress(*HDF5_ERRORS):
+                hi = int(dataset[end]["t"]) + 1
+        since = "the start" if lo is None else f"{lo:,}"
+        until = "the end" if hi is None else f"{hi:,}"
+        return f"master time {since} to {until} us"
+
+    def verify(self, progress: Callable[[int], None] | None = None) -> list[str]:
+        """Read every chunk of every camera, which checks its checksum and decompression,
+        then the time order and the index against the data. One line per problem found
+        (empty: the file is intact); ``progress`` gets the events read."""
+        problems = []
+        for camera in self.cameras:
+            problems += self._verify_camera(camera, progress)
+        return problems
+
+    def _verify_camera(self, camera: str, progress: Callable[[int], None] | None) -> list[str]:
+        where = f"{self.path}: camera {camera!r}"
+        group = self._group(camera)
+        problems = []
+        index = None
+        for name in ("triggers", "index"):
+            try:
+                data = group[name][()]
+            except HDF5_ERRORS as error:
+                problems.append(f"{where}: {name} are damaged ({_chunk_reason(error)})")
+                continue
+            if np.any(np.diff(data["t"]) < 0):
+                problems.append(f"{where}: {name} go back in time")
+            elif name == "index":
+                index = data
+        dataset = self._events_dataset(camera)
+        n, chunk = dataset.shape[0], dataset.chunks[0]
+        offsets = index["offset"] if index is not None else np.zeros(0, np.int64)
+        last_t: int | None = None
+        for first in range(0, n, chunk):
+            end = min(first + chunk, n)
+            try:
+                t = dataset[first:end]["t"]
+            except HDF5_ERRORS as error:
+                problems.append(self._chunk_damage(camera, dataset, first, end, error))
+                last_t = None
+                continue
+            back = np.flatnonzero(np.diff(t) < 0)
+            if back.size or (last_t is not None and t[0] < last_t):
+                at = first + (int(back[0]) + 1 if back.size else 0)
+                problems.append(f"{where}: event {at:,} goes back in time")
+            if index is not None:
+                rows = slice(*np.searchsorted(offsets, [first, end]))
+                local = offsets[rows] - first
+                before = np.where(local > 0, t[np.maximum(local - 1, 0)],
+                                  np.iinfo(np.int64).min if last_t is None else last_t)
+                bad = (t[local] < index["t"][rows]) | (before >= index["t"][rows])
+                if first > 0 and last_t is None:  # the chunk before is damaged: no check
+                    bad &= local > 0
+                if bad.any():
+                    row = rows.start + int(np.flatnonzero(bad)[0])
+                    problems.append(f"{where}: index row {row} (t {int(index['t'][row]):,} us) "
+                                    f"does not match the events at offset {int(offsets[row]):,}")
+            last_t = int(t[-1])
+            if progress is not None:
+                progress(end - first)
+        if index is not None and len(index):
+            past = int(np.count_nonzero(offsets > n))
+            if past and self.complete:
+                problems.append(f"{where}: {past} index rows point past the {n:,} events")
+            at_end = offsets == n
+            if last_t is not None and np.any(index["t"][at_end] <= last_t):
+                problems.append(f"{where}: index rows at the end do not follow the last event")
+        return problems
 
     def info(self) -> dict[str, Any]:
         """A summary: shot, station, and per camera counts, span, rate, clock, counters."""
         cameras = {}
         for name in self.cameras:
-            dataset = self._group(name)["events"]
+            dataset = self._events_dataset(name)
             n = int(dataset.shape[0])
-            first = int(dataset[0]["t"]) if n else None
-            last = int(dataset[n - 1]["t"]) if n else None
+            first = int(self._read_events(name, dataset, 0, 1)["t"][0]) if n else None
+            last = int(self._read_events(name, dataset, n - 1, n)["t"][0]) if n else None
             span = (last - first) if n else 0
             cameras[name] = {
                 "events": n,
@@ -264,6 +455,7 @@ class ShotReader:
             "fire_time_us": self.fire_time_us,
             "truth": TRUTH_GROUP in self._file,
             "file_bytes": os.path.getsize(self.path),
+            "checksums": self.checksums,
             "cameras": cameras,
         }
 

@@ -32,6 +32,7 @@ from fieldrig.recording import _bshuf, _kernels
 from fieldrig.recording.layout import (
     CAMERA_STATE_DTYPE,
     CAMERAS_GROUP,
+    CHECKSUMS,
     CLOCK_JSON_BYTES,
     DEFAULT_CHUNK_EVENTS,
     DEFAULT_COMPRESSION,
@@ -110,9 +111,11 @@ class _CameraStream:
             "events", shape=(0,), maxshape=(None,), chunks=(chunk_events,), dtype=EVENT_DTYPE,
             **filters)
         self.triggers = group.create_dataset(
-            "triggers", shape=(0,), maxshape=(None,), chunks=(TRIGGER_CHUNK,), dtype=TRIGGER_DTYPE)
+            "triggers", shape=(0,), maxshape=(None,), chunks=(TRIGGER_CHUNK,), dtype=TRIGGER_DTYPE,
+            **CHECKSUMS)
         self.index = group.create_dataset(
-            "index", shape=(0,), maxshape=(None,), chunks=(INDEX_CHUNK,), dtype=INDEX_DTYPE)
+            "index", shape=(0,), maxshape=(None,), chunks=(INDEX_CHUNK,), dtype=INDEX_DTYPE,
+            **CHECKSUMS)
         self.index.attrs["step_us"] = index_step_us
         self.state = group.create_dataset("state", shape=(1,), dtype=CAMERA_STATE_DTYPE)
         self.chunk = chunk_events
