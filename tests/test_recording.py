@@ -117,6 +117,29 @@ def test_check_and_index_matches_numpy():
 
 
 # -- round trip ------------------------------------------------------------------------
+@pytest.mark.parametrize("fill", ["random", "zeros", "ones"])
+def test_fletcher32_is_hdf5_s_checksum(tmp_path, fill):
+    """The kernel gives the 4 bytes HDF5's Fletcher32 filter appends, odd sizes, the
+    360-word fold boundary and sums that fold to 0xffff included."""
+    rng = np.random.default_rng(0)
+    with h5py.File(tmp_path / "f.h5", "w") as f:
+        for n in (1, 2, 3, 719, 720, 721, 1441, 100_001):
+            data = {"random": rng.integers(0, 256, n), "zeros": np.zeros(n),
+                    "ones": np.full(n, 255)}[fill].astype(np.uint8)
+            dataset = f.create_dataset(f"d{n}", data=data, chunks=(n,), fletcher32=True)
+            stored = dataset.id.read_direct_chunk((0,))[1]
+            assert int.from_bytes(stored[-4:], "little") == _kernels.fletcher32(data), n
+
+
+def test_every_chunked_dataset_carries_checksums(shot):
+    with h5py.File(shot["path"], "r") as f:
+        for camera in f["cameras"].values():
+            assert all(camera[name].fletcher32 for name in ("events", "triggers", "index"))
+    with ShotReader(shot["path"]) as reader:
+        assert reader.checksums and reader.info()["checksums"]
+        assert reader.verify() == []
+
+
 def test_round_trip_events_triggers_metadata(shot, station):
     with ShotReader(shot["path"]) as reader:
         assert reader.shot_id == "0001"

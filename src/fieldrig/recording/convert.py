@@ -144,21 +144,25 @@ def shot_to_raw(shot_path: str | Path, camera: str, raw_path: str | Path,
         header = encoder.header({EPOCH_KEY: str(epoch), "fieldrig_shot": reader.shot_id,
                                  "camera": camera})
         tmp = Path(f"{raw_path}.partial")
-        with open(tmp, "wb") as out:
-            out.write(header)
-            events_done = 0
-            for events in reader.iter_events(camera, chunk_events):
-                events["t"] -= epoch
-                events_done += len(events)
-                # Each trigger edge goes with the events chunk it falls before the end of.
-                take = (len(triggers) if events_done == reader.event_count(camera)
-                        else int(np.searchsorted(triggers["t"], events["t"][-1], "right")))
-                out.write(encoder.encode(events, triggers[:take]))
-                triggers = triggers[take:]
-                if progress:
-                    progress(len(events))
-            if len(triggers):
-                out.write(encoder.encode(empty_events(), np.ascontiguousarray(triggers,
-                                                                             TRIGGER_DTYPE)))
+        try:
+            with open(tmp, "wb") as out:
+                out.write(header)
+                events_done = 0
+                for events in reader.iter_events(camera, chunk_events):
+                    events["t"] -= epoch
+                    events_done += len(events)
+                    # Each trigger edge goes with the events chunk it falls before the end of.
+                    take = (len(triggers) if events_done == reader.event_count(camera)
+                            else int(np.searchsorted(triggers["t"], events["t"][-1], "right")))
+                    out.write(encoder.encode(events, triggers[:take]))
+                    triggers = triggers[take:]
+                    if progress:
+                        progress(len(events))
+                if len(triggers):
+                    out.write(encoder.encode(empty_events(), np.ascontiguousarray(triggers,
+                                                                                 TRIGGER_DTYPE)))
+        except BaseException:  # a damaged chunk: no half-written .raw left behind
+            tmp.unlink(missing_ok=True)
+            raise
         os.replace(tmp, raw_path)
     return epoch

@@ -372,14 +372,14 @@ class ShotReader:
         group = self._group(camera)
         problems = []
         index = None
-        for name in ("triggers", "index"):
+        for name, what in (("triggers", "trigger edges"), ("index", "time index")):
             try:
                 data = group[name][()]
             except HDF5_ERRORS as error:
-                problems.append(f"{where}: {name} are damaged ({_chunk_reason(error)})")
+                problems.append(f"{where}: {what} damaged ({_chunk_reason(error)})")
                 continue
             if np.any(np.diff(data["t"]) < 0):
-                problems.append(f"{where}: {name} go back in time")
+                problems.append(f"{where}: {what} goes back in time")
             elif name == "index":
                 index = data
         dataset = self._events_dataset(camera)
