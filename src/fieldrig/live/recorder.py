@@ -135,6 +135,13 @@ class Recorder:
     def start(self) -> None:
         self._thread.start()
 
+    def faults(self) -> list[str]:
+        """Why the recorder cannot record now (empty when it can): part of LiveRig.faults."""
+        if self._thread.ident is not None and not self._thread.is_alive() \
+                and not self._stop.is_set():
+            return ["recorder stopped: its thread is not running"]
+        return []
+
     def _warm_up(self) -> None:
         """Write a throwaway shot, once: the first append of a process took 200 ms more than
         the next (the writer's kernels loaded from cache, the compression threads started),

@@ -8,7 +8,6 @@ recorder, the extractor); the HTTP loop only calls the cheap methods here
 
 from __future__ import annotations
 
-import json
 import logging
 import shutil
 import threading
@@ -37,6 +36,7 @@ from fieldrig.live.controller import ControllerError, ControllerStatus, ShotCont
 from fieldrig.live.pulses import MasterPulses
 from fieldrig.live.recorder import Recorder, ShotOutcome, WriterFactory, shot_writer
 from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow, TransitionRefused, shot_id_for
+from fieldrig.live.shot_store import ShotStore
 from fieldrig.pulsebox.train import PulseTrain
 from fieldrig.station import Camera, Station
 
@@ -219,7 +219,13 @@ class LiveRig:
             for name, adapter in adapters.items()}
         self.open_errors: dict[str, str] = {}
         self.shots_finalized = 0
-        self.faults: list[str] = []
+        self.fault_log: list[str] = []
+        """Every fault seen since start, oldest first (:meth:`faults` has those standing)."""
+        self.shot_fault: str | None = None
+        """The last shot's recording fault (a full disk...), standing until the next arm."""
+        self.store = ShotStore(self.settings.shots_dir, self.machine)
+        self.recovered: list[str] = []
+        """Shots recovered at start: their files left open by a writer that died."""
         self._armed_at = 0.0
         self._stop = threading.Event()
         self._finalizers: list[threading.Thread] = []
@@ -242,6 +248,7 @@ class LiveRig:
 
     # --- life cycle -----------------------------------------------------------------
     def start(self) -> None:
+        self.recovered = self.store.recover_all()
         for name, worker in self.workers.items():
             try:
                 worker.open()
@@ -277,7 +284,7 @@ class LiveRig:
 
     def _camera_state(self, camera: str, state: CameraState, error: str | None) -> None:
         if state == CameraState.LOST:
-            self.faults.append(error or f"camera {camera!r} lost")
+            self.fault_log.append(error or f"camera {camera!r} lost")
             with self.machine.lock:
                 shot, current = self.machine.shot_id, self.machine.state
             if current != ShotState.IDLE:
@@ -341,6 +348,7 @@ class LiveRig:
             raise ArmRefused([str(error)]) from None
         self._armed_at = time.monotonic()
         self.machine.begin(shot_id, window, actor, f"armed: {window.label or 'no label'}")
+        self.shot_fault = None  # arming checked the disk again
         return shot_id
 
     def disarm(self, actor: str, reason: str = "disarm requested") -> bool:
@@ -393,7 +401,7 @@ class LiveRig:
             if lost or status.line_faults > line_faults:
                 # A drop that healed may still have lost the fire notification.
                 fault = f"pulse controller {'lost' if lost else 'line dropped'}: {status.detail}"
-                self.faults.append(fault)
+                self.fault_log.append(fault)
                 self.machine.last_fault = fault
                 log.error("%s", fault)
                 if state == ShotState.ARMED:
@@ -436,6 +444,12 @@ class LiveRig:
                         for name in self.workers},
             "audit": [t.model_dump(mode="json") for t in self.machine.recent(outcome.shot_id)],
         }
+        problems = self._shot_problems(outcome)
+        summary["complete"] = not problems
+        summary["reason"] = "; ".join(problems) or None
+        if outcome.fault is not None:
+            self.shot_fault = f"shot {outcome.shot_id} failed: {outcome.fault}"
+            self.fault_log.append(self.shot_fault)
         if self.extractor is not None:
             summary["live"] = self.extractor.shot_summary(outcome.shot_id)
         if self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None:
@@ -447,35 +461,31 @@ class LiveRig:
             except Exception as error:  # the file stays; the summary says why there is no analysis
                 log.exception("shot %s: offline analysis failed", outcome.shot_id)
                 summary["offline_error"] = f"{type(error).__name__}: {error}"
-        path = self.settings.shots_dir / f"{outcome.shot_id}.json"
-        try:
-            partial = path.with_suffix(".json.partial")  # readers never see half a summary
-            partial.write_text(json.dumps(summary, indent=2, default=str))
-            partial.replace(path)
-        except OSError as error:
-            log.error("shot %s: cannot write summary %s: %s", outcome.shot_id, path, error)
+        unsaved = self.store.write_summary(summary)
+        if unsaved:
+            self.fault_log.append(unsaved)
         self.shots_finalized += 1
         with self.machine.lock:
             if self.machine.state == ShotState.FINALIZING and self.machine.shot_id == outcome.shot_id:
                 self.machine.transition(ShotState.IDLE, "recorder", "shot file closed, summary written")
 
+    def _shot_problems(self, outcome: ShotOutcome) -> list[str]:
+        """Why a closed shot is not complete: its fault, cameras lost, events lost."""
+        problems = [outcome.fault] if outcome.fault else []
+        for name, worker in self.workers.items():
+            if worker.stats.state != CameraState.STREAMING:
+                problems.append(f"camera {name!r} {worker.stats.state.value}"
+                                + (f": {worker.stats.error}" if worker.stats.error else ""))
+        problems += [f"camera {name!r}: {n:,} events lost before the recorder"
+                     for name, n in outcome.dropped.items() if n]
+        return problems
+
     def shots(self) -> list[dict[str, Any]]:
-        out = []
-        for path in sorted(self.settings.shots_dir.glob("*.json"), reverse=True):
-            if path.name.endswith(".analysis.json"):
-                continue
-            try:
-                summary = json.loads(path.read_text())
-            except (OSError, ValueError):
-                continue
-            out.append(summary)
-        return out
+        """Every shot's summary, newest first; failed and recovered ones say so."""
+        return self.store.list()
 
     def shot_summary(self, shot_id: str) -> dict[str, Any] | None:
-        path = self.settings.shots_dir / f"{shot_id}.json"
-        if "/" in shot_id or not path.exists():
-            return None
-        return json.loads(path.read_text())
+        return self.store.get(shot_id)
 
     def shot_file(self, shot_id: str) -> Path | None:
         path = self.settings.shots_dir / f"{shot_id}.h5"
@@ -503,6 +513,32 @@ class LiveRig:
                          "ring_events": self.recorder.ring.events if self.recorder.ring else 0},
             "live": self.extractor.stats() if self.extractor is not None else None,
             "sync": self.last_sync.model_dump() if self.last_sync else None,
-            "shots_finalized": self.shots_finalized, "faults": self.faults[-20:],
+            "shots_finalized": self.shots_finalized, "faults": self.faults(),
+            "fault_log": self.fault_log[-20:],
         }
+
+    def faults(self) -> list[str]:
+        """Every reason the rig cannot record a shot well now (empty when healthy):
+        cameras not streaming, the pulse controller gone, the recorder stopped, the disk
+        below its reserve, the last shot's recording fault, summaries not written.
+        ``/healthz`` answers 503 with them."""
+        reasons = [f"camera {name!r} {worker.stats.state.value}"
+                   + (f": {worker.stats.error}" if worker.stats.error else "")
+                   for name, worker in self.workers.items()
+                   if worker.stats.state != CameraState.STREAMING]
+        controller = self.controller.status()
+        if not controller.connected:
+            reasons.append(f"pulse controller not connected: {controller.detail}")
+        reasons += self.recorder.faults()
+        try:
+            free = shutil.disk_usage(self.settings.shots_dir).free
+            if free < self.settings.min_free_bytes:
+                reasons.append(f"disk at {self.settings.shots_dir} has {free / 1e6:.0f} MB "
+                               f"free, below the {self.settings.min_free_bytes / 1e6:.0f} MB "
+                               "reserve")
+        except OSError as error:
+            reasons.append(f"shots directory {self.settings.shots_dir}: {error}")
+        if self.shot_fault:
+            reasons.append(self.shot_fault)
+        return reasons + self.store.faults()
 

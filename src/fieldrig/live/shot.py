@@ -130,6 +130,13 @@ class ShotMachine:
             self.last_fault = None
             return self.transition(ShotState.ARMED, actor, reason)
 
+    def record(self, record: Transition) -> None:
+        """Log a transition made outside this machine (a shot recovered at start)."""
+        with self._lock:
+            self._record(record)
+        for listener in self._listeners:
+            listener(record)
+
     def _record(self, record: Transition) -> None:
         log.info("shot %s: %s -> %s by %s: %s", record.shot_id, record.from_state.value,
                  record.to_state.value, record.actor, record.reason)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import fcntl
 import json
 import logging
 import threading
@@ -20,7 +21,7 @@ from collections import deque
 from concurrent.futures import Future
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import IO, Any
 
 import h5py
 import numpy as np
@@ -65,6 +66,15 @@ def _clock_json(camera: str, clock: ClockModel) -> bytes:
         raise RecordingError(f"camera {camera!r}: clock model JSON is {len(text)} bytes, "
                              f"more than the {CLOCK_JSON_BYTES} the file reserves")
     return text
+
+
+def _hold_shared_lock(path: Path) -> IO[bytes]:
+    """A shared ``flock`` on the file for as long as it is written: HDF5 drops its own lock
+    in SWMR mode, and this one tells ``recover`` (which asks for an exclusive lock) that
+    the writer is alive; readers take shared locks too, so none is refused."""
+    hold = path.open("rb")
+    fcntl.flock(hold, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    return hold
 
 
 def _write_rows(dataset: h5py.Dataset, block: np.ndarray, start: int) -> None:
@@ -378,6 +388,7 @@ class ShotWriter:
                 self._stream(name).clock = clock
             self._file.swmr_mode = True
             self._flush_locked()
+            self._hold = _hold_shared_lock(self.path)
         except BaseException:
             self._file.close()
             raise
@@ -515,6 +526,8 @@ class ShotWriter:
                 except (OSError, RuntimeError) as error:
                     raise RecordingError(f"{self.path}: closing the shot file failed: "
                                          f"{io_reason(error)}") from error
+                finally:
+                    self._hold.close()  # before the reopen below, which locks the file
             if not self._failed:
                 self._write_final_attributes()
 

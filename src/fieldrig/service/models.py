@@ -76,6 +76,9 @@ class Status(BaseModel):
     sync: SyncReport | None
     shots_finalized: int
     faults: list[str]
+    """Standing faults (LiveRig.faults); empty when healthy."""
+    fault_log: list[str] = []
+    """The last faults seen since start, oldest first."""
 
 
 class ShotSummary(BaseModel):
@@ -91,6 +94,10 @@ class ShotSummary(BaseModel):
     fault: str | None
     cameras: dict[str, dict[str, Any]]
     audit: list[Transition]
+    complete: bool = True
+    """False for a failed shot (a fault, a camera lost, events lost) or a recovered one."""
+    reason: str | None = None
+    """Why it is not complete."""
 
 
 class ShotList(BaseModel):
@@ -101,3 +108,4 @@ class Health(BaseModel):
     ok: bool
     state: str
     detail: str = ""
+    faults: list[str] = []

@@ -17,15 +17,13 @@ router = APIRouter(tags=["health"])
 
 @router.get("/healthz", response_model=Health, responses={503: {"model": Health}})
 def healthz(rig: RigDep, response: Response) -> Health:
-    """200 when every camera streams and the controller answers; 503 naming what is not."""
-    problems = [f"camera {n!r} {w.stats.state.value}" for n, w in rig.workers.items()
-                if w.stats.state != CameraState.STREAMING]
-    controller = rig.controller.status()
-    if not controller.connected:
-        problems.append(f"controller: {controller.detail}")
-    if problems:
+    """200 when the rig can record a shot; 503 naming every standing fault (LiveRig.faults:
+    cameras, controller, recorder, disk, the last shot's recording fault)."""
+    faults = rig.faults()
+    if faults:
         response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
-    return Health(ok=not problems, state=rig.machine.state.value, detail="; ".join(problems))
+    return Health(ok=not faults, state=rig.machine.state.value, detail="; ".join(faults),
+                  faults=faults)
 
 
 def _label(value: str) -> str:
