@@ -7,7 +7,7 @@ kept for it, so that the summary of the shot the disk filled up on is still writ
 A summary that cannot be written at all stays in memory: listed, and named as a fault.
 
 At daemon start (and by ``fieldrig recover``) every shot file that a writer left open,
-or that has no summary, is recovered (fieldrig.recording.recover) and gets a summary
+or that has no summary, is recovered (fieldrig.recording.recovery) and gets a summary
 with ``complete = false`` and the reason, and a line in the audit log.
 """
 
@@ -23,7 +23,7 @@ from typing import Any
 
 from fieldrig.live.shot import ShotMachine, ShotState, Transition
 from fieldrig.recording.layout import RecordingError, io_reason
-from fieldrig.recording.recover import FileRecovery, recover
+from fieldrig.recording.recovery import FileRecovery, recover
 from fieldrig.recording.superblock import read_superblock
 
 log = logging.getLogger(__name__)

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
         RecordingError,
     )
     from fieldrig.recording.reader import ShotReader
-    from fieldrig.recording.recover import recover
+    from fieldrig.recording.recovery import recover
     from fieldrig.recording.tree import read_tree, write_tree
     from fieldrig.recording.writer import ShotWriter
 
@@ -37,7 +37,7 @@ _HOMES = {
     "ShotWriter": "writer",
     "read_tree": "tree",
     "write_tree": "tree",
-    "recover": "recover",
+    "recover": "recovery",
 }
 
 __all__ = [
