@@ -1,7 +1,9 @@
-"""kill -9 in the middle of a shot: the file stays readable, holding what was flushed."""
+"""kill -9 in the middle of a shot: the file stays readable, holding what was flushed, and
+the restarted daemon recovers it: listed, with a summary that says it is incomplete."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -10,6 +12,7 @@ import sys
 import time
 
 import httpx
+import pytest
 
 from fieldrig.service.auth import hash_token
 
@@ -43,7 +46,15 @@ def _every_camera_flushed(path) -> bool:
         return False
 
 
-def test_shot_file_survives_kill_9(tmp_path):
+def _daemon(station, tokens, port, shots) -> subprocess.Popen:
+    env = {**os.environ, "FIELDRIG_FLUSH_INTERVAL_S": "0.2"}
+    return subprocess.Popen(
+        [sys.executable, "-m", "fieldrig", "serve", "--station", str(station), "--tokens", str(tokens),
+         "--port", str(port), "--shots-dir", str(shots)],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def test_shot_file_survives_kill_9_and_is_recovered_at_restart(tmp_path):
     station = tmp_path / "station.toml"
     text = DEFAULT_STATION.read_text()
     # A lighter blast (as in test_service_http), added to the default scene's [sim] table.
@@ -54,11 +65,8 @@ def test_shot_file_survives_kill_9(tmp_path):
     tokens = tmp_path / "tokens.toml"
     tokens.write_text(f'[[token]]\nname = "t"\nrole = "operator"\nsha256 = "{hash_token("k")}"\n')
     port = _free_port()
-    env = {**os.environ, "FIELDRIG_FLUSH_INTERVAL_S": "0.2"}
-    daemon = subprocess.Popen(
-        [sys.executable, "-m", "fieldrig", "serve", "--station", str(station), "--tokens", str(tokens),
-         "--port", str(port), "--shots-dir", str(tmp_path / "shots")],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    shots = tmp_path / "shots"
+    daemon = _daemon(station, tokens, port, shots)
     headers = {"Authorization": "Bearer k"}
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as client:
@@ -74,7 +82,7 @@ def test_shot_file_survives_kill_9(tmp_path):
                 time.sleep(0.5)
             shot_id = armed.json()["shot_id"]
             client.post("/api/v1/fire", headers=headers)
-            path = tmp_path / "shots" / f"{shot_id}.h5"
+            path = shots / f"{shot_id}.h5"
             # Read it while it is written (SWMR) until every camera's data shows.
             while not _every_camera_flushed(path):
                 assert time.monotonic() < deadline + 60, "no flushed data from every camera"
@@ -82,11 +90,52 @@ def test_shot_file_survives_kill_9(tmp_path):
     finally:
         daemon.send_signal(signal.SIGKILL)
         daemon.wait(10)
+    import h5py
+
     from fieldrig.recording import ShotReader
 
-    with ShotReader(tmp_path / "shots" / f"{shot_id}.h5") as shot:
+    with ShotReader(path) as shot:
         assert not shot.complete
+        counts = {}
         for camera in ("left", "middle", "right"):
-            assert shot.event_count(camera) > 0
+            counts[camera] = shot.event_count(camera)
+            assert counts[camera] > 0
             t = shot.events(camera)["t"]
             assert (t[1:] >= t[:-1]).all()
+    with pytest.raises(OSError, match="already open for write"):
+        h5py.File(path, "r")
+
+    # Restarted on the same shots directory, the daemon recovers and lists the shot.
+    port = _free_port()
+    daemon = _daemon(station, tokens, port, shots)
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as client:
+            deadline = time.monotonic() + 90
+            while True:
+                try:
+                    listed = client.get("/api/v1/shots", headers=headers)
+                    if listed.status_code == 200:
+                        break
+                except httpx.TransportError:
+                    pass
+                assert time.monotonic() < deadline, "restarted daemon never answered"
+                time.sleep(0.5)
+            assert [s["shot_id"] for s in listed.json()["shots"]] == [shot_id]
+            summary = client.get(f"/api/v1/shots/{shot_id}", headers=headers)
+            assert summary.status_code == 200
+    finally:
+        daemon.terminate()
+        daemon.wait(30)
+    summary = summary.json()
+    assert summary["complete"] is False and "stopped without closing" in summary["reason"]
+    assert summary["ended_by"] == "recovered"
+    for camera in ("left", "middle", "right"):
+        assert summary["cameras"][camera]["events"] == counts[camera]
+        assert summary["cameras"][camera]["index_consistent"]
+    with h5py.File(path, "r") as f:  # plain h5py, no SWMR: the write flags are cleared
+        assert len(f["cameras/middle/events"]) == counts["middle"]
+    audit = [json.loads(line) for line in (shots / "audit.jsonl").read_text().splitlines()]
+    mine = [a for a in audit if a["shot_id"] == shot_id]
+    assert [a["to_state"] for a in mine][:3] == ["armed", "triggered", "recording"]
+    assert mine[-1]["actor"] == "recovery" and mine[-1]["to_state"] == "idle"
+    assert [a["to_state"] for a in summary["audit"]] == [a["to_state"] for a in mine]
