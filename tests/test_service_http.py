@@ -249,6 +249,15 @@ def test_disk_full_mid_shot_ends_in_a_visible_fault_with_a_valid_file(daemon):
     assert summary["ended_by"] == "fault" and "No space left" in summary["fault"]
     status = client.get("/api/v1/status", headers=auth(VIEWER)).json()
     assert status["shot"]["state"] == "idle" and "No space left" in status["shot"]["last_fault"]
+    health = client.get("/healthz")
+    assert health.status_code == 503 and not health.json()["ok"]
+    assert any(f.startswith(f"shot {shot_id} failed") and "No space left" in f
+               for f in health.json()["faults"])
+    assert health.json()["faults"] == status["faults"]
+    listed = client.get("/api/v1/shots", headers=auth(VIEWER)).json()["shots"]
+    assert listed[0]["shot_id"] == shot_id and listed[0]["complete"] is False
+    assert "No space left" in listed[0]["reason"]
+    assert not list(rig.settings.shots_dir.glob("*.partial"))
     from fieldrig.recording import ShotReader
 
     with ShotReader(rig.settings.shots_dir / f"{shot_id}.h5") as shot:
