@@ -7,7 +7,6 @@ import errno
 import json
 import shutil
 import subprocess
-import time
 import uuid
 
 import pytest
@@ -22,17 +21,9 @@ from fieldrig.live.shot_store import RESERVE_NAME, ShotStore
 from fieldrig.recording import ShotReader
 
 from ._live_doubles import FakeController, MemoryWriter, UniformRig
+from .test_live_rig import wait_for
 
 SPEED = 10.0
-
-
-def wait_for(predicate, timeout_s=20.0, what="condition"):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(0.01)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def _rig(station, shots_dir, writer=MemoryWriter) -> LiveRig:

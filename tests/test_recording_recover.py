@@ -26,6 +26,7 @@ _WRITER = """
 import sys
 import numpy as np
 from fieldrig.bench.record import synthetic_events
+from fieldrig.events import TRIGGER_DTYPE
 from fieldrig.recording import ShotWriter
 from fieldrig.station import load_station
 path, station_path = sys.argv[1:3]

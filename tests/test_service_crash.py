@@ -46,6 +46,19 @@ def _every_camera_flushed(path) -> bool:
         return False
 
 
+def _until_ok(request, deadline: float, what: str) -> httpx.Response:
+    """``request()`` again until it answers 200 (the daemon is starting meanwhile)."""
+    while True:
+        try:
+            reply = request()
+            if reply.status_code == 200:
+                return reply
+        except httpx.TransportError:
+            pass
+        assert time.monotonic() < deadline, what
+        time.sleep(0.5)
+
+
 def _daemon(station, tokens, port, shots) -> subprocess.Popen:
     env = {**os.environ, "FIELDRIG_FLUSH_INTERVAL_S": "0.2"}
     return subprocess.Popen(
@@ -71,15 +84,8 @@ def test_shot_file_survives_kill_9_and_is_recovered_at_restart(tmp_path):
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as client:
             deadline = time.monotonic() + 90
-            while True:
-                try:
-                    armed = client.post("/api/v1/arm", json={"post_trigger_ms": 30_000}, headers=headers)
-                    if armed.status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                assert time.monotonic() < deadline, "daemon never armed"
-                time.sleep(0.5)
+            armed = _until_ok(lambda: client.post("/api/v1/arm", json={"post_trigger_ms": 30_000},
+                                                  headers=headers), deadline, "daemon never armed")
             shot_id = armed.json()["shot_id"]
             client.post("/api/v1/fire", headers=headers)
             path = shots / f"{shot_id}.h5"
@@ -110,16 +116,8 @@ def test_shot_file_survives_kill_9_and_is_recovered_at_restart(tmp_path):
     daemon = _daemon(station, tokens, port, shots)
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as client:
-            deadline = time.monotonic() + 90
-            while True:
-                try:
-                    listed = client.get("/api/v1/shots", headers=headers)
-                    if listed.status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                assert time.monotonic() < deadline, "restarted daemon never answered"
-                time.sleep(0.5)
+            listed = _until_ok(lambda: client.get("/api/v1/shots", headers=headers),
+                               time.monotonic() + 90, "restarted daemon never answered")
             assert [s["shot_id"] for s in listed.json()["shots"]] == [shot_id]
             summary = client.get(f"/api/v1/shots/{shot_id}", headers=headers)
             assert summary.status_code == 200

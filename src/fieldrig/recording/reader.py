@@ -7,7 +7,8 @@ import ctypes
 import json
 import logging
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -72,6 +73,20 @@ def _swmr_access() -> h5py.h5p.PropFAID:
     if set_attempts(access.id, SWMR_READ_ATTEMPTS) < 0:
         log.warning("H5Pset_metadata_read_attempts failed: SWMR reads keep HDF5's default")
     return access
+
+
+@dataclass
+class ChunkCheck:
+    """What :meth:`ShotReader.check_chunks` found."""
+
+    damage: list[str]
+    """Chunks that cannot be read (checksum, decompression), one line each."""
+    disorder: list[str]
+    """Times that go back, index rows that do not match the events."""
+    first_t: int | None
+    """The time of the camera's first event, if chunk 0 was read."""
+    last_t: int | None
+    """The time of the last event read."""
 
 
 def _chunk_reason(error: Exception) -> str:
@@ -196,6 +211,11 @@ class ShotReader:
     def complete(self) -> bool:
         """True once the writer closed the file; False while writing or after a crash."""
         return bool(self._file[STATE_DATASET][0]["complete"])
+
+    @property
+    def flushed_unix(self) -> float:
+        """Wall time of the writer's last flush (s since 1970; 0 before any)."""
+        return float(self._file[STATE_DATASET][0]["flushed_unix"])
 
     @property
     def checksums(self) -> bool:
@@ -382,45 +402,63 @@ class ShotReader:
                 problems.append(f"{where}: {what} goes back in time")
             elif name == "index":
                 index = data
+        n = self.event_count(camera)
+        check = self.check_chunks(camera, range(self.chunk_count(camera)), index, progress)
+        problems += check.damage + check.disorder
+        if index is not None and len(index):
+            past = int(np.count_nonzero(index["offset"] > n))
+            if past and self.complete:
+                problems.append(f"{where}: {past} index rows point past the {n:,} events")
+            at_end = index["offset"] == n
+            if check.last_t is not None and np.any(index["t"][at_end] <= check.last_t):
+                problems.append(f"{where}: index rows at the end do not follow the last event")
+        return problems
+
+    def chunk_count(self, camera: str) -> int:
+        dataset = self._group(camera)["events"]
+        return -(-dataset.shape[0] // dataset.chunks[0])
+
+    def check_chunks(self, camera: str, chunks: Iterable[int], index: np.ndarray | None,
+                     progress: Callable[[int], None] | None = None) -> ChunkCheck:
+        """Read the events chunks numbered ``chunks`` (ascending): which cannot be read,
+        whether times go back, whether the ``index`` rows over them match their times."""
+        where = f"{self.path}: camera {camera!r}"
         dataset = self._events_dataset(camera)
-        n, chunk = dataset.shape[0], dataset.chunks[0]
+        n, size = dataset.shape[0], dataset.chunks[0]
         offsets = index["offset"] if index is not None else np.zeros(0, np.int64)
-        last_t: int | None = None
-        for first in range(0, n, chunk):
-            end = min(first + chunk, n)
+        check = ChunkCheck([], [], None, None)
+        previous_end = None
+        for k in chunks:
+            first, end = k * size, min((k + 1) * size, n)
+            follows = previous_end == first and check.last_t is not None
             try:
                 t = dataset[first:end]["t"]
             except HDF5_ERRORS as error:
-                problems.append(self._chunk_damage(camera, dataset, first, end, error))
-                last_t = None
+                check.damage.append(self._chunk_damage(camera, dataset, first, end, error))
+                previous_end = None
                 continue
             back = np.flatnonzero(np.diff(t) < 0)
-            if back.size or (last_t is not None and t[0] < last_t):
+            if back.size or (follows and t[0] < check.last_t):
                 at = first + (int(back[0]) + 1 if back.size else 0)
-                problems.append(f"{where}: event {at:,} goes back in time")
+                check.disorder.append(f"{where}: event {at:,} goes back in time")
             if index is not None:
                 rows = slice(*np.searchsorted(offsets, [first, end]))
                 local = offsets[rows] - first
+                # Row k: the events from its offset on have t >= t_k, those before t < t_k.
                 before = np.where(local > 0, t[np.maximum(local - 1, 0)],
-                                  np.iinfo(np.int64).min if last_t is None else last_t)
+                                  check.last_t if follows else np.iinfo(np.int64).min)
                 bad = (t[local] < index["t"][rows]) | (before >= index["t"][rows])
-                if first > 0 and last_t is None:  # the chunk before is damaged: no check
-                    bad &= local > 0
                 if bad.any():
                     row = rows.start + int(np.flatnonzero(bad)[0])
-                    problems.append(f"{where}: index row {row} (t {int(index['t'][row]):,} us) "
-                                    f"does not match the events at offset {int(offsets[row]):,}")
-            last_t = int(t[-1])
+                    check.disorder.append(
+                        f"{where}: index row {row} (t {int(index['t'][row]):,} us) does not "
+                        f"match the events at offset {int(offsets[row]):,}")
+            if k == 0:
+                check.first_t = int(t[0])
+            check.last_t, previous_end = int(t[-1]), end
             if progress is not None:
                 progress(end - first)
-        if index is not None and len(index):
-            past = int(np.count_nonzero(offsets > n))
-            if past and self.complete:
-                problems.append(f"{where}: {past} index rows point past the {n:,} events")
-            at_end = offsets == n
-            if last_t is not None and np.any(index["t"][at_end] <= last_t):
-                problems.append(f"{where}: index rows at the end do not follow the last event")
-        return problems
+        return check
 
     def info(self) -> dict[str, Any]:
         """A summary: shot, station, and per camera counts, span, rate, clock, counters."""

@@ -20,13 +20,13 @@ import numpy as np
 from pydantic import BaseModel
 
 from fieldrig.recording.layout import RecordingError
-from fieldrig.recording.reader import HDF5_ERRORS, ShotReader
+from fieldrig.recording.reader import ShotReader
 from fieldrig.recording.superblock import check_intact, clear_write_flags
 
 TAIL_CHUNKS = 2
-"""Chunks read at the end of each camera's events: the ones a dying writer may have been
-rewriting (the partial last chunk is stored again once full). ``fieldrig info --verify``
-reads all of them."""
+"""Chunks read at the end of each camera's events (with the first): the ones a dying
+writer may have been rewriting (the partial last chunk is stored again once full).
+``fieldrig info --verify`` reads all of them."""
 
 
 class CameraRecovery(BaseModel):
@@ -91,40 +91,18 @@ def _camera(reader: ShotReader, camera: str) -> CameraRecovery:
     counters = reader.counters(camera)
     triggers = reader.triggers(camera)
     index = reader.index(camera)
-    dataset = reader._events_dataset(camera)
-    n, chunk = int(dataset.shape[0]), dataset.chunks[0]
-    damage: list[str] = []
-    first_t = last_t = None
-    consistent = True
-    if n:
-        try:
-            first_t = int(dataset[0]["t"])
-        except HDF5_ERRORS as error:
-            damage.append(reader._chunk_damage(camera, dataset, 0, min(chunk, n), error))
-        newest_first = range((n - 1) // chunk * chunk, -1, -chunk)[:TAIL_CHUNKS]
-        for first in newest_first:
-            end = min(first + chunk, n)
-            try:
-                t = dataset[first:end]["t"]
-            except HDF5_ERRORS as error:  # complete only up to the chunk before it
-                damage.append(reader._chunk_damage(camera, dataset, first, end, error))
-                continue
-            if last_t is None:
-                last_t = int(t[-1])
-            rows = (index["offset"] >= first) & (index["offset"] < end)
-            local = index["offset"][rows] - first
-            before = t[np.maximum(local - 1, 0)]
-            consistent &= bool(np.all((t[local] >= index["t"][rows]) &
-                                      ((local == 0) | (before < index["t"][rows]))))
-    past = int(np.count_nonzero(index["offset"] > n))
+    n, chunks = reader.event_count(camera), reader.chunk_count(camera)
+    # The first chunk and the tail, which a dying writer may have been rewriting.
+    read = sorted({0, *range(max(0, chunks - TAIL_CHUNKS), chunks)}) if chunks else []
+    check = reader.check_chunks(camera, read, index)
     return CameraRecovery(
-        events=n, triggers=len(triggers), t_first_us=first_t, t_last_us=last_t,
-        complete_until_us=last_t,
+        events=n, triggers=len(triggers), t_first_us=check.first_t, t_last_us=check.last_t,
+        complete_until_us=check.last_t,
         triggers_until_us=int(triggers["t"][-1]) if len(triggers) else None,
-        index_rows=len(index), index_rows_past_events=past,
-        index_consistent=consistent and bool(np.all(np.diff(index["offset"]) >= 0)),
+        index_rows=len(index), index_rows_past_events=int(np.count_nonzero(index["offset"] > n)),
+        index_consistent=not check.disorder and bool(np.all(np.diff(index["offset"]) >= 0)),
         received=counters["received"], written=counters["written"],
-        dropped=counters["dropped"], damage=damage)
+        dropped=counters["dropped"], damage=check.damage + check.disorder)
 
 
 def recover(path: str | Path) -> FileRecovery:
@@ -139,7 +117,7 @@ def recover(path: str | Path) -> FileRecovery:
     cleared = clear_write_flags(path) if superblock.open_for_write else False
     with ShotReader(path) as reader:
         complete = reader.complete
-        flushed = float(reader._file["state"][0]["flushed_unix"])
+        flushed = reader.flushed_unix
         cameras = {camera: _camera(reader, camera) for camera in reader.cameras}
         shot_id, label, fire = reader.shot_id, reader.label, reader.fire_time_us
     flushed_utc = (datetime.datetime.fromtimestamp(flushed, datetime.UTC)
