@@ -9,6 +9,7 @@ import shutil
 import subprocess
 import uuid
 
+import h5py
 import pytest
 
 from fieldrig.drivers.sim import sim_camera, sim_session
@@ -18,7 +19,6 @@ from fieldrig.live.recorder import shot_writer
 from fieldrig.live.rig import LiveRig, RigSettings, clock_check
 from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow
 from fieldrig.live.shot_store import RESERVE_NAME, ShotStore
-from fieldrig.recording import ShotReader
 
 from ._live_doubles import FakeController, MemoryWriter, UniformRig
 from .test_live_rig import wait_for
@@ -181,8 +181,11 @@ def test_a_really_full_disk_fails_the_shot_visibly_and_keeps_the_summary(station
         summary = json.loads((shots / f"{shot_id}.json").read_text())  # the reserve's room
         assert summary["complete"] is False and "No space left" in summary["reason"]
         assert live.shots()[0]["shot_id"] == shot_id
+        # The file was recovered at once: per camera what it holds, plain h5py opens it.
+        held = summary["recovery"]["file"]["cameras"]
+        assert sum(camera["events"] for camera in held.values()) > 0
     finally:
         live.stop()
-    with ShotReader(shots / f"{shot_id}.h5") as shot:  # what was flushed stays readable
-        assert not shot.complete
-        assert sum(shot.event_count(c) for c in shot.cameras) > 0
+    with h5py.File(shots / f"{shot_id}.h5", "r") as f:
+        assert {name: len(f[f"cameras/{name}/events"]) for name in held} == \
+            {name: camera["events"] for name, camera in held.items()}

@@ -104,6 +104,7 @@ def test_health_metrics_and_page(daemon):
     assert 'fieldrig_camera_events_total{camera="middle"}' in metrics
     assert 'fieldrig_bus_dropped_events_total{consumer="recorder"} 0' in metrics
     assert "fieldrig_live_keep_every 1" in metrics  # the daemon's live extractor never thins
+    assert "fieldrig_faults 0" in metrics
     assert "fieldrig live" in client.get("/").text
 
 

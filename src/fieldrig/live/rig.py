@@ -450,6 +450,11 @@ class LiveRig:
         if outcome.fault is not None:
             self.shot_fault = f"shot {outcome.shot_id} failed: {outcome.fault}"
             self.fault_log.append(self.shot_fault)
+            # A writer that failed may leave the file flagged open: clear that now (5 bytes
+            # in place, so a full disk allows it) and say what the file holds per camera.
+            recovered, reason = self.store.recover_file(outcome.path)
+            summary["recovery"] = {"at": _now(), "by": "recorder", "reason": reason,
+                                   "file": recovered.model_dump() if recovered else None}
         if self.extractor is not None:
             summary["live"] = self.extractor.shot_summary(outcome.shot_id)
         if self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None:

@@ -150,14 +150,19 @@ class ShotStore:
                 done.append(path.stem)
         return done
 
+    @staticmethod
+    def recover_file(path: Path) -> tuple[FileRecovery | None, str]:
+        """Recover the file (fieldrig.recording.recovery); the outcome and one line."""
+        try:
+            outcome = recover(path)
+            return outcome, outcome.reason
+        except RecordingError as error:
+            return None, f"cannot be recovered: {error}"
+
     def recover_shot(self, path: Path, actor: str) -> dict[str, Any]:
         """Recover one shot file: its summary (written), with the outcome under ``recovery``."""
         shot_id = path.stem
-        try:
-            outcome: FileRecovery | None = recover(path)
-            reason = outcome.reason
-        except RecordingError as error:
-            outcome, reason = None, f"cannot be recovered: {error}"
+        outcome, reason = self.recover_file(path)
         log.warning("shot %s: recovered: %s", shot_id, reason)
         history = self._audit_history(shot_id)
         last_state = history[-1].to_state if history else ShotState.RECORDING

@@ -71,6 +71,8 @@ def prometheus_text(rig: LiveRig) -> str:
            [({}, int(rig.controller.status().connected))])
     metric("fieldrig_recorder_flushes_total", "counter", "Timed flushes of the open shot file.",
            [({}, rig.recorder.flushes)])
+    metric("fieldrig_faults", "gauge", "Standing faults: the reasons /healthz answers 503 with.",
+           [({}, len(rig.faults()))])
     if rig.extractor is not None:
         live = rig.extractor.stats()
         metric("fieldrig_live_skipped_events_total", "counter",
