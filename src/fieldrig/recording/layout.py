@@ -12,7 +12,7 @@ from typing import Any
 import hdf5plugin
 import numpy as np
 
-from fieldrig.errors import FieldrigError
+from fieldrig.recording.errors import RecordingError
 
 FORMAT_NAME = "fieldrig-shot"
 FORMAT_VERSION = 1
@@ -52,10 +52,6 @@ BITSHUFFLE_BLOCK_EVENTS = 2048
 """Bitshuffle block: 2048 events (28 KiB) stay in cache while they are transposed."""
 TRIGGER_CHUNK = 4096
 INDEX_CHUNK = 4096
-
-
-class RecordingError(FieldrigError):
-    """A shot file that cannot be written or read; the message names the file and camera."""
 
 
 def io_reason(error: Exception) -> str:

@@ -22,7 +22,7 @@ import struct
 from dataclasses import dataclass
 from pathlib import Path
 
-from fieldrig.recording.layout import RecordingError
+from fieldrig.recording.errors import RecordingError
 
 SIGNATURE = b"\x89HDF\r\n\x1a\n"
 WRITE_ACCESS = 0x01
