@@ -97,8 +97,10 @@ def _chunk_reason(error: Exception) -> str:
 
 
 class ShotReader:
-    """Read a shot file. Opens SWMR-readable, so it works on a file being written
-    (call :meth:`refresh` to see new data) and on one whose writer was killed."""
+    """Read a shot file: closed, being written (opened SWMR-readable; call :meth:`refresh`
+    to see new data) or left by a writer that was killed. A truncated or damaged file
+    is a RecordingError in one line naming the file, and the camera and master-time
+    range for a damaged chunk; never a hang, never other data."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
