@@ -476,11 +476,7 @@ class LiveRig:
 
     def _shot_problems(self, outcome: ShotOutcome) -> list[str]:
         """Why a closed shot is not complete: its fault, cameras lost, events lost."""
-        problems = [outcome.fault] if outcome.fault else []
-        for name, worker in self.workers.items():
-            if worker.stats.state != CameraState.STREAMING:
-                problems.append(f"camera {name!r} {worker.stats.state.value}"
-                                + (f": {worker.stats.error}" if worker.stats.error else ""))
+        problems = ([outcome.fault] if outcome.fault else []) + self._cameras_not_streaming()
         problems += [f"camera {name!r}: {n:,} events lost before the recorder"
                      for name, n in outcome.dropped.items() if n]
         return problems
@@ -522,15 +518,18 @@ class LiveRig:
             "fault_log": self.fault_log[-20:],
         }
 
+    def _cameras_not_streaming(self) -> list[str]:
+        return [f"camera {name!r} {worker.stats.state.value}"
+                + (f": {worker.stats.error}" if worker.stats.error else "")
+                for name, worker in self.workers.items()
+                if worker.stats.state != CameraState.STREAMING]
+
     def faults(self) -> list[str]:
         """Every reason the rig cannot record a shot well now (empty when healthy):
         cameras not streaming, the pulse controller gone, the recorder stopped, the disk
         below its reserve, the last shot's recording fault, summaries not written.
         ``/healthz`` answers 503 with them."""
-        reasons = [f"camera {name!r} {worker.stats.state.value}"
-                   + (f": {worker.stats.error}" if worker.stats.error else "")
-                   for name, worker in self.workers.items()
-                   if worker.stats.state != CameraState.STREAMING]
+        reasons = self._cameras_not_streaming()
         controller = self.controller.status()
         if not controller.connected:
             reasons.append(f"pulse controller not connected: {controller.detail}")
