@@ -416,7 +416,7 @@ def test_direct_compression_failure_names_file_and_camera(tmp_path, station, mon
     writer.append("middle", events[:10_000])
     writer.flush()
 
-    def broken(chunk, out):
+    def broken(chunk, out, checksum):
         raise RuntimeError("bitshuffle compression failed (code -1)")
 
     monkeypatch.setattr(_bshuf, "compress_chunk", broken)

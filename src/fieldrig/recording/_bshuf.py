@@ -70,9 +70,10 @@ def out_buffer(n_elements: int, element_bytes: int) -> np.ndarray:
     return np.empty(HEADER_BYTES + bound + CHECKSUM_BYTES, np.uint8)
 
 
-def compress_chunk(chunk: np.ndarray, out: np.ndarray) -> memoryview:
+def compress_chunk(chunk: np.ndarray, out: np.ndarray, checksum: bool = True) -> memoryview:
     """Compress one whole chunk (contiguous) into ``out`` and append its Fletcher32
-    checksum; the bytes to store, those of HDF5's pipeline bitshuffle + fletcher32.
+    checksum (unless ``checksum`` is False); the bytes to store, those of HDF5's pipeline
+    bitshuffle (+ fletcher32).
 
     Raises RuntimeError if bitshuffle reports an error (its negative code).
     """
@@ -84,5 +85,7 @@ def compress_chunk(chunk: np.ndarray, out: np.ndarray) -> memoryview:
     if written < 0:
         raise RuntimeError(f"bitshuffle compression failed (code {written})")
     end = HEADER_BYTES + written
+    if not checksum:
+        return memoryview(out)[:end]
     struct.pack_into("<I", out, end, _kernels.fletcher32(out[:end]))
     return memoryview(out)[:end + CHECKSUM_BYTES]

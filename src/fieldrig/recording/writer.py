@@ -303,6 +303,8 @@ class _DirectStream(_CameraStream):
     def __init__(self, group: h5py.Group, chunk_events: int, index_step_us: int,
                  filters: dict[str, Any]) -> None:
         super().__init__(group, chunk_events, index_step_us, filters)
+        self.checksum = bool(filters.get("fletcher32"))
+        """Append the Fletcher32 checksum as the dataset's pipeline does after bitshuffle."""
         self.slot = _Slot(chunk_events)
         self.filled = 0
         self.partial_stored = False
@@ -327,7 +329,8 @@ class _DirectStream(_CameraStream):
                 self.write_index()
                 self.partial_stored = False
             else:
-                job = _bshuf.pool().submit(_bshuf.compress_chunk, self.slot.events, self.slot.out)
+                job = _bshuf.pool().submit(_bshuf.compress_chunk, self.slot.events, self.slot.out,
+                                           self.checksum)
                 self.in_flight.append((self.slot, job))
                 self.slot = self.free.pop() if self.free else _Slot(self.chunk)
             self.filled = 0
