@@ -187,3 +187,15 @@ def test_damaged_metadata_is_one_line_and_never_hangs(shot, tmp_path, crashed, c
     path.write_bytes(data)
     line = _one_error_line(_run(_command(command, path, tmp_path)))
     assert str(path) in line and "damaged" in line
+
+
+@pytest.mark.parametrize("command", ["info", "verify", "sync-check", "analyze", "export"])
+def test_a_camera_s_damaged_dataset_header_names_the_camera(shot, tmp_path, command):
+    with h5py.File(shot, "r") as f:
+        address = h5py.h5o.get_info(f["cameras/left/events"].id).addr
+    data = bytearray(shot.read_bytes())
+    data[address + 8:address + 40] = bytes(32)
+    path = tmp_path / "header.h5"
+    path.write_bytes(data)
+    line = _one_error_line(_run(_command(command, path, tmp_path)))
+    assert str(path) in line and "camera 'left'" in line and "damaged" in line

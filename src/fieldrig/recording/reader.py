@@ -187,10 +187,11 @@ class ShotReader:
         """See what an SWMR writer flushed since the file was opened or last refreshed."""
         if not self._file.swmr_mode:
             return
-        self._file[STATE_DATASET].refresh()
-        for group in self._file[CAMERAS_GROUP].values():
-            for name in _CAMERA_DATASETS:
-                group[name].refresh()
+        with self._damage_named("metadata"):
+            self._file[STATE_DATASET].refresh()
+            for group in self._file[CAMERAS_GROUP].values():
+                for name in _CAMERA_DATASETS:
+                    group[name].refresh()
 
     # -- metadata --------------------------------------------------------------------------
     @property
@@ -212,7 +213,8 @@ class ShotReader:
     @property
     def complete(self) -> bool:
         """True once the writer closed the file; False while writing or after a crash."""
-        return bool(self._file[STATE_DATASET][0]["complete"])
+        with self._damage_named("the shot's state"):
+            return bool(self._file[STATE_DATASET][0]["complete"])
 
     @property
     def flushed_unix(self) -> float:
@@ -228,7 +230,8 @@ class ShotReader:
 
     @property
     def fire_time_us(self) -> int | None:
-        t = int(self._file[STATE_DATASET][0]["fire_time_us"])
+        with self._damage_named("the shot's state"):
+            t = int(self._file[STATE_DATASET][0]["fire_time_us"])
         return None if t == NO_FIRE_TIME else t
 
     @property
@@ -252,7 +255,8 @@ class ShotReader:
         it and copied out again (a quarter of a whole read's time)."""
         access = h5py.h5p.create(h5py.h5p.DATASET_ACCESS)
         access.set_chunk_cache(0, 0, 1.0)
-        return h5py.Dataset(h5py.h5d.open(self._group(camera).id, b"events", access))
+        with self._damage_named(f"camera {camera!r}: events"):
+            return h5py.Dataset(h5py.h5d.open(self._group(camera).id, b"events", access))
 
     def clock(self, camera: str) -> ClockModel:
         """The camera's local -> master clock model as of the last flush."""
@@ -267,7 +271,8 @@ class ShotReader:
 
     # -- data ------------------------------------------------------------------------------
     def event_count(self, camera: str) -> int:
-        return int(self._group(camera)["events"].shape[0])
+        with self._damage_named(f"camera {camera!r}: events"):
+            return int(self._group(camera)["events"].shape[0])
 
     def triggers(self, camera: str) -> np.ndarray:
         with self._damage_named(f"camera {camera!r}: trigger edges"):
@@ -386,7 +391,8 @@ class ShotReader:
         (empty: the file is intact); ``progress`` gets the events read."""
         problems = []
         for camera in self.cameras:
-            problems += self._verify_camera(camera, progress)
+            with self._damage_named(f"camera {camera!r}"):
+                problems += self._verify_camera(camera, progress)
         return problems
 
     def _verify_camera(self, camera: str, progress: Callable[[int], None] | None) -> list[str]:
@@ -417,7 +423,7 @@ class ShotReader:
         return problems
 
     def chunk_count(self, camera: str) -> int:
-        dataset = self._group(camera)["events"]
+        dataset = self._events_dataset(camera)
         return -(-dataset.shape[0] // dataset.chunks[0])
 
     def check_chunks(self, camera: str, chunks: Iterable[int], index: np.ndarray | None,
@@ -462,25 +468,29 @@ class ShotReader:
                 progress(end - first)
         return check
 
+    def _camera_info(self, name: str) -> dict[str, Any]:
+        dataset = self._events_dataset(name)
+        n = int(dataset.shape[0])
+        first = int(self._read_events(name, dataset, 0, 1)["t"][0]) if n else None
+        last = int(self._read_events(name, dataset, n - 1, n)["t"][0]) if n else None
+        span = (last - first) if n else 0
+        return {
+            "events": n,
+            "triggers": int(self._group(name)["triggers"].shape[0]),
+            "t_first_us": first,
+            "t_last_us": last,
+            "span_us": span,
+            "rate_mev_s": (n / span) if span > 0 else None,
+            "clock": self.clock(name).model_dump(mode="json"),
+            "counters": self.counters(name),
+        }
+
     def info(self) -> dict[str, Any]:
         """A summary: shot, station, and per camera counts, span, rate, clock, counters."""
         cameras = {}
         for name in self.cameras:
-            dataset = self._events_dataset(name)
-            n = int(dataset.shape[0])
-            first = int(self._read_events(name, dataset, 0, 1)["t"][0]) if n else None
-            last = int(self._read_events(name, dataset, n - 1, n)["t"][0]) if n else None
-            span = (last - first) if n else 0
-            cameras[name] = {
-                "events": n,
-                "triggers": int(self._group(name)["triggers"].shape[0]),
-                "t_first_us": first,
-                "t_last_us": last,
-                "span_us": span,
-                "rate_mev_s": (n / span) if span > 0 else None,
-                "clock": self.clock(name).model_dump(mode="json"),
-                "counters": self.counters(name),
-            }
+            with self._damage_named(f"camera {name!r}"):
+                cameras[name] = self._camera_info(name)
         attrs = self._file.attrs
         return {
             "path": str(self.path),
