@@ -19,6 +19,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (--verify)")
 
 
+_INCOMPLETE = ("INCOMPLETE (still being written, or the writer stopped: `fieldrig recover` "
+               "makes such a file readable by any HDF5 reader)")
+
+
 def _us(t: int | None) -> str:
     return "-" if t is None else f"{t / 1e6:.6f} s"
 
@@ -29,7 +33,7 @@ def format_info(info: dict) -> str:
         f"shot {info['shot_id']}" + (f"  ({info['label']})" if info["label"] else ""),
         f"  file       {info['path']}  {info['file_bytes'] / 1e6:.2f} MB  {info['format']}, "
         f"{info['compression']}",
-        f"  status     {'complete' if info['complete'] else 'INCOMPLETE (still being written, or the writer stopped)'}",
+        f"  status     {'complete' if info['complete'] else _INCOMPLETE}",
         f"  station    {info['station']}",
         f"  created    {info['created_utc']} by {info['software']}",
         f"  fire time  {_us(info['fire_time_us'])}",
