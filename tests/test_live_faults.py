@@ -149,6 +149,8 @@ def test_start_recovers_a_shot_without_summary(station, tmp_path):
 def small_disk(tmp_path):
     """A 24 MiB tmpfs: a real ENOSPC. Needs mount rights (root in a container with
     CAP_SYS_ADMIN); skipped elsewhere."""
+    if shutil.which("mount") is None:
+        pytest.skip("no mount command: cannot make a small tmpfs for a real full disk")
     mount = tmp_path / f"disk-{uuid.uuid4().hex[:6]}"
     mount.mkdir()
     done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=24m", "tmpfs", str(mount)],
