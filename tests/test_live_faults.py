@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import errno
 import json
+import os
 import shutil
+import signal
 import subprocess
 import uuid
 
@@ -19,14 +21,15 @@ from fieldrig.live.recorder import shot_writer
 from fieldrig.live.rig import LiveRig, RigSettings, clock_check
 from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow
 from fieldrig.live.shot_store import RESERVE_NAME, ShotStore
+from fieldrig.recording import ShotReader
 
-from ._live_doubles import FakeController, MemoryWriter, UniformRig
+from ._live_doubles import FakeController, UniformRig, shot_writer_where_the_disk_fills
 from .test_live_rig import wait_for
 
 SPEED = 10.0
 
 
-def _rig(station, shots_dir, writer=MemoryWriter) -> LiveRig:
+def _rig(station, shots_dir, writer=shot_writer_where_the_disk_fills) -> LiveRig:
     env = AdapterEnvironment(station, speed=SPEED)
     session = sim_session(env, rig=UniformRig(station))
     adapters = build_adapters(station, env, {"sim": sim_camera})
@@ -40,7 +43,6 @@ def _rig(station, shots_dir, writer=MemoryWriter) -> LiveRig:
 
 @pytest.fixture
 def rig(station, tmp_path):
-    MemoryWriter.instances.clear()
     live = _rig(station, tmp_path)
     live.start()
     wait_for(lambda: all(w.stats.packets > 3 for w in live.workers.values()), what="packets")
@@ -48,10 +50,16 @@ def rig(station, tmp_path):
     live.stop()
 
 
+def _fire_once_the_ring_filled(rig) -> None:
+    armed_at = rig.session.clock.now_us()
+    wait_for(lambda: all((w.stats.last_t_master_us or 0) >= armed_at + 25_000
+                         for w in rig.workers.values()), what="the pre-trigger window streamed")
+    rig.fire("alice")
+
+
 def _record(rig, post_trigger_ms=2000) -> str:
     shot_id = rig.arm(ShotWindow(post_trigger_ms=post_trigger_ms), "alice")
-    wait_for(lambda: rig.recorder.ring is not None, what="pre-trigger ring")
-    rig.fire("alice")
+    _fire_once_the_ring_filled(rig)
     wait_for(lambda: rig.machine.state == ShotState.RECORDING, what="recording")
     return shot_id
 
@@ -62,14 +70,17 @@ def test_a_healthy_rig_has_no_faults(rig):
 
 
 def test_disk_full_is_a_standing_fault_and_the_shot_is_listed_failed(rig):
-    shot_id = _record(rig)
-    MemoryWriter.instances[-1].fail_after_events = 0
+    (rig.settings.shots_dir / "disk-full").touch()  # once every camera has written
+    shot_id = _record(rig, post_trigger_ms=20_000)
     wait_for(lambda: rig.shots_finalized == 1, what="fault summary")
     faults = rig.faults()
     assert any(f.startswith(f"shot {shot_id} failed") and "No space left" in f for f in faults)
     listed = rig.shots()[0]
     assert listed["shot_id"] == shot_id and listed["complete"] is False
     assert "No space left" in listed["reason"]
+    with h5py.File(rig.settings.shots_dir / f"{shot_id}.h5", "r") as f:  # flags cleared
+        held = listed["recovery"]["file"]["cameras"]
+        assert len(f["cameras/middle/events"]) == held["middle"]["events"] > 0
     # Arming again checks the disk: the fault no longer stands.
     rig.arm(ShotWindow(), "alice")
     assert rig.faults() == []
@@ -83,22 +94,25 @@ def test_a_camera_lost_mid_shot_fails_the_shot_and_the_others_keep_their_data(ri
     assert any("camera 'right'" in f for f in rig.faults())
     summary = rig.shot_summary(shot_id)
     assert summary["complete"] is False and "camera 'right' lost" in summary["reason"]
-    writer = MemoryWriter.instances[-1]
-    for camera in ("left", "middle"):
-        assert writer.camera_events(camera)["t"][-1] > writer.fire_time_us + 1_999_000
+    with ShotReader(rig.settings.shots_dir / f"{shot_id}.h5") as shot:
+        for camera in ("left", "middle"):
+            assert shot.events(camera)["t"][-1] > shot.fire_time_us + 1_999_000
 
 
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
-def test_a_dead_recorder_is_a_fault(rig):
-    class Dies(BaseException):
-        pass
-
-    def die(timeout):
-        raise Dies
-
-    rig.recorder.subscription.get = die
-    wait_for(lambda: not rig.recorder._thread.is_alive(), what="recorder thread to end")
-    assert rig.faults() == ["recorder stopped: its thread is not running"]
+def test_a_dead_recorder_process_is_a_fault_and_its_shot_file_is_recovered(rig):
+    shot_id = _record(rig, post_trigger_ms=20_000)
+    wait_for(lambda: rig.status()["recorder"]["cameras"]["middle"]["flushed_events"] > 0,
+             what="a timed flush with events")
+    os.kill(rig.recorder.process.pid, signal.SIGKILL)
+    wait_for(lambda: rig.shots_finalized == 1, what="the shot's fault summary")
+    assert "recorder process died (exit code -9)" in rig.faults()
+    assert any(f.startswith(f"shot {shot_id} failed") for f in rig.faults())
+    summary = rig.shot_summary(shot_id)
+    assert summary["complete"] is False and "recorder process died" in summary["reason"]
+    recovery = summary["recovery"]["file"]
+    assert recovery["flags_cleared"] and recovery["cameras"]["middle"]["events"] > 0
+    with h5py.File(rig.settings.shots_dir / f"{shot_id}.h5", "r") as f:  # plain h5py
+        assert len(f["cameras/middle/events"]) == recovery["cameras"]["middle"]["events"]
 
 
 def test_an_unwritable_summary_is_never_a_0_byte_partial_and_stays_listed(tmp_path, monkeypatch):
@@ -173,8 +187,7 @@ def test_a_really_full_disk_fails_the_shot_visibly_and_keeps_the_summary(station
         # Arming checked the room; now the disk fills up to 3 MiB (the shot needs more).
         with (small_disk / "filler").open("wb") as filler:
             filler.write(bytes(shutil.disk_usage(small_disk).free - 3 * 1024 * 1024))
-        wait_for(lambda: live.recorder.ring is not None, what="pre-trigger ring")
-        live.fire("alice")
+        _fire_once_the_ring_filled(live)
         wait_for(lambda: live.shots_finalized == 1, timeout_s=60, what="the shot to fail")
         faults = live.faults()
         assert any(f.startswith(f"shot {shot_id} failed") and "(errno 28)" in f
