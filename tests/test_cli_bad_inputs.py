@@ -52,7 +52,7 @@ CASES = [
     ("analyze-missing", ["analyze", "{missing}"], "missing.h5"),
     ("analyze-empty", ["analyze", "{empty}"], "empty"),
     ("analyze-wrong-format", ["analyze", "{text}"], "not an HDF5 file"),
-    ("analyze-truncated", ["analyze", "{shot_cut}"], "shot_cut"),
+    ("analyze-truncated", ["analyze", "{shot_cut}"], "shot_cut: truncated"),
     ("analyze-directory", ["analyze", "{dir}"], "bad"),
     ("analyze-raw-missing", ["analyze", "--station", "{station}", "--raw", "left={missing_raw}",
                              "--raw", "middle={raw}", "--raw", "right={raw}"], "missing.raw: cannot read"),
@@ -104,12 +104,18 @@ CASES = [
     ("export-missing", ["export", "{missing}", "{dir}/o.raw", "--camera", "middle"], "missing.h5"),
     ("export-empty", ["export", "{empty}", "{dir}/o.raw", "--camera", "middle"], "empty"),
     ("export-wrong-format", ["export", "{text}", "{dir}/o.raw", "--camera", "middle"], "not an HDF5 file"),
-    ("export-truncated", ["export", "{shot_cut}", "{dir}/o.raw", "--camera", "middle"], "shot_cut"),
+    ("export-truncated", ["export", "{shot_cut}", "{dir}/o.raw", "--camera", "middle"],
+     "shot_cut: truncated"),
     ("export-wrong-camera", ["export", "{shot}", "{dir}/o.raw", "--camera", "nope"], "no camera 'nope'"),
     ("info-missing", ["info", "{missing}"], "missing.h5"),
     ("info-empty", ["info", "{empty}"], "empty"),
     ("info-wrong-format", ["info", "{raw}"], "not an HDF5 file"),
-    ("info-truncated", ["info", "{shot_cut}"], "shot_cut"),
+    ("info-truncated", ["info", "{shot_cut}"], "shot_cut: truncated"),
+    ("recover-missing", ["recover", "{missing}"], "missing.h5: no such file"),
+    ("recover-empty", ["recover", "{empty}"], "empty: not an HDF5 file"),
+    ("recover-wrong-format", ["recover", "{raw}"], "not an HDF5 file"),
+    ("recover-truncated", ["recover", "{shot_cut}"], "shot_cut: truncated"),
+    ("recover-directory", ["recover", "{dir}"], "bad"),
     ("serve-station-missing", ["serve", "--station", "{missing_toml}"], "missing.toml: cannot read"),
     ("serve-station-empty", ["serve", "--station", "{empty_toml}"], "blast: required key is missing"),
     ("serve-wrong-station", ["serve", "--station", "{bad_station}"], "blast.center_m[2]"),
@@ -134,18 +140,13 @@ CASES = [
     ("sync-check-missing", ["sync-check", "{missing}"], "missing.h5"),
     ("sync-check-empty", ["sync-check", "{empty}"], "empty"),
     ("sync-check-wrong-format", ["sync-check", "{raw}"], "not an HDF5 file"),
-    ("sync-check-truncated", ["sync-check", "{shot_cut}"], "shot_cut"),
+    ("sync-check-truncated", ["sync-check", "{shot_cut}"], "shot_cut: truncated"),
     ("token-wrong-format", ["token", "{tokens_bad}", "--name", "x", "--role", "viewer"], "not valid TOML"),
     ("token-bad-name", ["token", "{dir}/t.toml", "--name", 'a"\nrole = "operator', "--role", "viewer"],
      "--name"),
     ("token-empty-name", ["token", "{dir}/t.toml", "--name", "", "--role", "viewer"], "--name"),
     ("token-directory", ["token", "{dir}", "--name", "x", "--role", "viewer"], "bad"),
 ]
-
-
-# A truncated shot file makes HDF5's SWMR open retry for minutes (the reader's
-# damaged-file handling); these rows wait for it rather than hang the suite.
-READER_HANGS = {"analyze-truncated", "export-truncated", "info-truncated", "sync-check-truncated"}
 
 
 def _argv(template: list[str], files: dict[str, Path]) -> list[str]:
@@ -157,9 +158,7 @@ def test_every_command_has_bad_input_cases():
     assert commands == {argv[0] for _, argv, _ in CASES}
 
 
-@pytest.mark.parametrize(("argv", "fragment"), [
-    pytest.param(*c[1:], id=c[0], marks=[pytest.mark.skip(reason="truncated HDF5 hangs the SWMR open")]
-                 if c[0] in READER_HANGS else []) for c in CASES])
+@pytest.mark.parametrize(("argv", "fragment"), [pytest.param(*c[1:], id=c[0]) for c in CASES])
 def test_bad_input_is_one_line_and_exit_1(files, argv, fragment, capsys):
     code = main(_argv(argv, files))
     captured = capsys.readouterr()

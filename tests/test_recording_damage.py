@@ -32,6 +32,9 @@ def _command(name: str, path, tmp_path) -> list[str]:
         "info": ["info", str(path)],
         "verify": ["info", "--verify", "--no-progress", str(path)],
         "sync-check": ["sync-check", str(path)],
+        # A window over the damaged chunk (by default it ends before the fire time).
+        "sync-check-window": ["sync-check", str(path), "--t0-us", str(T_START + 2000),
+                              "--window-ms", "2"],
         "analyze": ["analyze", str(path)],
         "export": ["export", str(path), str(tmp_path / "out.raw"), "--camera", "left",
                    "--no-progress"],
@@ -97,7 +100,7 @@ def test_truncated_file_is_one_line_naming_the_file_and_what_is_missing(shot, tm
     assert not (tmp_path / "out.raw").exists()
 
 
-@pytest.mark.parametrize("command", ["verify", "analyze", "export", "sync-check"])
+@pytest.mark.parametrize("command", ["verify", "analyze", "export", "sync-check-window"])
 def test_damaged_chunk_is_one_line_naming_camera_and_time_range(shot, tmp_path, events,
                                                                 command):
     k = 7  # events 57,344-65,535 of camera 'left'

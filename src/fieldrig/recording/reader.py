@@ -63,6 +63,7 @@ def _swmr_access() -> h5py.h5p.PropFAID:
     """File access for an SWMR reader, with :data:`SWMR_READ_ATTEMPTS` (h5py does not
     expose ``H5Pset_metadata_read_attempts``; it is called in h5py's own library)."""
     access = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    access.set_file_locking(False, True)
     library = _hdf5_library()
     if library is None:
         log.warning("HDF5 library not found: SWMR reads of a damaged file may retry for minutes")
@@ -122,8 +123,11 @@ class ShotReader:
         try:
             # SWMR only where a writer has the file open (or was killed): a closed file
             # opened plainly fails at once on damaged metadata.
+            # No file lock, as an SWMR reader takes none: the writer's own lock tells
+            # recovery to keep off, and other readers of the file in this process (which
+            # open it without a lock) must open it with the same locking, or HDF5 refuses.
             if not superblock.open_for_write:
-                return h5py.File(self.path, "r")
+                return h5py.File(self.path, "r", locking=False)
             flags = h5py.h5f.ACC_RDONLY | h5py.h5f.ACC_SWMR_READ
             return h5py.File(h5py.h5f.open(os.fsencode(self.path), flags, fapl=_swmr_access()))
         except (OSError, KeyError, RuntimeError) as error:
