@@ -3,7 +3,7 @@
 The same events written through the real ShotWriter (3 cameras, appends of 10,000)
 with and without checksums, then read back through ShotReader; and the checksum of
 stored chunks alone against ``zlib.crc32`` (the other option, a CRC kept in the
-index: docs/adr/0006). Notes give the process's CPU time per event (all threads).
+index: docs/adr/0009). Notes give the process's CPU time per event (all threads).
 """
 
 from __future__ import annotations

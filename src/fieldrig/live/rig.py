@@ -565,7 +565,7 @@ class LiveRig:
 
     def faults(self) -> list[str]:
         """Every reason the rig cannot record a shot well now (empty when healthy):
-        cameras not streaming, the pulse controller gone, the recorder stopped, the disk
+        cameras not streaming, the pulse controller gone, the recorder process dead, the disk
         below its reserve, the last shot's recording fault, summaries not written.
         ``/healthz`` answers 503 with them."""
         reasons = self._cameras_not_streaming()

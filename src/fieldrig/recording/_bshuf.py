@@ -26,7 +26,7 @@ HEADER_BYTES = 12
 """The filter's chunk header: uncompressed bytes (u8 BE), block size in bytes (u4 BE)."""
 CHECKSUM_BYTES = 4
 """HDF5's Fletcher32 filter, after bitshuffle in the pipeline, appends its checksum of
-the compressed bytes (u4 LE); the writer appends the same (docs/adr/0006)."""
+the compressed bytes (u4 LE); the writer appends the same (docs/adr/0009)."""
 POOL_THREADS = 2
 """One per core of the target machine: compression runs on whichever is idle."""
 

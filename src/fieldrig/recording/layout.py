@@ -80,7 +80,7 @@ DIRECT_COMPRESSION = "bitshuffle-lz4"
 
 
 CHECKSUMS: dict[str, Any] = {"fletcher32": True}
-"""Every chunked dataset carries HDF5's Fletcher32 checksum per chunk (docs/adr/0006):
+"""Every chunked dataset carries HDF5's Fletcher32 checksum per chunk (docs/adr/0009):
 HDF5 checks it on every read, so a damaged chunk is an error, never different data."""
 
 

@@ -6,7 +6,7 @@ everything flushed before the kill. An SWMR writer cannot create objects or add
 attributes, so every group and dataset is made up front; values that change during
 the shot (fire time, clock models, counters) live in small ``state`` datasets
 rewritten on each flush, and are mirrored into attributes at close. Every chunk
-carries a Fletcher32 checksum (docs/adr/0006), and while it writes the writer holds a
+carries a Fletcher32 checksum (docs/adr/0009), and while it writes the writer holds a
 shared ``flock`` on the file, which tells ``recover`` to keep off.
 """
 
