@@ -146,6 +146,11 @@ def clock_warnings(clocks: dict[str, ClockPlacement]) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     import time
 
+    from fieldrig.recording.superblock import check_intact
+
+    if args.shot:  # a truncated file is named before the slow imports
+        check_intact(args.shot)
+
     from fieldrig.errors import FieldrigError
     from fieldrig.measure import analyze, summary_table
 

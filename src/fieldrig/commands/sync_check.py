@@ -39,6 +39,10 @@ INCOMPLETE_EXIT = 3
 
 
 def run(args: argparse.Namespace) -> int:
+    from fieldrig.recording.superblock import check_intact
+
+    check_intact(args.shot)  # a truncated file is named before the slow imports
+
     import json
 
     import numpy as np

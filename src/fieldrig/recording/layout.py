@@ -5,13 +5,14 @@ docs/recording.md describes every group, dataset and attribute; keep the two in 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from typing import Any
 
 import hdf5plugin
 import numpy as np
 
-from fieldrig.errors import FieldrigError
+from fieldrig.recording.errors import RecordingError
 
 FORMAT_NAME = "fieldrig-shot"
 FORMAT_VERSION = 1
@@ -53,8 +54,12 @@ TRIGGER_CHUNK = 4096
 INDEX_CHUNK = 4096
 
 
-class RecordingError(FieldrigError):
-    """A shot file that cannot be written or read; the message names the file and camera."""
+def io_reason(error: Exception) -> str:
+    """One line for an I/O error: HDF5's own messages run over several lines."""
+    if isinstance(error, OSError) and error.errno:
+        return f"{os.strerror(error.errno)} (errno {error.errno})"
+    text = str(error.args[0] if isinstance(error, KeyError) and error.args else error).strip()
+    return text.splitlines()[0] if text else type(error).__name__
 
 
 COMPRESSIONS: dict[str, Callable[[], dict[str, Any]]] = {
@@ -74,10 +79,16 @@ DIRECT_COMPRESSION = "bitshuffle-lz4"
 """The filter the writer applies itself, off HDF5's lock (docs/adr/0005); HDF5 runs the others."""
 
 
+CHECKSUMS: dict[str, Any] = {"fletcher32": True}
+"""Every chunked dataset carries HDF5's Fletcher32 checksum per chunk (docs/adr/0009):
+HDF5 checks it on every read, so a damaged chunk is an error, never different data."""
+
+
 def filter_options(compression: str) -> dict[str, Any]:
-    """``create_dataset`` keyword arguments for a compression name from :data:`COMPRESSIONS`."""
+    """``create_dataset`` keyword arguments for a compression name from :data:`COMPRESSIONS`,
+    checksums included."""
     try:
-        return COMPRESSIONS[compression]()
+        return {**COMPRESSIONS[compression](), **CHECKSUMS}
     except KeyError:
         raise RecordingError(f"unknown compression {compression!r}; "
                              f"choose from {', '.join(COMPRESSIONS)}") from None
