@@ -81,9 +81,17 @@ def store_check(path: str | Path, station: Station, events: dict[str, np.ndarray
                                       compression="gzip" if len(data) else None)
 
 
+def _open(path: str | Path) -> h5py.File:
+    """Read-only, with ShotReader's flags, so that both may hold the file at once."""
+    try:
+        return h5py.File(path, "r", swmr=True)
+    except OSError:
+        return h5py.File(path, "r")  # files from other writers may predate SWMR's format
+
+
 def load_check(path: str | Path) -> StoredCheck | None:
     """The stored pre-shot check of a shot file, or None when it has none."""
-    with h5py.File(path, "r", locking=False) as f:
+    with _open(path) as f:
         if GROUP not in f:
             return None
         group = f[GROUP]
