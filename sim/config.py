@@ -56,6 +56,74 @@ class Faults(_Strict):
         return set(self.disconnected_trigger) | set(self.missed_pulses) | set(self.trigger_residual_us)
 
 
+class Gauge(_Strict):
+    """A free-field pressure gauge in the scene."""
+
+    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    position_m: Vec3
+
+
+def _paper_gauges() -> list[Gauge]:
+    """4, 6 and 8 m from the default charge at its height, in directions the views' limbs
+    pass (perpendicular to the middle, right and left camera's line of sight)."""
+    return [Gauge(name="p4", position_m=[4.0, 0.0, 1.5]),
+            Gauge(name="p6", position_m=[-5.226, 2.946, 1.5]),
+            Gauge(name="p8", position_m=[6.968, -3.928, 1.5])]
+
+
+class GaugeSettings(_Strict):
+    """The simulated gauges and their response (sim/gauges.py)."""
+
+    gauges: list[Gauge] = Field(default_factory=_paper_gauges)
+    sample_hz: float = Field(default=1e6, gt=0)
+    rise_us: float = Field(default=6.0, ge=0)
+    """Linear rise of the recorded front from the true arrival."""
+    ring_hz: float = Field(default=80e3, gt=0)
+    """The gauge's resonance, excited by the front."""
+    ring: float = Field(default=0.35, ge=0)
+    """Ringing amplitude as a fraction of the peak overpressure."""
+    ring_decay_us: float = Field(default=30.0, gt=0)
+    noise_kpa: float = Field(default=0.3, ge=0)
+    """Standard deviation of the recorder's noise."""
+    record_ms: tuple[float, float] = (-2.0, 30.0)
+    """Recorded span around the detonation (the recorder triggers on the fire pulse)."""
+
+
+class Effects(_Strict):
+    """Harder scenes: effects beyond the default scene, each off at its default
+    (docs/simulator.md; their velocity bias in docs/measurement.md)."""
+
+    front_thickness_px: float = Field(default=0.0, ge=0)
+    """Refractive zone behind the front: each pixel's response spreads over the band
+    plus this many pixels of the front's passage."""
+    refraction_shift_px: float = Field(default=0.0, ge=0)
+    """The front's refractive profile shifts the background texture by this much ahead
+    of it (schlieren): pixels start firing that many pixels before the limb."""
+    refraction_texture: float = Field(default=0.0, ge=0, le=1)
+    """Share of a pixel's front response set by the texture's gradient there (a shifted
+    texture changes the image only where it has edges): 0 = none, 1 = all."""
+    pixel_latency_us: float = Field(default=0.0, ge=0)
+    """Mean fixed latency of a pixel (log-normal across pixels, longer where dimmer)."""
+    refractory_us: float = Field(default=0.0, ge=0)
+    """After an event a pixel is blind this long: a burst holds at most its width /
+    refractory period + 1 events."""
+    threshold_mismatch: float = Field(default=0.0, ge=0, le=0.5)
+    """Relative standard deviation of the pixels' contrast thresholds: a higher one
+    fires fewer events and later in the band."""
+    ground_reflection: float = Field(default=0.0, ge=0, le=2)
+    """Strength (events, relative to the direct front) of the front reflected by the
+    ground, a sphere about the charge's mirror image below the ground."""
+    wind_mps: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """The products cloud drifts with this wind (world frame)."""
+    occlusion: dict[str, Annotated[list[float], Field(min_length=4, max_length=4)]] = Field(
+        default_factory=dict)
+    """Camera -> [x0, y0, x1, y1]: pixels hidden by an object (no blast events there)."""
+
+    @property
+    def any(self) -> bool:
+        return self != Effects()
+
+
 class SimConfig(_Strict):
     """Everything the simulated rig needs beyond the station file."""
 
@@ -119,7 +187,17 @@ class SimConfig(_Strict):
     cloud); unset: until the camera's last flash, front or cloud event. Beyond it only
     the time-absolute sources (LED, hot pixels, background) remain."""
     pulse_epoch_us: int = Field(default=0, ge=-MAX_TIME_US, le=MAX_TIME_US)
-    """Master time of pulse 0 of the controller's train (the LED is driven in phase)."""
+    """Master time of pulse 0 of the controller's train (the LED is driven in phase).
+    The train starts there: no pulse before it."""
+    clock_source: Literal["coded", "plain", "cable", "none"] = "coded"
+    """What ties the cameras' clocks together (docs/sync.md): ``coded``, the pulse box's
+    coded train on every trigger-in; ``plain``, a periodic train without a code (every
+    pulse ``pulse_width_us`` wide) from ``pulse_epoch_us``; ``cable``, every camera
+    stamps on the master clock (a vendor sync cable) and trigger-in carries nothing;
+    ``none``, free-running clocks and no trigger edges. Cameras with ``sync = "cable"``
+    in the station share the master clock whatever the source."""
+    plain_marker: bool = False
+    """With ``clock_source = "plain"``: pulse 0 is a marker, twice as wide as the others."""
     max_offset_s: float = Field(default=2.0, ge=0, le=MAX_OFFSET_US / 1e6)
     """Slave clock offsets are drawn in [-max_offset_s, 0) s (local clocks run ahead,
     so local times stay positive)."""
@@ -129,6 +207,10 @@ class SimConfig(_Strict):
     """Camera -> given clock parameters (the rest are drawn from the seed)."""
     faults: Faults = Field(default_factory=Faults)
     """Fault injection (none by default)."""
+    effects: Effects = Field(default_factory=Effects)
+    """Harder scenes (none by default)."""
+    gauges: GaugeSettings = Field(default_factory=GaugeSettings)
+    """Pressure gauges whose records `fieldrig demo` writes (sim/gauges.py)."""
 
     @field_validator("asymmetry_axis")
     @classmethod

@@ -22,6 +22,8 @@ from fieldrig.service.app import create_app
 from fieldrig.service.auth import hash_token
 from fieldrig.service.settings import ServiceSettings
 
+from ._live_doubles import shot_writer_where_the_disk_fills
+
 OPERATOR, VIEWER = "op-secret-1", "view-secret-2"
 # A lighter blast than the default scene (no flash, no cloud, fewer events per pixel)
 # so that the shot runs near real time on a loaded 2-core machine.
@@ -187,6 +189,16 @@ def test_shot_end_to_end(daemon):
         assert t[0] >= summary["fire_time_us"] - 10_000 and t[-1] < summary["fire_time_us"] + 32_000
     listed = client.get("/api/v1/shots", headers=auth(VIEWER)).json()["shots"]
     assert listed[0]["shot_id"] == shot_id
+    # The LED check ran while armed: in the summary, and in the file with its events,
+    # where `fieldrig sync-check` reruns it (docs/sync.md).
+    from fieldrig.cli import main
+    from fieldrig.sync.stored import load_check
+
+    assert summary["sync_check"]["ok"] and summary["sync_check"]["method"] == "led"
+    stored = load_check(path)
+    assert stored is not None and stored.when.startswith("while armed")
+    assert all(len(stored.events[c]) > 0 for c in ("left", "middle", "right"))
+    assert main(["sync-check", str(path)]) == 0
 
 
 def test_arm_refused_without_disk_room(daemon):
@@ -223,34 +235,18 @@ def test_stalled_live_client_does_not_stall_the_daemon(daemon):
 def test_disk_full_mid_shot_ends_in_a_visible_fault_with_a_valid_file(daemon):
     client, rig, _ = daemon
     real_factory = rig.recorder.writer_factory
-
-    class FillsUp:
-        """The disk fills up once every camera has written something. (It filled after
-        three appends before: when the first three were not of every camera, as the
-        order packets arrive in allows, the file held no event of 'middle'.)"""
-
-        def __init__(self, *args):
-            self.inner = real_factory(*args)
-            self.written: set[str] = set()
-
-        def __getattr__(self, name):
-            return getattr(self.inner, name)
-
-        def append(self, camera, events, triggers):
-            if self.written >= set(rig.workers):
-                raise OSError(28, "No space left on device")
-            self.inner.append(camera, events, triggers)
-            if len(events):
-                self.written.add(camera)
-
-    rig.recorder.writer_factory = FillsUp
+    # The writer runs in the recorder's process: it finds the disk full by a file's presence.
+    rig.recorder.writer_factory = shot_writer_where_the_disk_fills
+    (rig.settings.shots_dir / "disk-full").touch()
     try:
-        shot_id = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR)).json()["shot_id"]
+        window = {**WINDOW, "post_trigger_ms": 2000}  # the fault comes long before its end
+        shot_id = client.post("/api/v1/arm", json=window, headers=auth(OPERATOR)).json()["shot_id"]
         time.sleep(0.05)
         client.post("/api/v1/fire", headers=auth(OPERATOR))
         summary = wait_for(lambda: rig.shot_summary(shot_id), what="fault summary")
     finally:
         rig.recorder.writer_factory = real_factory
+        (rig.settings.shots_dir / "disk-full").unlink(missing_ok=True)
     assert summary["ended_by"] == "fault" and "No space left" in summary["fault"]
     status = client.get("/api/v1/status", headers=auth(VIEWER)).json()
     assert status["shot"]["state"] == "idle" and "No space left" in status["shot"]["last_fault"]

@@ -15,12 +15,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fieldrig import __version__, physics
+from fieldrig.clock import ClockPlacement
 from fieldrig.errors import FieldrigError
 from fieldrig.events import as_events
 from fieldrig.measure import _kernels
 from fieldrig.measure.config import MeasureConfig
 from fieldrig.measure.extract import CameraFronts, SectorFront, extract_camera
 from fieldrig.measure.fit import Psi, robust_polyfit, velocity_at
+from fieldrig.measure.interval import (
+    front_offset_sensitivity,
+    intervals,
+    local_velocity_stderr,
+    sector_table,
+)
 from fieldrig.measure.polar import PolarMap
 from fieldrig.measure.result import (
     AnalysisResult,
@@ -76,11 +83,15 @@ class Measurement:
 def analyze(station: Station, events: Mapping[str, np.ndarray], *,
             detonation_hint_us: float | None = None,
             distances_m: Sequence[float] = DEFAULT_DISTANCES_M,
-            config: MeasureConfig | None = None, motion_field: bool = True) -> Measurement:
+            config: MeasureConfig | None = None, motion_field: bool = True,
+            clocks: Mapping[str, ClockPlacement] | None = None) -> Measurement:
     """Measure one shot: ``events`` maps camera names to CD events on the master timeline.
 
     ``detonation_hint_us`` (the fire pulse, say) bounds the search for the flash and
-    stands in for it when there is none; velocities never depend on it.
+    stands in for it when there is none; velocities never depend on it. ``clocks``
+    says how each camera's clock was placed (reported per camera): an ``unplaced``
+    camera's events are on its own clock, so it is measured per view only and left out
+    of the combination over views, the detonation time and the 3D field.
     """
     config = config or MeasureConfig()
     cameras = station.cameras
@@ -111,19 +122,25 @@ def analyze(station: Station, events: Mapping[str, np.ndarray], *,
         camera_results[name] = CameraResult(
             blast_image_px=polar.centre_px, zeta_m=polar.zeta_m,
             flash_onset_us=fronts.flash_onset_us, hot_pixels=fronts.hot_pixels,
-            events=int(camera_events.size), angles=angles)
+            events=int(camera_events.size), angles=angles,
+            clock=None if clocks is None else clocks.get(name))
+    placed = {name for name in camera_results if clocks is None or
+              (name in clocks and clocks[name].ok)}
     nominal = station.blast.charge_kg
-    velocity_rows = [_combine(camera_results, d, nominal) for d in distances_m]
+    velocity_rows = [_combine(camera_results, d, nominal, placed) for d in distances_m]
     charges = [_charge_at(row) for row in velocity_rows]
     combined = _combine_charges(velocity_rows, charges)
-    flashes = [c.flash_onset_us for c in camera_results.values() if c.flash_onset_us is not None]
+    _attach_intervals(camera_results, velocity_rows, charges, combined, config.front_offset_px)
+    flashes = [c.flash_onset_us for name, c in camera_results.items()
+               if c.flash_onset_us is not None and name in placed]
     if flashes:
         detonation, source = float(np.median(flashes)), "flash"
     elif hint is not None:
         detonation, source = float(hint), "hint"
     else:
         detonation, source = None, "fit"
-    detonation_fit = _detonation_from_fit(camera_results, combined.charge_kg)
+    detonation_fit = _detonation_from_fit({n: c for n, c in camera_results.items() if n in placed},
+                                          combined.charge_kg)
     if detonation is None:
         detonation = detonation_fit
     result = AnalysisResult(
@@ -136,7 +153,11 @@ def analyze(station: Station, events: Mapping[str, np.ndarray], *,
         from fieldrig.measure.field3d import reconstruct
 
         start = time.perf_counter()
-        result.motion_field = reconstruct(measurement)
+        # Only views on the master timeline meet at common times.
+        common = Measurement(result=result, station=station, config=config,
+                             fronts={n: f for n, f in measurement.fronts.items() if n in placed},
+                             fits={n: f for n, f in measurement.fits.items() if n in placed})
+        result.motion_field = reconstruct(common) if common.fits else None
         result.timings_s["motion_field"] = time.perf_counter() - start
     return measurement
 
@@ -183,32 +204,41 @@ def _fit_camera(fronts: CameraFronts, distances_m: Sequence[float], config: Meas
             v, t_at = nominal
             angle.velocity_at.append(SectorVelocity(
                 distance_m=distance, velocity_mps=v, t_us=t_at,
+                fit_stderr_mps=local_velocity_stderr(t, r, distance, config.local_degree,
+                                                     config.local_half_width_m, t_at,
+                                                     config.outlier_sigma),
+                offset_mps_per_px=front_offset_sensitivity(polar, sector.sector, distance, v),
                 low_mps=velocity_bound(table[1], slope_low, table[0], distance, psi, v, t_at),
                 high_mps=velocity_bound(table[2], slope_high, table[0], distance, psi, v, t_at)))
     return fits, angles
 
 
 def _combine(cameras: Mapping[str, CameraResult], distance: float,
-             nominal_kg: float | None) -> VelocityAt:
+             nominal_kg: float | None, placed: set[str]) -> VelocityAt:
+    """Median over the sectors of the placed views; every view's own median per camera."""
     values, lows, highs = [], [], []
     per_camera: dict[str, float] = {}
     for name, camera in cameras.items():
         mine = [sv for a in camera.angles for sv in a.velocity_at if sv.distance_m == distance]
         if mine:
             per_camera[name] = float(np.median([sv.velocity_mps for sv in mine]))
+        if name not in placed:
+            continue
         values += [sv.velocity_mps for sv in mine]
         lows += [sv.low_mps for sv in mine if sv.low_mps is not None]
         highs += [sv.high_mps for sv in mine if sv.high_mps is not None]
     empirical = None if nominal_kg is None else float(physics.empirical_velocity(distance, nominal_kg))
     if not values:
-        return VelocityAt(distance_m=distance, velocity_mps=None, empirical_mps=empirical)
+        return VelocityAt(distance_m=distance, velocity_mps=None, per_camera=per_camera,
+                          empirical_mps=empirical)
     v = np.asarray(values)
     return VelocityAt(
         distance_m=distance, velocity_mps=float(np.median(v)), mean_mps=float(v.mean()),
         std_mps=float(v.std(ddof=1)) if v.size > 1 else 0.0, count=int(v.size),
         low_mps=float(np.median(lows)) if lows else None,
         high_mps=float(np.median(highs)) if highs else None,
-        per_camera=per_camera, empirical_mps=empirical)
+        per_camera=per_camera, combined_cameras=sorted(n for n in placed if n in per_camera),
+        empirical_mps=empirical)
 
 
 def _charge(distance: float, velocity: float | None) -> float | None:
@@ -229,20 +259,14 @@ def _combine_charges(rows: Sequence[VelocityAt], charges: Sequence[ChargeAt]) ->
     Each distance's variance is that of its median velocity (1.2533 std / sqrt(n))
     times (dW/dv)^2: far distances, where velocity error costs most charge, weigh less.
     """
-    weights, values, lows, highs = [], [], [], []
-    for row, charge in zip(rows, charges, strict=True):
-        if charge.charge_kg is None or row.velocity_mps is None:
-            continue
-        sensitivity = physics.charge_sensitivity(row.distance_m, row.velocity_mps)
-        spread = 1.2533 * (row.std_mps or 0.0) / np.sqrt(max(row.count, 1))
-        sigma = abs(sensitivity) * max(spread, 1e-3)
-        weights.append(1.0 / sigma**2)
-        values.append(charge.charge_kg)
-        lows.append(charge.low_kg)
-        highs.append(charge.high_kg)
-    if not values:
+    all_weights = _charge_weights(rows, charges)
+    used = [k for k, weight in enumerate(all_weights) if weight > 0]
+    if not used:
         return CombinedCharge(charge_kg=None, method="no distance was measured")
-    w = np.asarray(weights) / np.sum(weights)
+    values = [charges[k].charge_kg for k in used]
+    lows = [charges[k].low_kg for k in used]
+    highs = [charges[k].high_kg for k in used]
+    w = np.asarray([all_weights[k] for k in used]) / np.sum(all_weights)
 
     def mean(xs: list[float | None]) -> float | None:
         return None if any(x is None for x in xs) else float(np.dot(w, xs))
@@ -250,6 +274,47 @@ def _combine_charges(rows: Sequence[VelocityAt], charges: Sequence[ChargeAt]) ->
     return CombinedCharge(charge_kg=float(np.dot(w, values)), low_kg=mean(lows), high_kg=mean(highs),
                           method="inverse-variance mean over distances (variance of the median "
                                  "velocity times (dW/dv)^2)")
+
+
+def _charge_weights(rows: Sequence[VelocityAt], charges: Sequence[ChargeAt]) -> list[float]:
+    """Each distance's inverse variance for the combined charge (0: not used)."""
+    weights = []
+    for row, charge in zip(rows, charges, strict=True):
+        if charge.charge_kg is None or row.velocity_mps is None:
+            weights.append(0.0)
+            continue
+        sensitivity = physics.charge_sensitivity(row.distance_m, row.velocity_mps)
+        spread = 1.2533 * (row.std_mps or 0.0) / np.sqrt(max(row.count, 1))
+        sigma = abs(sensitivity) * max(spread, 1e-3)
+        weights.append(1.0 / sigma**2)
+    return weights
+
+
+def _attach_intervals(cameras: Mapping[str, CameraResult], rows: Sequence[VelocityAt],
+                      charges: Sequence[ChargeAt], combined: CombinedCharge,
+                      front_offset_px: float) -> None:
+    """The statistical 95 % intervals (fieldrig.measure.interval) onto the rows.
+
+    The views are those each distance's median combined (``combined_cameras``), so a view
+    left out of the combination is left out of its interval too."""
+    combined_views = {row.distance_m: set(row.combined_cameras) for row in rows}
+    per_view = {name: [{sv.distance_m: (sv.velocity_mps, sv.fit_stderr_mps, sv.offset_mps_per_px)
+                        for sv in angle.velocity_at if name in combined_views[sv.distance_m]}
+                       for angle in cameras[name].angles]
+                for name in sorted(set().union(*combined_views.values()))}
+    found = intervals(sector_table(per_view, [row.distance_m for row in rows]),
+                      _charge_weights(rows, charges), front_offset_px)
+    for row, charge in zip(rows, charges, strict=True):
+        v = found.velocity.get(row.distance_m)
+        if v is not None:
+            row.stderr_mps, row.stderr_views_mps = v.stderr, v.stderr_views
+            row.ci95_low_mps, row.ci95_high_mps = v.low, v.high
+        w = found.charge.get(row.distance_m)
+        if w is not None:
+            charge.ci95_low_kg, charge.ci95_high_kg = w.low, w.high
+    if found.combined_charge is not None:
+        c = found.combined_charge
+        combined.stderr_kg, combined.ci95_low_kg, combined.ci95_high_kg = c.stderr, c.low, c.high
 
 
 def _detonation_from_fit(cameras: Mapping[str, CameraResult], charge_kg: float | None) -> float | None:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from fieldrig.clock import ClockPlacement
+
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -24,6 +26,10 @@ class SectorVelocity(_Model):
     high_mps: float | None = None
     t_us: float
     """When the front reached the distance in this sector."""
+    fit_stderr_mps: float | None = None
+    """Standard error of the velocity from the local fit's covariance."""
+    offset_mps_per_px: float | None = None
+    """How much the velocity changes if the front sits 1 px further out (r(d)'s curvature)."""
 
 
 class AngleResult(_Model):
@@ -56,6 +62,8 @@ class CameraResult(_Model):
     hot_pixels: int
     events: int
     angles: list[AngleResult]
+    clock: ClockPlacement | None = None
+    """How this camera's clock was placed on the master timeline (DESIGN.md, "Analysis")."""
 
 
 class VelocityAt(_Model):
@@ -71,7 +79,16 @@ class VelocityAt(_Model):
     """Median of the sectors' Eq. 21 lower bounds."""
     high_mps: float | None = None
     per_camera: dict[str, float] = Field(default_factory=dict)
-    """Median per camera."""
+    """Median per camera: every view, placed on the master timeline or not."""
+    combined_cameras: list[str] = Field(default_factory=list)
+    """The views whose sectors make ``velocity_mps`` (those with a placed clock)."""
+    stderr_mps: float | None = None
+    """Standard error of ``velocity_mps`` (fieldrig.measure.interval): sectors, fits, views."""
+    stderr_views_mps: float | None = None
+    """The between-view part of it (0 when the views agree within their noise)."""
+    ci95_low_mps: float | None = None
+    """Statistical 95 % interval of ``velocity_mps`` (beside Eq. 21's bounds)."""
+    ci95_high_mps: float | None = None
     empirical_mps: float | None = None
     """Eq. 19-20 at the station's nominal charge, when it is known."""
 
@@ -80,7 +97,11 @@ class ChargeAt(_Model):
     distance_m: float
     charge_kg: float | None
     low_kg: float | None = None
+    """Eq. 21 bounds carried through Eq. 19-20."""
     high_kg: float | None = None
+    ci95_low_kg: float | None = None
+    """The velocity's statistical 95 % interval carried through Eq. 19-20."""
+    ci95_high_kg: float | None = None
 
 
 class CombinedCharge(_Model):
@@ -88,6 +109,11 @@ class CombinedCharge(_Model):
     low_kg: float | None = None
     high_kg: float | None = None
     method: str = ""
+    stderr_kg: float | None = None
+    """Standard error of ``charge_kg`` (bootstrap over sectors, fit floor, views)."""
+    ci95_low_kg: float | None = None
+    """Statistical 95 % interval of ``charge_kg``."""
+    ci95_high_kg: float | None = None
 
 
 class MotionFieldTime(_Model):
@@ -116,6 +142,38 @@ class MotionField(_Model):
     times: list[MotionFieldTime]
 
 
+class GaugeComparison(_Model):
+    """One pressure gauge beside the optical measurement where the front passes it (Table II)."""
+
+    name: str
+    position_m: tuple[float, float, float]
+    distance_m: float
+    """From the charge."""
+    arrival_s: float
+    """Time of arrival on the gauge record (from its trigger, the fire pulse)."""
+    rise_us: float
+    """10-90 % rise time of the leading edge."""
+    peak_kpa: float
+    """Peak overpressure: the decay's Friedlander fit at the arrival."""
+    raw_peak_kpa: float
+    """The record's largest sample (ringing included)."""
+    noise_kpa: float
+    gauge_velocity_mps: float
+    """Rankine-Hugoniot (Eq. 19) of ``peak_kpa``."""
+    gauge_charge_kg: float
+    """Eq. 19-20 inverted from ``gauge_velocity_mps`` at ``distance_m``."""
+    optical_velocity_mps: float | None
+    """Median over the sectors whose limb passes near the gauge ("Ours*")."""
+    optical_sectors: int
+    optical_angle_deg: float | None
+    """Median angle between those sectors' limb points and the gauge, from the charge."""
+    optical_arrival_s: float | None
+    """When those sectors' fronts reach the gauge's distance, after the detonation."""
+    empirical_velocity_mps: float | None
+    """Eq. 19-20 at the station's nominal charge."""
+    empirical_kpa: float | None
+
+
 class AnalysisResult(_Model):
     """Everything ``fieldrig analyze`` reports (the DESIGN.md contract and more)."""
 
@@ -134,6 +192,8 @@ class AnalysisResult(_Model):
     nominal_charge_kg: float | None = None
     cameras: dict[str, CameraResult]
     motion_field: MotionField | None = None
+    gauges: list[GaugeComparison] = Field(default_factory=list)
+    """Pressure gauges given to the analysis (``fieldrig analyze --gauge``)."""
     parameters: dict = Field(default_factory=dict)
     """The MeasureConfig used."""
     timings_s: dict[str, float] = Field(default_factory=dict)
