@@ -74,37 +74,46 @@ def _paper_gauges() -> list[Gauge]:
 class GaugeSettings(_Strict):
     """The simulated gauges and their response (sim/gauges.py)."""
 
-    gauges: list[Gauge] = Field(default_factory=_paper_gauges)
-    sample_hz: float = Field(default=1e6, gt=0)
-    rise_us: float = Field(default=6.0, ge=0)
+    gauges: list[Gauge] = Field(default_factory=_paper_gauges, max_length=64)
+    sample_hz: float = Field(default=1e6, gt=0, le=1e7)
+    rise_us: float = Field(default=6.0, ge=0, le=10_000)
     """Linear rise of the recorded front from the true arrival."""
-    ring_hz: float = Field(default=80e3, gt=0)
+    ring_hz: float = Field(default=80e3, gt=0, le=1e7)
     """The gauge's resonance, excited by the front."""
-    ring: float = Field(default=0.35, ge=0)
+    ring: float = Field(default=0.35, ge=0, le=10)
     """Ringing amplitude as a fraction of the peak overpressure."""
-    ring_decay_us: float = Field(default=30.0, gt=0)
-    noise_kpa: float = Field(default=0.3, ge=0)
+    ring_decay_us: float = Field(default=30.0, gt=0, le=1e6)
+    noise_kpa: float = Field(default=0.3, ge=0, le=1000)
     """Standard deviation of the recorder's noise."""
-    record_ms: tuple[float, float] = (-2.0, 30.0)
-    """Recorded span around the detonation (the recorder triggers on the fire pulse)."""
+    record_ms: Annotated[list[Annotated[float, Field(ge=-1000, le=1000)]],
+                         Field(min_length=2, max_length=2)] = Field(default_factory=lambda: [-2.0, 30.0])
+    """Recorded span [start, end] around the detonation (the recorder triggers on the fire
+    pulse). A list, as TOML writes it (the strict model takes no list for a tuple)."""
+
+    @field_validator("record_ms")
+    @classmethod
+    def _span(cls, span: list[float]) -> list[float]:
+        if span[0] >= span[1]:
+            raise ValueError(f"the span's start {span[0]:g} ms is not before its end {span[1]:g} ms")
+        return span
 
 
 class Effects(_Strict):
     """Harder scenes: effects beyond the default scene, each off at its default
     (docs/simulator.md; their velocity bias in docs/measurement.md)."""
 
-    front_thickness_px: float = Field(default=0.0, ge=0)
+    front_thickness_px: float = Field(default=0.0, ge=0, le=100)
     """Refractive zone behind the front: each pixel's response spreads over the band
     plus this many pixels of the front's passage."""
-    refraction_shift_px: float = Field(default=0.0, ge=0)
+    refraction_shift_px: float = Field(default=0.0, ge=0, le=100)
     """The front's refractive profile shifts the background texture by this much ahead
     of it (schlieren): pixels start firing that many pixels before the limb."""
     refraction_texture: float = Field(default=0.0, ge=0, le=1)
     """Share of a pixel's front response set by the texture's gradient there (a shifted
     texture changes the image only where it has edges): 0 = none, 1 = all."""
-    pixel_latency_us: float = Field(default=0.0, ge=0)
+    pixel_latency_us: float = Field(default=0.0, ge=0, le=100_000)
     """Mean fixed latency of a pixel (log-normal across pixels, longer where dimmer)."""
-    refractory_us: float = Field(default=0.0, ge=0)
+    refractory_us: float = Field(default=0.0, ge=0, le=100_000)
     """After an event a pixel is blind this long: a burst holds at most its width /
     refractory period + 1 events."""
     threshold_mismatch: float = Field(default=0.0, ge=0, le=0.5)
@@ -115,7 +124,8 @@ class Effects(_Strict):
     ground, a sphere about the charge's mirror image below the ground."""
     wind_mps: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
     """The products cloud drifts with this wind (world frame)."""
-    occlusion: dict[str, Annotated[list[float], Field(min_length=4, max_length=4)]] = Field(
+    occlusion: dict[str, Annotated[list[Annotated[float, Field(ge=-4096, le=8192)]],
+                                   Field(min_length=4, max_length=4)]] = Field(
         default_factory=dict)
     """Camera -> [x0, y0, x1, y1]: pixels hidden by an object (no blast events there)."""
 

@@ -179,3 +179,12 @@ def test_the_installed_command_says_the_same(files, case):
     run = subprocess.run([fieldrig, *_argv(argv, files)], capture_output=True, text=True, timeout=120)
     assert run.returncode == 1 and "Traceback" not in run.stderr, run.stderr
     assert len(run.stderr.strip().splitlines()) == 1 and fragment in run.stderr, run.stderr
+
+
+def test_help_of_every_command_prints(capsys):
+    parser = build_parser()
+    for command in [None, *parser._subparsers._group_actions[0].choices]:
+        with pytest.raises(SystemExit) as done:
+            main(["--help"] if command is None else [command, "--help"])
+        assert done.value.code == 0, command
+    assert "calibrate" in capsys.readouterr().out

@@ -42,9 +42,12 @@ def rig(station, tmp_path):
     session = sim_session(env, rig=UniformRig(station))
     adapters = build_adapters(station, env, {"sim": sim_camera})
     controller = FakeController(session.clock.now_us)
+    # The ring keeps 200 ms past the window by default: 20 ms of wall time at 10x, less
+    # than a busy machine may take to deliver the fire notice (the window's start was then
+    # evicted, one run in a few on 2 loaded cores). 3 s of sim time is 300 ms of wall time.
     live = LiveRig(station, adapters, controller, shot_writer_where_the_disk_fills,
                    RigSettings(shots_dir=tmp_path, flush_interval_s=0.05, min_free_bytes=0,
-                               assumed_rate_ev_s=1.0),
+                               assumed_rate_ev_s=1.0, ring_margin_ms=3000.0),
                    clock_factory=lambda camera, station: SharedTimebase(), sync_check=clock_check)
     live.session = session
     live.start()

@@ -25,7 +25,9 @@ from .conftest import DEFAULT_STATION
 
 BASE = tomllib.loads(DEFAULT_STATION.read_text())
 BASE["sim"] = {"seed": 1, "asymmetry": 0.03, "clocks": {"left": {"offset_us": -1.25e6, "drift_ppm": 20.0}},
-               "faults": {"missed_pulses": {"right": 0.05}}}
+               "faults": {"missed_pulses": {"right": 0.05}}, "clock_source": "coded",
+               "effects": {"wind_mps": [2.0, 0.0, 0.0], "occlusion": {"left": [0.0, 0.0, 40.0, 30.0]}},
+               "gauges": {"record_ms": [-2.0, 30.0], "gauges": [{"name": "p4", "position_m": [4.0, 0.0, 1.5]}]}}
 FUZZ = settings(max_examples=300, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 

@@ -23,7 +23,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
         module = importlib.import_module(f"fieldrig.commands.{info.name}")
-        command = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
+        # argparse %-formats help texts: a '%' in one ("95 %") broke `fieldrig --help`.
+        help_text = module.HELP.replace("%", "%%")
+        command = sub.add_parser(module.NAME, help=help_text, description=help_text)
         module.add_arguments(command)
         command.set_defaults(run=module.run)
     return parser
