@@ -110,9 +110,11 @@ class Effects(_Strict):
         default_factory=dict)
     """Camera -> [x0, y0, x1, y1]: pixels hidden by an object (no blast events there)."""
 
-    @property
-    def any(self) -> bool:
-        return self != Effects()
+    def changes_front(self, camera: str) -> bool:
+        """Whether the direct front's bursts of ``camera`` differ from the default scene's."""
+        return bool(self.front_thickness_px or self.refraction_shift_px or self.refraction_texture
+                    or self.pixel_latency_us or self.refractory_us or self.threshold_mismatch
+                    or camera in self.occlusion)
 
 
 class SimConfig(_Strict):

@@ -191,9 +191,10 @@ class SensorModel:
         on_start, off_start = arrival, arrival + transit
         on_width, off_width = transit, transit
         n_off = n_total - n_on
-        if cfg.effects.any:
+        if cfg.effects.changes_front(self.camera.name):
             us_per_px = metres_per_px / speed * 1e6
-            on_start, on_width, n_on, n_off, lag = self._front_effects(idx, arrival, transit, us_per_px)
+            on_start, on_width, n_on, n_off, lag = self._front_effects(idx, arrival, transit, us_per_px,
+                                                                      n_on, n_off)
             off_start, off_width = on_start + on_width, on_width
             keep = self.shown[idx]
             return Bursts(self._x_all[idx][keep], self._y_all[idx][keep], (on_start + lag)[keep],
@@ -205,9 +206,12 @@ class SensorModel:
                       n_off.astype(np.int32), _keys(self.key ^ _FRONT, len(idx)))
 
     def _front_effects(self, idx: np.ndarray, arrival: np.ndarray, transit: np.ndarray,
-                       us_per_px: np.ndarray) -> tuple[np.ndarray, ...]:
-        """The harder scene's front (effects): (on_start, width, n_on, n_off, latency);
-        its own random stream, so the default scene's draws stay as they are."""
+                       us_per_px: np.ndarray, n_on: np.ndarray, n_off: np.ndarray
+                       ) -> tuple[np.ndarray, ...]:
+        """The harder scene's front (effects): (on_start, width, n_on, n_off, latency).
+        Counts are drawn again (from the effects' own stream) only where an effect
+        changes them, so each effect alone leaves the rest of the scene's draws as
+        they are."""
         cfg = self.config
         fx = cfg.effects
         rng = np.random.default_rng([self.config.seed, self._name_crc, _EFFECTS])
@@ -226,9 +230,10 @@ class SensorModel:
             scale /= threshold
             # a higher threshold needs more of the band's contrast before the first event
             start = start + np.clip(threshold - 1.0, 0.0, 1.0) * width
-        n_total = rng.poisson(cfg.front_events_per_pixel * self.gain[idx] * scale)
-        n_on = rng.binomial(n_total, cfg.on_fraction)
-        n_off = n_total - n_on
+        if np.any(scale != 1):
+            n_total = rng.poisson(cfg.front_events_per_pixel * self.gain[idx] * scale)
+            n_on = rng.binomial(n_total, cfg.on_fraction)
+            n_off = n_total - n_on
         if fx.refractory_us > 0:
             cap = np.floor(width / fx.refractory_us).astype(np.int64) + 1
             n_on, n_off = np.minimum(n_on, cap), np.minimum(n_off, cap)

@@ -459,3 +459,37 @@ def bound_velocity(bound, bound_slope, table_r, distance, psi, velocity, t_us):
 def gradient(f, x):
     """What ``gradient`` returns."""
     return np.gradient(f, x)
+
+
+def local_velocity_stderr(t_us: np.ndarray, r_m: np.ndarray, radius_m: float, degree: int,
+                          half_width_m: float, t_at_us: float, outlier_sigma: float,
+                          rounds: int = 3) -> float | None:
+    """fieldrig.measure._interval_kernels.local_velocity_stderr (None for NaN)."""
+    t_all, r_all = np.asarray(t_us, float), np.asarray(r_m, float)
+    near = np.abs(r_all - radius_m) <= half_width_m
+    t, r = t_all[near], r_all[near]
+    if t.size < 4 * (degree + 1):
+        return None
+    mid = 0.5 * (t.min() + t.max())
+    scale = max(0.5 * (t.max() - t.min()), 1.0)
+    design = np.vander((t - mid) / scale, degree + 1, increasing=True)
+    kept = np.ones(t.size, bool)
+    sigma = 0.0
+    for _ in range(rounds):
+        used = design[kept]
+        normal = used.T @ used
+        coefficients = np.linalg.solve(normal, used.T @ r[kept])
+        residual = r - design @ coefficients
+        inner = residual[kept]
+        sigma = 1.4826 * float(np.median(np.abs(inner - np.median(inner))))
+        if sigma <= 0:
+            return 0.0
+        kept = np.abs(residual) <= outlier_sigma * sigma
+        if np.count_nonzero(kept) < 2 * (degree + 1):
+            return None
+    used = design[kept]
+    x_at = (t_at_us - mid) / scale
+    # d/dc of dr/dt = sum_k k c_k x^(k-1) / scale (us -> s: 1e6)
+    gradient = np.array([k * x_at ** (k - 1) if k else 0.0 for k in range(degree + 1)]) / scale * 1e6
+    variance = sigma**2 * gradient @ np.linalg.solve(used.T @ used, gradient)
+    return float(np.sqrt(max(variance, 0.0)))

@@ -303,3 +303,30 @@ def test_html_report_in_a_real_browser(default_analysis, tmp_path):
                           "--dump-dom", probe.as_uri()], capture_output=True, text=True,
                          timeout=120, check=True).stdout
     assert f'data-images="{len(images)}/{len(images)}"' in dom
+
+
+HARDER_SCENES = {
+    "front thickness": {"front_thickness_px": 2.0},
+    "refraction (schlieren)": {"refraction_shift_px": 1.5, "refraction_texture": 0.7},
+    "pixel latency and refractory period": {"pixel_latency_us": 30.0, "refractory_us": 20.0},
+    "contrast-threshold mismatch": {"threshold_mismatch": 0.15},
+    "ground reflection": {"ground_reflection": 0.8},
+    "products drifting with wind": {"wind_mps": [8.0, 0.0, 0.0]},
+    "partly occluded view": {"occlusion": {"middle": [700, 100, 800, 450]}},
+}
+"""The harder scenes of docs/measurement.md ("Harder scenes"), each effect alone."""
+
+
+@pytest.mark.parametrize("effects", HARDER_SCENES.values(), ids=HARDER_SCENES.keys())
+def test_charge_within_5_percent_on_harder_scenes(station, effects):
+    shot, measurement = _in_memory(station, 1, effects=effects)
+    result = measurement.result
+    for charge in result.charge_equivalent:
+        assert charge.charge_kg == pytest.approx(shot.truth.charge_kg, rel=0.05), charge.distance_m
+    assert result.charge_combined.charge_kg == pytest.approx(shot.truth.charge_kg, rel=0.05)
+
+
+def test_charge_within_5_percent_on_the_default_scene(default_analysis):
+    truth, measurement = default_analysis
+    for charge in measurement.result.charge_equivalent:
+        assert charge.charge_kg == pytest.approx(truth.charge_kg, rel=0.05), charge.distance_m

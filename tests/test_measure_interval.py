@@ -107,3 +107,18 @@ def test_local_fit_stderr_matches_repeated_draws():
         slopes.append(np.polynomial.polynomial.polyfit(x, r[near], 3)[1])
         errors.append(local_velocity_stderr(t, r, 6.0, 3, 1.0, t_at, 3.0))
     assert np.median(errors) == pytest.approx(np.std(slopes), rel=0.15)
+
+
+def test_local_fit_stderr_kernel_matches_numpy():
+    from . import naive
+
+    rng = np.random.default_rng(10)
+    t = np.sort(rng.uniform(10_000, 16_000, 3000))
+    r = 6.0 + 370e-6 * (t - 13_000) + rng.normal(0, 0.01, t.size)
+    r[::97] += 0.2  # outliers
+    for degree in (1, 3, 5):
+        got = local_velocity_stderr(t, r, 6.0, degree, 1.0, 13_000.0, 3.0)
+        assert got == pytest.approx(naive.local_velocity_stderr(t, r, 6.0, degree, 1.0, 13_000.0, 3.0),
+                                    rel=1e-9)
+    assert local_velocity_stderr(t[:10], r[:10], 6.0, 3, 1.0, 13_000.0, 3.0) is None
+    assert naive.local_velocity_stderr(t[:10], r[:10], 6.0, 3, 1.0, 13_000.0, 3.0) is None

@@ -193,9 +193,14 @@ def _fit_camera(fronts: CameraFronts, distances_m: Sequence[float], config: Meas
                 fit_stderr_mps=local_velocity_stderr(t, r, distance, config.local_degree,
                                                      config.local_half_width_m, t_at,
                                                      config.outlier_sigma),
-                offset_mps_per_px=front_offset_sensitivity(polar, sector.sector, distance, v),
                 low_mps=velocity_bound(table[1], slope_low, table[0], distance, psi, v, t_at),
                 high_mps=velocity_bound(table[2], slope_high, table[0], distance, psi, v, t_at)))
+        if angle.velocity_at:
+            gains = front_offset_sensitivity(polar, sector.sector,
+                                             [sv.distance_m for sv in angle.velocity_at],
+                                             [sv.velocity_mps for sv in angle.velocity_at])
+            for sv, gain in zip(angle.velocity_at, gains, strict=True):
+                sv.offset_mps_per_px = float(gain) if np.isfinite(gain) else None
     return fits, angles
 
 

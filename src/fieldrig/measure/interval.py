@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fieldrig import physics
+from fieldrig.measure import _interval_kernels
 
 Z95 = 1.959964
 """Two-sided 95 % point of the normal distribution."""
@@ -96,47 +97,27 @@ def local_velocity_stderr(t_us: np.ndarray, r_m: np.ndarray, radius_m: float, de
     sigmas dropped, covariance sigma^2 (X^T X)^-1 with sigma from the MAD of the
     kept residuals. None when too few points.
     """
-    t = np.asarray(t_us, float)
-    r = np.asarray(r_m, float)
-    near = np.abs(r - radius_m) <= half_width_m
-    if np.count_nonzero(near) < 4 * (degree + 1):
-        return None
-    t, r = t[near], r[near]
-    mid = 0.5 * (t.min() + t.max())
-    scale = max(0.5 * (t.max() - t.min()), 1.0)
-    design = np.vander((t - mid) / scale, degree + 1, increasing=True)
-    kept = np.ones(t.size, bool)
-    sigma = 0.0
-    for _ in range(rounds):
-        coefficients, *_ = np.linalg.lstsq(design[kept], r[kept], rcond=None)
-        residual = r - design @ coefficients
-        sigma = 1.4826 * float(np.median(np.abs(residual[kept] - np.median(residual[kept]))))
-        if sigma <= 0:
-            return 0.0
-        kept = np.abs(residual) <= outlier_sigma * sigma
-        if np.count_nonzero(kept) < 2 * (degree + 1):
-            return None
-    x_at = (t_at_us - mid) / scale
-    # d/dc of dr/dt = sum_k k c_k x^(k-1) / scale (us -> s: 1e6)
-    gradient = np.array([k * x_at ** (k - 1) if k else 0.0 for k in range(degree + 1)]) / scale * 1e6
-    covariance = sigma**2 * np.linalg.inv(design[kept].T @ design[kept])
-    return float(np.sqrt(max(gradient @ covariance @ gradient, 0.0)))
+    value = _interval_kernels.local_velocity_stderr(
+        np.asarray(t_us, float), np.asarray(r_m, float), float(radius_m), float(half_width_m),
+        int(degree), float(t_at_us), float(outlier_sigma), int(rounds))
+    return None if np.isnan(value) else float(value)
 
 
-def front_offset_sensitivity(polar, sector: int, radius_m: float, velocity_mps: float,
-                             step_px: float = 2.0) -> float | None:
-    """dv/d(eps) (m/s per px): the velocity change if the front's image distance were
-    eps px larger at every time, v r''(d) / r'(d) on the sector's centre line where it
-    shows ``radius_m`` (``polar`` a :class:`~fieldrig.measure.polar.PolarMap`)."""
-    d = float(np.asarray(polar.distance_at_radius(sector, np.asarray([radius_m])))[0])
-    if not np.isfinite(d) or d <= 2 * step_px:
-        return None
-    r_minus, r_mid, r_plus = polar.radius_along(sector, d + step_px * np.array([-1.0, 0.0, 1.0]))
+def front_offset_sensitivity(polar, sector: int, radii_m: np.ndarray, velocities_mps: np.ndarray,
+                             step_px: float = 2.0) -> np.ndarray:
+    """dv/d(eps) (m/s per px) at each radius: the velocity change if the front's image
+    distance were eps px larger at every time, v r''(d) / r'(d) on the sector's centre
+    line where it shows the radius (``polar`` a :class:`~fieldrig.measure.polar.PolarMap`);
+    NaN where that is not defined."""
+    radii = np.atleast_1d(np.asarray(radii_m, float))
+    d = np.asarray(polar.distance_at_radius(sector, radii), float)
+    offsets = step_px * np.array([-1.0, 0.0, 1.0])
+    r_minus, r_mid, r_plus = np.asarray(polar.radius_along(sector, d[None, :] + offsets[:, None]), float)
     slope = (r_plus - r_minus) / (2 * step_px)
     curvature = (r_plus - 2 * r_mid + r_minus) / step_px**2
-    if not np.isfinite(slope) or slope <= 0 or not np.isfinite(curvature):
-        return None
-    return float(velocity_mps * curvature / slope)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gain = np.asarray(velocities_mps, float) * curvature / slope
+    return np.where((d > 2 * step_px) & (slope > 0) & np.isfinite(gain), gain, np.nan)
 
 
 def _charges(distances: np.ndarray, velocities: np.ndarray) -> np.ndarray:
@@ -158,10 +139,13 @@ def _combined(charges: np.ndarray, weights: np.ndarray) -> np.ndarray:
 
 
 def _nanmedian(values: np.ndarray, axis: int) -> np.ndarray:
-    """np.nanmedian without its all-NaN warning (all-NaN slices give NaN)."""
-    finite = np.isfinite(values)
-    out = np.nanmedian(np.where(finite.any(axis=axis, keepdims=True), values, 0.0), axis=axis)
-    return np.where(finite.any(axis=axis), out, np.nan)
+    """Median over ``axis`` of the finite values (NaN where there are none): a sort
+    puts NaN last, so the median sits at the finite count's middle."""
+    ordered = np.sort(np.moveaxis(values, axis, -1), axis=-1)
+    n = np.isfinite(ordered).sum(axis=-1)
+    lo = np.take_along_axis(ordered, np.maximum((n - 1) // 2, 0)[..., None], axis=-1)[..., 0]
+    hi = np.take_along_axis(ordered, np.maximum(n // 2, 0)[..., None], axis=-1)[..., 0]
+    return np.where(n > 0, 0.5 * (lo + hi), np.nan)
 
 
 def _variance(values: np.ndarray, axis: int = 0) -> np.ndarray:
