@@ -8,35 +8,26 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fieldrig.measure._kernels import median_inplace
+from fieldrig.measure._kernels import _solve, median_inplace
 
 
 @numba.njit(cache=True)
-def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Gaussian elimination with partial pivoting of a small system (a, b copied)."""
-    n = b.size
-    m = a.copy()
-    x = b.copy()
-    for col in range(n):
-        pivot = col
-        for row in range(col + 1, n):
-            if abs(m[row, col]) > abs(m[pivot, col]):
-                pivot = row
-        if pivot != col:
-            for k in range(n):
-                m[col, k], m[pivot, k] = m[pivot, k], m[col, k]
-            x[col], x[pivot] = x[pivot], x[col]
-        for row in range(col + 1, n):
-            factor = m[row, col] / m[col, col]
-            for k in range(col, n):
-                m[row, k] -= factor * m[col, k]
-            x[row] -= factor * x[col]
-    for row in range(n - 1, -1, -1):
-        acc = x[row]
-        for k in range(row + 1, n):
-            acc -= m[row, k] * x[k]
-        x[row] = acc / m[row, row]
-    return x
+def _normal_equations(x: np.ndarray, y: np.ndarray, kept: np.ndarray, normal: np.ndarray,
+                      rhs: np.ndarray, powers: np.ndarray) -> None:
+    """X^T X and X^T y of the kept points, X the powers 0..k-1 of x (k = rhs.size)."""
+    k = rhs.size
+    normal[:, :] = 0.0
+    rhs[:] = 0.0
+    for i in range(x.size):
+        if kept[i]:
+            p = 1.0
+            for a in range(k):
+                powers[a] = p
+                p *= x[i]
+            for a in range(k):
+                rhs[a] += powers[a] * y[i]
+                for b in range(k):
+                    normal[a, b] += powers[a] * powers[b]
 
 
 @numba.njit(cache=True)
@@ -71,20 +62,10 @@ def local_velocity_stderr(t: np.ndarray, r: np.ndarray, radius: float, half_widt
     normal = np.zeros((k, k))
     powers = np.empty(k)
     sigma = 0.0
+    rhs = np.zeros(k)
     for _ in range(rounds):
-        normal[:, :] = 0.0
-        rhs = np.zeros(k)
-        for i in range(n):
-            if kept[i]:
-                p = 1.0
-                for a in range(k):
-                    powers[a] = p
-                    p *= x[i]
-                for a in range(k):
-                    rhs[a] += powers[a] * y[i]
-                    for b in range(k):
-                        normal[a, b] += powers[a] * powers[b]
-        c = _solve(normal, rhs)
+        _normal_equations(x, y, kept, normal, rhs, powers)
+        c = _solve(normal.copy(), rhs.copy())
         count = 0
         for i in range(n):
             value = 0.0
@@ -110,21 +91,12 @@ def local_velocity_stderr(t: np.ndarray, r: np.ndarray, radius: float, half_widt
             count += kept[i]
         if count < 2 * k:
             return np.nan
-    normal[:, :] = 0.0
-    for i in range(n):
-        if kept[i]:
-            p = 1.0
-            for a in range(k):
-                powers[a] = p
-                p *= x[i]
-            for a in range(k):
-                for b in range(k):
-                    normal[a, b] += powers[a] * powers[b]
+    _normal_equations(x, y, kept, normal, rhs, powers)
     x_at = (t_at - mid) / scale
     gradient = np.zeros(k)
     for a in range(1, k):
         gradient[a] = a * x_at ** (a - 1) / scale * 1e6
-    solved = _solve(normal, gradient)
+    solved = _solve(normal.copy(), gradient.copy())
     variance = 0.0
     for a in range(k):
         variance += gradient[a] * solved[a]
