@@ -193,7 +193,7 @@ class SimConfig(_Strict):
     effects: Effects = Field(default_factory=Effects)
     """Harder scenes (none by default)."""
     gauges: GaugeSettings = Field(default_factory=GaugeSettings)
-    """Pressure gauges whose records `fieldrig demo` writes (sim/gauges.py)."""
+    """Pressure gauges whose records `fieldrig demo` and `simulate --gauges` write."""
 
     @classmethod
     def model_validate(cls, obj: Any, **kwargs: Any) -> SimConfig:

@@ -46,7 +46,8 @@ def small_station_file(station: Station, tmp_path_factory) -> str:
 def test_simulate_command_writes_a_shot(small_station_file, tmp_path, capsys):
     out = tmp_path / "dry.h5"
     code = main(["simulate", "--station", small_station_file, "--out", str(out), "--seed", "2",
-                 "--duration-ms", "25", "--set", "asymmetry=0.02", "--set", "flash=false"])
+                 "--duration-ms", "25", "--set", "asymmetry=0.02", "--set", "flash=false",
+                 "--gauges", str(tmp_path / "gauges")])
     assert code == 0
     printed = capsys.readouterr().out
     assert "seed 2" in printed and "MB" in printed and "left" in printed
@@ -59,6 +60,15 @@ def test_simulate_command_writes_a_shot(small_station_file, tmp_path, capsys):
         events = reader.events(name)
         assert len(events) > 10_000 and (np.diff(events["t"]) >= 0).all()
         assert reader.clock(name).method in ("pulse", "identity")
+    from fieldrig.measure.gauges import pick, read_gauges
+    from fieldrig.sim import SimConfig
+    from fieldrig.sim.gauges import gauge_truth
+
+    # the scene's gauges (the default three), their records written beside the shot
+    records = read_gauges(sorted((tmp_path / "gauges").glob("*.csv")))
+    assert [r.name for r in records] == ["p4", "p6", "p8"]
+    for record, gauge in zip(records, SimConfig().gauges.gauges, strict=True):
+        assert pick(record).arrival_s == pytest.approx(gauge_truth(truth, gauge).arrival_s, abs=2e-6)
 
 
 def test_simulate_command_errors_are_one_line(small_station_file, tmp_path, capsys):

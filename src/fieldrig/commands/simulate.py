@@ -18,6 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="recorded master time, pre-trigger included (default 40)")
     parser.add_argument("--pre-trigger-ms", type=float, default=2.0,
                         help="of which before detonation (default 2)")
+    parser.add_argument("--gauges", metavar="DIR",
+                        help="also write the scene's pressure-gauge records here (CSV and HDF5)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="any other [sim] setting, VALUE as TOML (repeatable), "
                              "e.g. --set asymmetry=0.03 --set flash=false")
@@ -83,4 +85,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {name:<12} {len(shot.events[name]):>10,} events  "
               f"{len(shot.triggers[name]):>5} edges  clock {clock.method}{residual}")
     print(f"  {shot.event_count:,} events, {out.stat().st_size / 1e6:.1f} MB, {elapsed:.1f} s")
+    if args.gauges:
+        from fieldrig.sim.gauges import write_gauges
+
+        paths = write_gauges(shot.truth, config.gauges, args.gauges)
+        print(f"  gauge records: {', '.join(str(p) for p in paths)}")
     return 0
