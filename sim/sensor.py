@@ -303,7 +303,7 @@ class SensorModel:
         return PoissonPixels(self._x_all[idx], self._y_all[idx], enter, rate,
                              _keys(self.key ^ _CLOUD, len(idx)))
 
-    def _drifting_cloud(self, wind: np.ndarray, step_us: float = 200.0) -> PoissonPixels:
+    def _drifting_cloud(self, wind: np.ndarray, step_us: float = 500.0) -> PoissonPixels:
         """The cloud carried by the wind: a pixel enters it when its ray first passes
         within r(t) of the moving centre (c + wind t), above ground; it stays in."""
         cfg, front = self.config, self.front
