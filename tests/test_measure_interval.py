@@ -122,3 +122,22 @@ def test_local_fit_stderr_kernel_matches_numpy():
                                     rel=1e-9)
     assert local_velocity_stderr(t[:10], r[:10], 6.0, 3, 1.0, 13_000.0, 3.0) is None
     assert naive.local_velocity_stderr(t[:10], r[:10], 6.0, 3, 1.0, 13_000.0, 3.0) is None
+
+
+def test_coverage_summary_and_plot(tmp_path):
+    from fieldrig.measure.report import coverage_plot
+    from fieldrig.sim.coverage import ShotCoverage, draw_scene, summarise
+
+    assert draw_scene(3) == draw_scene(3) and draw_scene(3) != draw_scene(4)
+    shots = [ShotCoverage(scene=draw_scene(k), rows=[
+        {"quantity": "velocity 4 m", "truth": 400.0, "estimate": 400.1, "low": 399.8,
+         "high": 400.4 if k else 400.05, "inside": bool(k)},
+        {"quantity": "charge combined", "truth": 0.6, "estimate": None, "low": None, "high": None,
+         "inside": None}]) for k in range(4)]
+    summary = summarise(shots)
+    assert summary["velocity 4 m"]["coverage"] == 0.75 and summary["velocity 4 m"]["cases"] == 4
+    assert summary["charge combined"]["missing"] == 4 and summary["charge combined"]["coverage"] is None
+    assert summary["pooled"] == {"cases": 4, "coverage": 0.75}
+    data = {"summary": {k: v for k, v in summary.items() if k != "charge combined"},
+            "shots": [{"scene": s.scene, "rows": s.rows} for s in shots]}
+    assert coverage_plot(data, tmp_path / "c.png").stat().st_size > 5000
