@@ -45,7 +45,7 @@ from fieldrig.measure import _interval_kernels
 
 Z95 = 1.959964
 """Two-sided 95 % point of the normal distribution."""
-BOOTSTRAP_REPLICATES = 2000
+BOOTSTRAP_REPLICATES = 1000
 BOOTSTRAP_SEED = 20250101
 """Fixed, so the same shot always gets the same interval."""
 MEDIAN_EFFICIENCY = np.pi / 2
