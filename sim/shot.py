@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -18,6 +18,8 @@ from .truth import ShotTruth
 DEFAULT_FIRE_US = 1_000_000
 """Master time of detonation when the config leaves it unset (1 s after the master starts)."""
 DEFAULT_PRE_TRIGGER_MS = 2.0
+MAX_DURATION_MS = 60_000.0
+"""A minute of simulated master time: far past any front, and memory stays bounded."""
 
 
 @dataclass(frozen=True)
@@ -35,6 +37,8 @@ class SimulatedShot:
     """Master time the shot window starts (inclusive)."""
     t1_us: int
     """Master time it ends (exclusive)."""
+    rig: SimRig | None = field(default=None, repr=False, compare=False)
+    """The rig that made it: more windows of the same scene cost no new set-up."""
 
     @property
     def event_count(self) -> int:
@@ -46,9 +50,10 @@ def simulate_shot(station: Station, config: SimConfig | None = None, duration_ms
                   progress: Callable[[str], None] | None = None) -> SimulatedShot:
     """Simulate a shot: ``duration_ms`` of master time, ``pre_trigger_ms`` of it before
     detonation. ``progress(camera)`` is called after each camera is done."""
-    if duration_ms <= 0 or pre_trigger_ms < 0 or pre_trigger_ms >= duration_ms:
-        raise SimError(f"need 0 <= pre_trigger_ms < duration_ms, got pre_trigger_ms="
-                       f"{pre_trigger_ms}, duration_ms={duration_ms}")
+    # (Written so that NaN fails too.)
+    if not (0 < duration_ms <= MAX_DURATION_MS and 0 <= pre_trigger_ms < duration_ms):
+        raise SimError(f"need 0 <= pre_trigger_ms < duration_ms <= {MAX_DURATION_MS:g}, got "
+                       f"pre_trigger_ms={pre_trigger_ms}, duration_ms={duration_ms}")
     rig = SimRig(station, config)
     if rig.detonation_time_us is None:
         rig.detonate(DEFAULT_FIRE_US)
@@ -68,4 +73,4 @@ def simulate_shot(station: Station, config: SimConfig | None = None, duration_ms
     events = {name: r[0] for name, r in zip(names, results, strict=True)}
     triggers = {name: r[1] for name, r in zip(names, results, strict=True)}
     return SimulatedShot(station=station, config=rig.config, events=events, triggers=triggers,
-                         truth=rig.truth, t0_us=t0, t1_us=t1)
+                         truth=rig.truth, t0_us=t0, t1_us=t1, rig=rig)

@@ -22,6 +22,8 @@ from fieldrig.service.app import create_app
 from fieldrig.service.auth import hash_token
 from fieldrig.service.settings import ServiceSettings
 
+from ._live_doubles import shot_writer_where_the_disk_fills
+
 OPERATOR, VIEWER = "op-secret-1", "view-secret-2"
 # A lighter blast than the default scene (no flash, no cloud, fewer events per pixel)
 # so that the shot runs near real time on a loaded 2-core machine.
@@ -140,7 +142,7 @@ def test_shot_end_to_end(daemon):
     assert armed.status_code == 200, armed.text
     shot_id = armed.json()["shot_id"]
     again = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR))
-    assert again.status_code == 409 and "disarm it first" in again.json()["detail"]["detail"]
+    assert again.status_code == 409 and "disarm it first" in again.json()["detail"]
     time.sleep(0.1)
     assert client.post("/api/v1/fire", headers=auth(OPERATOR)).status_code == 200
     summary_reply = wait_for(
@@ -187,6 +189,16 @@ def test_shot_end_to_end(daemon):
         assert t[0] >= summary["fire_time_us"] - 10_000 and t[-1] < summary["fire_time_us"] + 32_000
     listed = client.get("/api/v1/shots", headers=auth(VIEWER)).json()["shots"]
     assert listed[0]["shot_id"] == shot_id
+    # The LED check ran while armed: in the summary, and in the file with its events,
+    # where `fieldrig sync-check` reruns it (docs/sync.md).
+    from fieldrig.cli import main
+    from fieldrig.sync.stored import load_check
+
+    assert summary["sync_check"]["ok"] and summary["sync_check"]["method"] == "led"
+    stored = load_check(path)
+    assert stored is not None and stored.when.startswith("while armed")
+    assert all(len(stored.events[c]) > 0 for c in ("left", "middle", "right"))
+    assert main(["sync-check", str(path)]) == 0
 
 
 def test_arm_refused_without_disk_room(daemon):
@@ -198,7 +210,7 @@ def test_arm_refused_without_disk_room(daemon):
     finally:
         rig.settings.min_free_bytes = keep
     assert refused.status_code == 409
-    assert any("MB free" in r for r in refused.json()["detail"]["reasons"])
+    assert any("MB free" in r for r in refused.json()["reasons"])
 
 
 def test_stalled_live_client_does_not_stall_the_daemon(daemon):
@@ -210,7 +222,7 @@ def test_stalled_live_client_does_not_stall_the_daemon(daemon):
         time.sleep(1.0)  # never read: its send buffer fills
         reader = LiveReader(base)
         reader.start()
-        wait_for(lambda: len(reader.updates) >= 5, timeout_s=10, what="updates to a reading client")
+        wait_for(lambda: len(reader.updates) >= 5, what="updates to a reading client")
         reader.stop.set()
         assert client.get("/api/v1/status", headers=auth(VIEWER)).status_code == 200
         armed = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR))
@@ -223,36 +235,25 @@ def test_stalled_live_client_does_not_stall_the_daemon(daemon):
 def test_disk_full_mid_shot_ends_in_a_visible_fault_with_a_valid_file(daemon):
     client, rig, _ = daemon
     real_factory = rig.recorder.writer_factory
-
-    class FillsUp:
-        def __init__(self, *args):
-            self.inner = real_factory(*args)
-            self.appends = 0
-
-        def __getattr__(self, name):
-            return getattr(self.inner, name)
-
-        def append(self, camera, events, triggers):
-            self.appends += 1
-            if self.appends > 3:
-                raise OSError(28, "No space left on device")
-            self.inner.append(camera, events, triggers)
-
-    rig.recorder.writer_factory = FillsUp
+    # The writer runs in the recorder's process: it finds the disk full by a file's presence.
+    rig.recorder.writer_factory = shot_writer_where_the_disk_fills
+    (rig.settings.shots_dir / "disk-full").touch()
     try:
-        shot_id = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR)).json()["shot_id"]
+        window = {**WINDOW, "post_trigger_ms": 2000}  # the fault comes long before its end
+        shot_id = client.post("/api/v1/arm", json=window, headers=auth(OPERATOR)).json()["shot_id"]
         time.sleep(0.05)
         client.post("/api/v1/fire", headers=auth(OPERATOR))
         summary = wait_for(lambda: rig.shot_summary(shot_id), what="fault summary")
     finally:
         rig.recorder.writer_factory = real_factory
+        (rig.settings.shots_dir / "disk-full").unlink(missing_ok=True)
     assert summary["ended_by"] == "fault" and "No space left" in summary["fault"]
     status = client.get("/api/v1/status", headers=auth(VIEWER)).json()
     assert status["shot"]["state"] == "idle" and "No space left" in status["shot"]["last_fault"]
     from fieldrig.recording import ShotReader
 
     with ShotReader(rig.settings.shots_dir / f"{shot_id}.h5") as shot:
-        assert shot.event_count("middle") > 0
+        assert all(shot.event_count(camera) > 0 for camera in rig.workers)
 
 
 def test_serial_line_dropped_while_armed_disarms_until_acknowledged(daemon):
@@ -267,12 +268,12 @@ def test_serial_line_dropped_while_armed_disarms_until_acknowledged(daemon):
     assert rig.machine.recent()[-1].actor == "system"
     # The box latches the fault: no arming until an operator acknowledges it.
     wait_for(lambda: client.get("/api/v1/status", headers=auth(VIEWER)).json()["controller"]["detail"]
-             .count("error"), timeout_s=10, what="latched controller error")
+             .count("error"), what="latched controller error")
     refused = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR))
     assert refused.status_code == 409
     recovered = wait_for(lambda: (r := client.post("/api/v1/controller/recover",
                                                    headers=auth(OPERATOR))).status_code == 200 and r,
-                         timeout_s=15, what="controller recovery")
+                         what="controller recovery")
     assert recovered.json()["connected"]
     armed = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR))
     assert armed.status_code == 200, armed.text
@@ -294,6 +295,6 @@ def test_camera_unplugged_mid_shot(daemon):
     health = client.get("/healthz")
     assert health.status_code == 503 and "left" in health.json()["detail"]
     refused = client.post("/api/v1/arm", json=WINDOW, headers=auth(OPERATOR))
-    assert refused.status_code == 409 and "camera 'left' is lost" in refused.json()["detail"]["detail"]
+    assert refused.status_code == 409 and "camera 'left' is lost" in refused.json()["detail"]
 
 
