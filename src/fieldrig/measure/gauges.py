@@ -244,7 +244,8 @@ def compare(measurement: Measurement, records: Sequence[GaugeRecord]) -> list[Ga
     The optical value is the median over the sectors (any view) whose limb point at
     the gauge's distance lies within NEAR_DEG of the gauge's direction from the
     charge, each sector's local Psi evaluated at that distance (Table II's "Ours*");
-    the arrival is that Psi's time there minus the detonation time.
+    the arrival is that Psi's time there minus the detonation time. Only the views
+    the analysis combined (clocks on the master timeline) take part.
     """
     from fieldrig.measure.field3d import limb_points
     from fieldrig.measure.fit import velocity_at
@@ -253,6 +254,7 @@ def compare(measurement: Measurement, records: Sequence[GaugeRecord]) -> list[Ga
     centre = measurement.station.blast.center
     nominal = measurement.station.blast.charge_kg
     detonation = measurement.result.detonation_us
+    combined = {n for row in measurement.result.velocity_at for n in row.combined_cameras}
     out = []
     for record in records:
         found = pick(record)
@@ -261,6 +263,8 @@ def compare(measurement: Measurement, records: Sequence[GaugeRecord]) -> list[Ga
         direction = offset / distance
         velocities, arrivals, angles = [], [], []
         for name, fits in measurement.fits.items():
+            if name not in combined:
+                continue
             polar = measurement.fronts[name].polar
             for fit in fits:
                 point = limb_points(polar, np.array([fit.front.sector]), np.array([distance]))[0]
