@@ -196,7 +196,10 @@ def test_shot_end_to_end(daemon):
     from fieldrig.sync.stored import load_check
 
     assert summary["sync_check"]["ok"] and summary["sync_check"]["method"] == "led"
-    stored = load_check(path)
+    from fieldrig.recording import ShotReader
+
+    with ShotReader(path) as reader:
+        stored = load_check(reader)
     assert stored is not None and stored.when.startswith("while armed")
     assert all(len(stored.events[c]) > 0 for c in ("left", "middle", "right"))
     assert main(["sync-check", str(path)]) == 0

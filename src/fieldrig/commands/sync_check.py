@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
 
     window_us = round(args.window_ms * 1000)
     with ShotReader(args.shot) as reader:  # first: it names a missing or damaged file
-        stored = load_check(args.shot) if args.t0_us is None else None
+        stored = load_check(reader) if args.t0_us is None else None
         station = reader.station
         if station.led is None:
             raise FieldrigError(f"{args.shot}: station {station.name!r} has no [led] table: "

@@ -220,6 +220,13 @@ class ShotReader:
         with self._damage_named("the shot's state"):
             return bool(self._file[STATE_DATASET][0]["complete"])
 
+    def extra_group(self, name: str) -> h5py.Group | None:
+        """A group beside the cameras that another module owns (the stored pre-shot
+        sync check, ``fieldrig.sync.stored``), read through this reader's open file."""
+        with self._damage_named(f"group {name!r}"):
+            found = self._file.get(name)
+        return found if isinstance(found, h5py.Group) else None
+
     @property
     def flushed_unix(self) -> float:
         """Wall time of the writer's last flush (s since 1970; 0 before any)."""

@@ -18,6 +18,7 @@ import h5py
 import numpy as np
 
 from fieldrig.events import EVENT_DTYPE, TRIGGER_DTYPE
+from fieldrig.recording.reader import ShotReader
 from fieldrig.station import Station
 from fieldrig.sync.check import SEARCH_RADIUS_PX, SyncReport
 from fieldrig.sync.led import DEFAULT_HALF_WINDOW
@@ -81,23 +82,14 @@ def store_check(path: str | Path, station: Station, events: dict[str, np.ndarray
                                       compression="gzip" if len(data) else None)
 
 
-def _open(path: str | Path) -> h5py.File:
-    """Read-only, with ShotReader's flags, so that both may hold the file at once."""
-    try:
-        return h5py.File(path, "r", swmr=True)
-    except OSError:
-        return h5py.File(path, "r")  # files from other writers may predate SWMR's format
-
-
-def load_check(path: str | Path) -> StoredCheck | None:
-    """The stored pre-shot check of a shot file, or None when it has none."""
-    with _open(path) as f:
-        if GROUP not in f:
-            return None
-        group = f[GROUP]
-        events = {name: np.asarray(group[name]["events"][...], EVENT_DTYPE) for name in group}
-        triggers = {name: np.asarray(group[name]["triggers"][...], TRIGGER_DTYPE) for name in group}
-        window = tuple(int(t) for t in group.attrs["window_us"])
-        return StoredCheck(window_us=window, when=str(group.attrs["when"]),
-                           report=json.loads(group.attrs["report"]), events=events,
-                           triggers=triggers)
+def load_check(reader: ShotReader) -> StoredCheck | None:
+    """The stored pre-shot check of an open shot file, or None when it has none."""
+    group = reader.extra_group(GROUP)
+    if group is None:
+        return None
+    events = {name: np.asarray(group[name]["events"][...], EVENT_DTYPE) for name in group}
+    triggers = {name: np.asarray(group[name]["triggers"][...], TRIGGER_DTYPE) for name in group}
+    window = tuple(int(t) for t in group.attrs["window_us"])
+    return StoredCheck(window_us=window, when=str(group.attrs["when"]),
+                       report=json.loads(group.attrs["report"]), events=events,
+                       triggers=triggers)
