@@ -213,7 +213,7 @@ def test_report_writes_every_plot(default_analysis, tmp_path):
 
 
 def _check_intervals(truth, measurement):
-    """The lean version of `fieldrig coverage` (20 scenes: 95.7 % of 140 intervals hold
+    """The lean version of `fieldrig coverage` (20 scenes: 97.1 % of 140 intervals hold
     the truth, docs/measurement.md): on two shots every 95 % interval holds the truth,
     and its half-width is where a correct interval's is (velocity 0.08-0.13 %,
     combined charge ~1.5 %): one 10x too narrow or too wide fails here."""
