@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,8 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="pace of simulated and replayed cameras (1 = real time)")
 
 
-def compose_rig(station: Any, settings: Any) -> Any:
-    """Compose the rig: camera adapters, pulse controller, recorder, extractor, offline pass."""
+def compose_rig(station: Any, settings: Any, watchdog: Callable[[], None] | None = None) -> Any:
+    """Compose the rig: camera adapters, pulse controller, recorder, extractor, offline pass;
+    ``watchdog`` is pinged by its supervision while no part is stalled."""
     from fieldrig.drivers import camera_adapters
     from fieldrig.drivers.sim import sim_controller, sim_session
     from fieldrig.live.adapters import AdapterEnvironment, build_adapters
@@ -46,7 +48,7 @@ def compose_rig(station: Any, settings: Any) -> Any:
                                live_max_keep_every=settings.live_max_keep_every)
     rig = LiveRig(station, adapters, controller, settings=rig_settings,
                   analyzer=ProcessAnalyzer(), extractor_factory=LiveExtractor,
-                  environment=environment)
+                  environment=environment, watchdog=watchdog)
     if controller.fire_time is None:  # hardware: the fire is named by the master's own edges
         controller.fire_time = lambda note: rig.master_pulses.fire_time(
             int(note.fields["pulse"]), int(note.fields["offset_us"]))
@@ -54,8 +56,9 @@ def compose_rig(station: Any, settings: Any) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    import uvicorn
+    import faulthandler
 
+    from fieldrig.sdnotify import Notifier, WatchdogPinger
     from fieldrig.service.app import create_app
     from fieldrig.service.auth import TokenStore
     from fieldrig.service.settings import ServiceSettings
@@ -68,6 +71,11 @@ def run(args: argparse.Namespace) -> int:
     station = load_station(settings.station)
     if settings.tokens_file is not None:
         TokenStore.load(settings.tokens_file)
-    app = create_app(lambda s: compose_rig(station, s), settings)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info")
+    from fieldrig.service.server import serve
+
+    faulthandler.enable()  # a crash in native code (HDF5, a driver) leaves its stack in the log
+    notifier = Notifier.from_environment()  # systemd's (Type=notify); inert in a shell
+    pinger = WatchdogPinger(notifier)
+    app = create_app(lambda s: compose_rig(station, s, watchdog=pinger.ping), settings)
+    serve(app, settings.host, settings.port, notifier)
     return 0

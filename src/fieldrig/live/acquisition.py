@@ -113,6 +113,8 @@ class CameraStats:
     events: int = 0
     triggers: int = 0
     packets: int = 0
+    reads: int = 0
+    """Packets the adapter returned (synced or not): the stall detector's sign of life."""
     rate_ev_s: float = 0.0
     source_dropped: int = 0
     backlog: int = 0
@@ -190,6 +192,7 @@ class CameraWorker:
                 return
             if packet is not None:
                 arrived_ns = time.monotonic_ns()
+                self.stats.reads += 1
                 converted = self.to_master(packet)
                 if converted is not None:
                     self.bus.publish(converted, arrived_ns)

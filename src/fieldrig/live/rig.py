@@ -8,6 +8,8 @@ recorder, the extractor); the HTTP loop only calls the cheap methods here
 
 from __future__ import annotations
 
+import contextlib
+import faulthandler
 import json
 import logging
 import shutil
@@ -37,6 +39,7 @@ from fieldrig.live.controller import ControllerError, ControllerStatus, ShotCont
 from fieldrig.live.pulses import MasterPulses
 from fieldrig.live.recorder import Recorder, ShotOutcome, WriterFactory, shot_writer
 from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow, TransitionRefused, shot_id_for
+from fieldrig.live.stall import StallDetector, rig_progress
 from fieldrig.pulsebox.train import PulseTrain
 from fieldrig.station import Camera, Station
 
@@ -86,6 +89,10 @@ class RigSettings(BaseModel):
     sync_valid_s: float = Field(default=300.0, ge=0)
     """A passed sync check this recent stands at arming (with the clocks still locked);
     an older or failed one is run again, which takes the check's span of data."""
+    stall_after_s: float = Field(default=10.0, gt=0)
+    """A camera, the recorder or the live extractor that makes no progress this long while
+    it should is stalled: the watchdog pings stop (fieldrig.live.stall). Well above the
+    longest honest pause (a batch write of the burst: about a second on 2 cores)."""
 
 
 class SyncReport(BaseModel):
@@ -194,7 +201,9 @@ class LiveRig:
                  sync_check: SyncCheck = led_sync_check,
                  analyzer: Analyzer | None = None,
                  extractor_factory: Callable[[LiveRig], Any] | None = None,
-                 environment: Any = None) -> None:
+                 environment: Any = None,
+                 watchdog: Callable[[], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.station = station
         self.environment = environment
         """What the adapters share (the sim session: fault injection in drills and tests)."""
@@ -232,6 +241,11 @@ class LiveRig:
             ring_margin_ms=self.settings.ring_margin_ms)
         self.extractor = extractor_factory(self) if extractor_factory else None
         self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
+        self.watchdog = watchdog
+        """Called by every supervision pass that finds no part stalled (systemd's watchdog)."""
+        self.stalls = StallDetector(self.settings.stall_after_s, clock)
+        self.stalled: dict[str, str] = {}
+        """The parts stalled now, each with what it did not do."""
         controller.set_fire_listener(self._on_fire)
 
     def _clock_for(self, adapter: CameraAdapter) -> ClockFollower:
@@ -399,6 +413,26 @@ class LiveRig:
                 if state == ShotState.ARMED:
                     self.disarm("system", f"fault: {fault}")
             was_connected, line_faults = status.connected, status.line_faults
+            self.watch()
+
+    def watch(self) -> None:
+        """One supervision pass's stall check: ping the watchdog while nothing is stalled.
+
+        A stall is logged once, with every thread's stack (where it hangs), and kept in
+        the faults; without pings systemd restarts the daemon after ``WatchdogSec``."""
+        stalled = self.stalls.update(rig_progress(self))
+        newly = [line for part, line in stalled.items() if part not in self.stalled]
+        for line in newly:
+            self.faults.append(line)
+            log.error("%s; the watchdog pings stop", line)
+        if newly:
+            with contextlib.suppress(ValueError, OSError):  # stderr without a descriptor
+                faulthandler.dump_traceback(all_threads=True)
+        if self.stalled and not stalled:
+            log.warning("no part stalled any more; the watchdog pings resume")
+        self.stalled = stalled
+        if not stalled and self.watchdog is not None:
+            self.watchdog()
 
     def _sync_due(self) -> bool:
         """A background sync check keeps a recent pass, so that arming does not wait for the
