@@ -10,6 +10,7 @@ import sys
 from collections.abc import Sequence
 
 from fieldrig import __version__, commands
+from fieldrig.compiling import report_compiles, use_field_pc_cache
 from fieldrig.errors import FieldrigError
 
 
@@ -25,7 +26,8 @@ def build_parser() -> argparse.ArgumentParser:
         module = importlib.import_module(f"fieldrig.commands.{info.name}")
         command = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
         module.add_arguments(command)
-        command.set_defaults(run=module.run)
+        # A command that runs no kernel (NUMBA = False) does not pay numba's import.
+        command.set_defaults(run=module.run, uses_numba=getattr(module, "NUMBA", True))
     return parser
 
 
@@ -35,6 +37,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
+    use_field_pc_cache()
+    if args.uses_numba:
+        report_compiles()
     try:
         return int(args.run(args) or 0)
     except FieldrigError as error:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 NAME = "token"
+NUMBA = False
 HELP = "Make a bearer token for `fieldrig serve`: print it once, append its SHA-256 to a tokens file."
 
 
