@@ -71,7 +71,8 @@ def _evt2(folder: Path) -> None:
 
 def _daemon(folder: Path) -> None:
     """The rig as ``fieldrig serve`` builds it on the simulated station (the recorder and the
-    live extractor warm up as they are made), and a slave camera's clock conversion."""
+    live extractor warm up as they are made), a slave camera's clock conversion, and the
+    simulated cameras of a dry run."""
     import numpy as np
 
     from fieldrig.clock import ClockModel
@@ -91,6 +92,14 @@ def _daemon(folder: Path) -> None:
             method="pulse", offset_us=-3.5, drift_ppm=1.5)))
         events, triggers = np.zeros(2, EVENT_DTYPE), np.zeros(2, TRIGGER_DTYPE)
         worker.to_master(Packet(slave.name, events, triggers, 0, 10, PacketStatus()))
+        # A dry run's simulated cameras: the blast pre-rendered, then served in slices.
+        from fieldrig.drivers.sim import sim_session
+
+        session = sim_session(rig.environment)
+        fire = session.detonate()
+        for camera in session.cameras:
+            session.prepare(camera)
+            session.window(camera, fire - 1000, fire + 1000)
     finally:  # made, never started: close what making it opened
         rig.bus.close()
         rig.controller.close()

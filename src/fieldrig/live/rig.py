@@ -470,9 +470,16 @@ class LiveRig:
                         for name in self.workers},
             "audit": [t.model_dump(mode="json") for t in self.machine.recent(outcome.shot_id)],
         }
+        # Stopping (SIGTERM): the file is closed; the summary must not hold the stop past the
+        # unit's TimeoutStopSec, waiting for a stopped extractor or a whole analysis.
+        stopping = self._stop.is_set()
         if self.extractor is not None:
-            summary["live"] = self.extractor.shot_summary(outcome.shot_id)
-        if self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None:
+            summary["live"] = self.extractor.shot_summary(outcome.shot_id,
+                                                          timeout_s=0.0 if stopping else 30.0)
+        if stopping:
+            summary["offline_error"] = ("the daemon stopped before the offline analysis: "
+                                        f"run `fieldrig analyze {outcome.path.name}`")
+        elif self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None:
             try:
                 offline = self.analyzer(outcome.path)
                 summary["offline"] = offline
