@@ -55,7 +55,7 @@ def installed(tmp_path_factory):
 
 @needs_root_tools
 def test_install_creates_the_user_groups_and_files_with_their_modes(installed):
-    root, report = installed
+    root, _ = installed
     user = entries(root, "passwd")["fieldrig"]
     assert user[5] == "/var/lib/fieldrig" and user[6] == "/usr/sbin/nologin"
     groups = entries(root, "group")

@@ -3,6 +3,7 @@ and SIGTERM in the middle of a shot closing the file within the unit's TimeoutSt
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -27,10 +28,8 @@ def _unit_seconds(key: str) -> float:
 def _wait_for_message(sock: socket.socket, wanted: str, deadline: float, seen: list[str]) -> None:
     while True:
         sock.settimeout(max(0.1, deadline - time.monotonic()))
-        try:
+        with contextlib.suppress(TimeoutError):
             seen.extend(sock.recv(4096).decode().splitlines())
-        except TimeoutError:
-            pass
         if wanted in seen:
             return
         assert time.monotonic() < deadline, f"no {wanted} from the daemon (got {seen})"

@@ -308,6 +308,7 @@ class LiveExtractor:
         track.begin(0, 0)
         name = next(iter(self.tables))
         events = np.zeros(2, EVENT_DTYPE)
+        self._accumulate(track, name, events[:1], keep_every=1)  # a one-event slice: contiguous
         self._accumulate(track, name, events, keep_every=1)
         track.newest_us[name] = T_BIN_US
         self._camera_estimate(track, name)
