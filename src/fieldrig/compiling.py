@@ -1,6 +1,6 @@
 """Say so when numba compiles, and show the progress: a compile on the range is a wait.
 
-``fieldrig install`` fills the numba cache (fieldrig.precompile), so a command should load
+``fieldrig install`` fills the numba cache (``fieldrig precompile``), so a command should load
 every kernel from it. When one is not there (a cache wiped, an upgrade without a
 precompile, a user who cannot write the field PC's cache), the command line reports
 each kernel as numba starts compiling it, and how long the compiles took in all.
