@@ -261,3 +261,17 @@ def test_a_hung_shot_write_stops_the_watchdog_pings(watched_rig):
         rig.fire("tester")
 
     stall_and_recover(rig, clock, sock, "recorder", hang_the_disk_in_a_shot, GatedWriter.gate.set)
+
+
+def test_a_blocked_http_loop_stops_the_watchdog_pings(watched_rig):
+    rig, clock, sock = watched_rig
+    beats = {"n": 0, "blocked": False}
+
+    def loop_progress() -> Progress:  # as the daemon's heartbeat task: moves unless blocked
+        if not beats["blocked"]:
+            beats["n"] += 1
+        return Progress(True, beats["n"], "beat")
+
+    rig.watched["HTTP loop"] = loop_progress
+    stall_and_recover(rig, clock, sock, "HTTP loop", lambda: beats.update(blocked=True),
+                      lambda: beats.update(blocked=False))

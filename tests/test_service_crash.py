@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import httpx
 
@@ -43,16 +44,22 @@ def _every_camera_flushed(path) -> bool:
         return False
 
 
-def test_shot_file_survives_kill_9(tmp_path):
+def light_station_and_token(tmp_path) -> tuple[Path, Path]:
+    """The default station with a lighter blast (as in test_service_http), and a tokens file
+    holding the operator token "k"."""
     station = tmp_path / "station.toml"
     text = DEFAULT_STATION.read_text()
-    # A lighter blast (as in test_service_http), added to the default scene's [sim] table.
-    if "\n[sim]\n" not in text:
+    if "\n[sim]\n" not in text:  # added to the default scene's [sim] table
         text += "\n[sim]\n"
     head, sim = text.split("\n[sim]\n")
     station.write_text(f"{head}\n[sim]\n{sim}{LIGHT_SIM}")
     tokens = tmp_path / "tokens.toml"
     tokens.write_text(f'[[token]]\nname = "t"\nrole = "operator"\nsha256 = "{hash_token("k")}"\n')
+    return station, tokens
+
+
+def test_shot_file_survives_kill_9(tmp_path):
+    station, tokens = light_station_and_token(tmp_path)
     port = _free_port()
     env = {**os.environ, "FIELDRIG_FLUSH_INTERVAL_S": "0.2"}
     daemon = subprocess.Popen(

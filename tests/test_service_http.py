@@ -297,3 +297,10 @@ def test_camera_unplugged_mid_shot(daemon):
     assert refused.status_code == 409 and "camera 'left' is lost" in refused.json()["detail"]["detail"]
 
 
+
+
+def test_the_http_loop_beats_for_the_watchdog(daemon):
+    _, rig, _ = daemon
+    probe = rig.watched["HTTP loop"]
+    first = probe().marker
+    wait_for(lambda: probe().marker != first, timeout_s=10, what="a heartbeat of the event loop")

@@ -14,10 +14,8 @@ import time
 
 import httpx
 
-from fieldrig.service.auth import hash_token
-
-from .conftest import DEFAULT_STATION, REPO
-from .test_service_crash import LIGHT_SIM, _free_port
+from .conftest import REPO
+from .test_service_crash import _free_port, light_station_and_token
 
 
 def _unit_seconds(key: str) -> float:
@@ -36,14 +34,7 @@ def _wait_for_message(sock: socket.socket, wanted: str, deadline: float, seen: l
 
 
 def test_sigterm_during_a_shot_closes_the_file_in_time_and_notify_says_each_step(tmp_path):
-    station = tmp_path / "station.toml"
-    text = DEFAULT_STATION.read_text()
-    if "\n[sim]\n" not in text:
-        text += "\n[sim]\n"
-    head, sim = text.split("\n[sim]\n")
-    station.write_text(f"{head}\n[sim]\n{sim}{LIGHT_SIM}")
-    tokens = tmp_path / "tokens.toml"
-    tokens.write_text(f'[[token]]\nname = "t"\nrole = "operator"\nsha256 = "{hash_token("k")}"\n')
+    station, tokens = light_station_and_token(tmp_path)
     notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     notify.bind(str(tmp_path / "notify"))
     port = _free_port()

@@ -39,7 +39,7 @@ from fieldrig.live.controller import ControllerError, ControllerStatus, ShotCont
 from fieldrig.live.pulses import MasterPulses
 from fieldrig.live.recorder import Recorder, ShotOutcome, WriterFactory, shot_writer
 from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow, TransitionRefused, shot_id_for
-from fieldrig.live.stall import StallDetector, rig_progress
+from fieldrig.live.stall import Progress, StallDetector, rig_progress
 from fieldrig.pulsebox.train import PulseTrain
 from fieldrig.station import Camera, Station
 
@@ -246,6 +246,8 @@ class LiveRig:
         self.stalls = StallDetector(self.settings.stall_after_s, clock)
         self.stalled: dict[str, str] = {}
         """The parts stalled now, each with what it did not do."""
+        self.watched: dict[str, Callable[[], Progress]] = {}
+        """More parts for the stall check, by name (the daemon adds its HTTP loop)."""
         controller.set_fire_listener(self._on_fire)
 
     def _clock_for(self, adapter: CameraAdapter) -> ClockFollower:

@@ -37,7 +37,8 @@ class Progress:
 
 
 def rig_progress(rig: LiveRig) -> dict[str, Progress]:
-    """Progress of every camera, the recorder and the live extractor, from their counters."""
+    """Progress of every camera, the recorder and the live extractor, from their counters,
+    and of the parts the daemon added (``rig.watched``: the HTTP loop)."""
     parts = {f"camera {name!r}": Progress(worker.stats.state == CameraState.STREAMING,
                                          worker.stats.reads, "read packets while streaming")
              for name, worker in rig.workers.items()}
@@ -46,6 +47,8 @@ def rig_progress(rig: LiveRig) -> dict[str, Progress]:
         if part is not None:
             parts[part] = Progress(stats.queued_events > 0, stats.delivered_events,
                                    f"take the {stats.queued_events} events waiting in its queue")
+    for name, probe in list(rig.watched.items()):
+        parts[name] = probe()
     return parts
 
 

@@ -12,6 +12,7 @@ from fastapi import FastAPI
 from fieldrig import __version__
 from fieldrig.live.process import live_process, settle
 from fieldrig.live.rig import LiveRig
+from fieldrig.live.stall import Progress
 from fieldrig.service.auth import TokenStore
 from fieldrig.service.routers import control, health, live, shots
 from fieldrig.service.settings import ServiceSettings, get_settings
@@ -20,6 +21,21 @@ log = logging.getLogger(__name__)
 
 RigBuilder = Callable[[ServiceSettings], LiveRig]
 """Builds the rig from the settings (the ``serve`` command composes drivers and sim)."""
+
+
+class _Heartbeat:
+    """Counts on the event loop once a second: the loop's sign of life for the stall check."""
+
+    def __init__(self) -> None:
+        self.beats = 0
+
+    async def run(self) -> None:
+        while True:
+            self.beats += 1
+            await asyncio.sleep(1.0)
+
+    def progress(self) -> Progress:
+        return Progress(True, self.beats, "run its once-a-second beat (the event loop is blocked)")
 
 
 def create_app(build_rig: RigBuilder, settings: ServiceSettings | None = None) -> FastAPI:
@@ -37,9 +53,13 @@ def create_app(build_rig: RigBuilder, settings: ServiceSettings | None = None) -
             settle()
             app.state.rig = rig
             log.info("rig %s up: cameras %s", rig.station.name, sorted(rig.workers))
+            beats = _Heartbeat()
+            rig.watched["HTTP loop"] = beats.progress  # a blocked loop stops the watchdog too
+            beating = asyncio.create_task(beats.run())
             try:
                 yield
             finally:
+                beating.cancel()
                 await asyncio.to_thread(rig.stop)
 
     app = FastAPI(title="fieldrig", version=__version__, lifespan=lifespan,
