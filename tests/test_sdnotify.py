@@ -187,7 +187,7 @@ class GatedExtractor:
     def stats(self) -> dict:
         return {}
 
-    def shot_summary(self, shot_id: str) -> None:
+    def shot_summary(self, shot_id: str, timeout_s: float = 30.0) -> None:
         return None
 
 
