@@ -68,13 +68,18 @@ def test_sigterm_during_a_shot_closes_the_file_in_time_and_notify_says_each_step
                 time.sleep(0.1)
         stop_started = time.monotonic()
         daemon.send_signal(signal.SIGTERM)
-        daemon.wait(_unit_seconds("TimeoutStopSec"))
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            daemon.wait(_unit_seconds("TimeoutStopSec"))
         stopped_in = time.monotonic() - stop_started
+    except AssertionError as error:  # what the daemon said is what explains it
+        raise AssertionError(f"{error}\nthe daemon's log ends:\n{log_path.read_text()[-4000:]}") from None
     finally:
-        if daemon.poll() is None:
+        killed = daemon.poll() is None
+        if killed:  # as systemd would after TimeoutStopSec
             daemon.kill()
             daemon.wait(10)
     log = log_path.read_text()
+    assert not killed, f"not stopped within TimeoutStopSec; the daemon's log ends:\n{log[-4000:]}"
     _wait_for_message(notify, "STOPPING=1", time.monotonic() + 5, seen)
     notify.close()
     assert daemon.returncode in (0, -signal.SIGTERM), log[-3000:]
