@@ -157,6 +157,10 @@ def test_the_tokens_file_mode_is_the_same_everywhere_it_is_written():
 
 @pytest.mark.skipif(SYSTEMD_ANALYZE is None, reason="systemd-analyze (package systemd) is needed")
 def test_the_unit_is_rated_3_or_lower_by_systemd_analyze_security():
-    done = subprocess.run([SYSTEMD_ANALYZE, "security", "--offline=true", "--threshold=3",
+    # --threshold counts tenths of the printed level (the unit's 1.5 passes at 15, fails at 14):
+    # 3.0 is 30; "--threshold=3" would ask for 0.3.
+    done = subprocess.run([SYSTEMD_ANALYZE, "security", "--offline=true", "--threshold=30",
                            str(REPO / "systemd/fieldrig.service")], capture_output=True, text=True)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr
+    level = float(re.search(r"Overall exposure level for fieldrig.service: ([\d.]+)", done.stdout)[1])
+    assert level <= 3.0
