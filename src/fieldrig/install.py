@@ -82,7 +82,11 @@ class Report:
         self.say(f"{outcome:>9}  {what}")
 
     def changed(self) -> list[tuple[str, str]]:
-        return [(w, o) for w, o in self.lines if o not in ("unchanged", "kept")]
+        return [(w, o) for w, o in self.lines if o not in ("unchanged", "kept", "todo")]
+
+    def todo(self) -> list[str]:
+        """What is left to the technician."""
+        return [w for w, o in self.lines if o == "todo"]
 
 
 @dataclass

@@ -40,4 +40,6 @@ def run(args: argparse.Namespace) -> int:
     changed = len(report.changed())
     print(f"fieldrig install: done, {changed} step(s) changed something" if changed else
           "fieldrig install: done, everything was already in place")
+    for line in report.todo():
+        print(f"fieldrig install: left to you: {line}")
     return 0
