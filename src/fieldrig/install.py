@@ -230,11 +230,16 @@ def ensure_venv(layout: Layout, source: Path, python: str, pip_args: list[str], 
     venv = layout / VENV
     fieldrig = venv / "bin" / "fieldrig"
     if not (venv / "bin" / "python").exists():
-        if layout.live and subprocess.run([python, "-c", "import ensurepip"],
-                                          capture_output=True).returncode != 0:
+        made = subprocess.run([python, "-m", "venv", str(venv)], capture_output=True, text=True)
+        if made.returncode != 0 and layout.live and "ensurepip" in made.stdout + made.stderr:
+            # Debian's python3 makes venvs only with its python3-venv package.
+            shutil.rmtree(venv, ignore_errors=True)
             _run(["apt-get", "install", "-y", "python3-venv"], "python3-venv (for the venv)")
             report("python3-venv", "installed")
-        _run([python, "-m", "venv", str(venv)], f"venv {venv}")
+            made = subprocess.run([python, "-m", "venv", str(venv)], capture_output=True, text=True)
+        if made.returncode != 0:
+            said = (made.stderr or made.stdout).strip().splitlines() or ["no output"]
+            raise FieldrigError(f"venv {venv}: `{python} -m venv` failed: {said[-1]}")
         report(f"venv {venv}", "created")
     if fieldrig.exists() and not upgrade:
         report(f"fieldrig in {venv}", "unchanged")
