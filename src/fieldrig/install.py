@@ -317,19 +317,25 @@ def install(root: Path, source: Path, *, pulsebox_serial: str | None = None,
     if precompile:
         precompile_cache(layout, service, report)
     if layout.live:
-        _reload(report)
+        changed = {what for what, _ in report.changed()}
+        _reload(report, udev=str(rules) in changed, units=str(layout / UNIT) in changed,
+                journald=str(layout / JOURNALD) in changed)
     return report
 
 
-def _reload(report: Report) -> None:
-    if shutil.which("udevadm"):
+def _reload(report: Report, udev: bool = True, units: bool = True, journald: bool = True) -> None:
+    """Make udev, systemd and journald read what changed."""
+    if udev and shutil.which("udevadm"):
         _run(["udevadm", "control", "--reload"], "udev rules")
         _run(["udevadm", "trigger"], "udev rules")
         report("udev rules reloaded, devices re-triggered", "done")
     if Path("/run/systemd/system").is_dir():
-        _run(["systemctl", "daemon-reload"], "systemd")
-        _run(["systemctl", "restart", "systemd-journald"], "journald")
-        report("systemd reloaded, journald restarted (persistent log)", "done")
+        if units or journald:
+            _run(["systemctl", "daemon-reload"], "systemd")
+            report("systemd reloaded", "done")
+        if journald:
+            _run(["systemctl", "restart", "systemd-journald"], "journald")
+            report("journald restarted (persistent log)", "done")
 
 
 def uninstall(root: Path, *, purge: bool = False, report: Report | None = None) -> Report:
