@@ -54,8 +54,11 @@ PARENT_CHECK_S = 1.0
 def _start_child(parent: int) -> None:
     """In the analysing process: lower its priority, and end it once the daemon (pid
     ``parent``) is gone: a daemon killed with -9 cannot stop it, and an idle worker
-    would wait forever."""
+    would wait forever. A kernel it has to compile is named in the daemon's log."""
+    from fieldrig.compiling import report_compiles
+
     os.nice(ANALYSIS_NICE)
+    report_compiles()
 
     def watch_parent() -> None:
         while os.getppid() == parent:
