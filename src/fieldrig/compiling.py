@@ -10,6 +10,7 @@ numba's compile event fires only on a real compile, never on a cache load.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import os
 import sys
 import threading
@@ -81,23 +82,29 @@ class CompileReporter:
         return f"fieldrig: compiled {self.compiled} kernels in {self.seconds:.1f} s (cached now)"
 
 
-def report_compiles(write: Callable[[str], None] | None = None) -> CompileReporter:
-    """Register a reporter for numba's compile events (stderr by default), with its total
-    printed at exit."""
-    from numba.core import event
+_registered: CompileReporter | None = None
 
-    stderr = sys.stderr  # this one, even while a command's own output is redirected
 
-    def to_stderr(line: str) -> None:
-        print(line, file=stderr, flush=True)
+def _to_stderr(line: str) -> None:
+    # The process's own stderr (the terminal, the journal), even while a command's output is
+    # redirected; a report is never worth an error in the compile it reports.
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        print(line, file=sys.__stderr__, flush=True)
 
-    reporter = CompileReporter(write or to_stderr)
-    event.register("numba:compile", reporter.listener())
 
-    def at_exit() -> None:
-        line = reporter.summary()
-        if line:
-            reporter.write(line)
+def report_compiles() -> CompileReporter:
+    """Report numba's compiles on stderr, with the total at exit (once per process)."""
+    global _registered
+    if _registered is None:
+        from numba.core import event
 
-    atexit.register(at_exit)
-    return reporter
+        reporter = _registered = CompileReporter(_to_stderr)
+        event.register("numba:compile", reporter.listener())
+
+        def at_exit() -> None:
+            line = reporter.summary()
+            if line:
+                reporter.write(line)
+
+        atexit.register(at_exit)
+    return _registered
