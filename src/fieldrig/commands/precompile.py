@@ -72,9 +72,9 @@ def _evt2(folder: Path) -> None:
 
 
 def _daemon(folder: Path) -> None:
-    """The rig as ``fieldrig serve`` builds it on the simulated station (the recorder and the
-    live extractor warm up as they are made), a slave camera's clock conversion, and the
-    simulated cameras of a dry run."""
+    """The rig as ``fieldrig serve`` builds, starts and stops it on the simulated station (its
+    parts warm up as they start), a slave camera's clock conversion, and the simulated
+    cameras of a dry run."""
     import numpy as np
 
     from fieldrig.clock import ClockModel
@@ -88,13 +88,14 @@ def _daemon(folder: Path) -> None:
     station = load_station(default_station_path())
     rig = compose_rig(station, ServiceSettings(station=default_station_path(),
                                                shots_dir=folder / "shots"))
+    rig.start()  # started and stopped as the daemon is: every part warms up as it does
     try:
         slave = next(w for w in rig.workers.values() if w.adapter.camera.role != "master")
         worker = CameraWorker(slave.adapter, rig.bus, _FixedClock(ClockModel(
             method="pulse", offset_us=-3.5, drift_ppm=1.5)))
         events, triggers = np.zeros(2, EVENT_DTYPE), np.zeros(2, TRIGGER_DTYPE)
         worker.to_master(Packet(slave.name, events, triggers, 0, 10, PacketStatus()))
-        # A dry run's simulated cameras: the blast pre-rendered, then served in slices.
+        # A dry run's simulated cameras: the blast pre-rendered (as they opened), in slices.
         from fieldrig.drivers.sim import sim_session
 
         session = sim_session(rig.environment)
@@ -102,12 +103,8 @@ def _daemon(folder: Path) -> None:
         for camera in session.cameras:
             session.prepare(camera)
             session.window(camera, fire - 1000, fire + 1000)
-    finally:  # made, never started: close what making it opened
-        rig.bus.close()
-        rig.controller.close()
-        close_analyzer = getattr(rig.analyzer, "close", None)
-        if close_analyzer is not None:
-            close_analyzer()
+    finally:
+        rig.stop()
 
 
 class _FixedClock:
