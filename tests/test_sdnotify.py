@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import socket
 import threading
 import time
@@ -17,7 +19,7 @@ from fieldrig.live.shot import ShotWindow
 from fieldrig.live.stall import Progress, StallDetector
 from fieldrig.sdnotify import Notifier, WatchdogPinger
 
-from ._live_doubles import FakeController, MemoryWriter, UniformRig
+from ._live_doubles import FakeController, UniformRig
 
 
 class Clock:
@@ -145,16 +147,6 @@ class GatedData:
         return self.data.read(timeout_s)
 
 
-class GatedWriter(MemoryWriter):
-    """A shot writer whose appends hang while ``gate`` is shut (a hung disk)."""
-
-    gate = threading.Event()
-
-    def append(self, camera, events, triggers):
-        GatedWriter.gate.wait()
-        super().append(camera, events, triggers)
-
-
 class GatedExtractor:
     """A live consumer that takes packets only while its gate is open (a hung extractor)."""
 
@@ -201,9 +193,8 @@ def watched_rig(station, tmp_path, notify_socket):
     adapters = build_adapters(station, env, {"sim": sim_camera})
     adapters["left"].data = GatedData(adapters["left"].data)
     pinger = WatchdogPinger(Notifier(str(path), watchdog_usec=4_000_000), clock)
-    GatedWriter.gate.set()
-    rig = LiveRig(station, adapters, FakeController(session.clock.now_us), GatedWriter,
-                  RigSettings(shots_dir=tmp_path / "shots", min_free_bytes=0, assumed_rate_ev_s=1.0,
+    rig = LiveRig(station, adapters, FakeController(session.clock.now_us),
+                  settings=RigSettings(shots_dir=tmp_path / "shots", min_free_bytes=0, assumed_rate_ev_s=1.0,
                               recorder_queue_events=200_000),
                   clock_factory=lambda camera, station: SharedTimebase(), sync_check=clock_check,
                   extractor_factory=GatedExtractor, watchdog=pinger.ping, clock=clock)
@@ -211,8 +202,9 @@ def watched_rig(station, tmp_path, notify_socket):
     try:
         yield rig, clock, sock
     finally:
-        GatedWriter.gate.set()
         adapters["left"].data.gate.set()
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(rig.recorder.process.pid, signal.SIGCONT)
         rig.stop()
 
 
@@ -240,10 +232,21 @@ def stall_and_recover(rig, clock, sock, part: str, stall, resume) -> None:
     assert part not in rig.stalled
 
 
-def test_a_hung_camera_stops_the_watchdog_pings(watched_rig):
+def test_a_hung_camera_stops_the_watchdog_pings_and_healthz_names_it(watched_rig):
+    from fastapi import Response
+
+    from fieldrig.service.routers.health import healthz
+
     rig, clock, sock = watched_rig
     gate = rig.workers["left"].adapter.data.gate
-    stall_and_recover(rig, clock, sock, "camera 'left'", gate.clear, gate.set)
+
+    def resume() -> None:
+        response = Response()
+        health = healthz(rig, response)
+        assert response.status_code == 503 and "camera 'left' stalled" in health.detail
+        gate.set()
+
+    stall_and_recover(rig, clock, sock, "camera 'left'", gate.clear, resume)
 
 
 def test_a_hung_live_extractor_stops_the_watchdog_pings(watched_rig):
@@ -252,15 +255,17 @@ def test_a_hung_live_extractor_stops_the_watchdog_pings(watched_rig):
     stall_and_recover(rig, clock, sock, "live extractor", gate.clear, gate.set)
 
 
-def test_a_hung_shot_write_stops_the_watchdog_pings(watched_rig):
+def test_a_hung_recorder_process_stops_the_watchdog_pings(watched_rig):
     rig, clock, sock = watched_rig
+    pid = rig.recorder.process.pid
 
-    def hang_the_disk_in_a_shot() -> None:
-        GatedWriter.gate.clear()
+    def hang_the_recorder_in_a_shot() -> None:  # stopped, as a process stuck in a write
         rig.arm(ShotWindow(pre_trigger_ms=10, post_trigger_ms=60_000), "tester")
+        os.kill(pid, signal.SIGSTOP)
         rig.fire("tester")
 
-    stall_and_recover(rig, clock, sock, "recorder", hang_the_disk_in_a_shot, GatedWriter.gate.set)
+    stall_and_recover(rig, clock, sock, "recorder", hang_the_recorder_in_a_shot,
+                      lambda: os.kill(pid, signal.SIGCONT))
 
 
 def test_a_blocked_http_loop_stops_the_watchdog_pings(watched_rig):

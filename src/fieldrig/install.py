@@ -252,9 +252,9 @@ def ensure_venv(layout: Layout, source: Path, python: str, pip_args: list[str], 
 def precompile_cache(layout: Layout, owner: tuple[int, int] | None, report: Report) -> None:
     """``fieldrig precompile`` into the shared numba cache, then the cache made the group's."""
     cache = layout / NUMBA_CACHE
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
     compiled = None
-    with subprocess.Popen([str(layout / VENV / "bin" / "fieldrig"), "precompile"], env=env,
+    with subprocess.Popen([str(layout / VENV / "bin" / "fieldrig"), "precompile",
+                           "--cache", str(cache)],
                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) as child:
         assert child.stderr is not None
         for line in child.stderr:  # its progress, passed on
@@ -344,6 +344,8 @@ def uninstall(root: Path, *, purge: bool = False, report: Report | None = None) 
     /etc/fieldrig and the user and group."""
     report = report or Report()
     layout = Layout(root)
+    if not layout.live and not (layout / "etc").is_dir():
+        raise FieldrigError(f"--root {root}: no etc/ folder: not a system fieldrig was installed in")
     if layout.live and Path("/run/systemd/system").is_dir() and (layout / UNIT).exists():
         subprocess.run(["systemctl", "disable", "--now", "fieldrig"], capture_output=True)
         report("fieldrig.service stopped and disabled", "done")

@@ -164,12 +164,24 @@ def precompile(report: Callable[[str], None]) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    parser.add_argument("--cache", type=Path, metavar="DIR",
+                        help="numba cache folder to fill (default: NUMBA_CACHE_DIR, else the "
+                             "field PC's /var/cache/fieldrig/numba where writable, else numba's own)")
 
 
 def run(args: argparse.Namespace) -> int:
     import os
     import sys
+
+    from fieldrig.errors import FieldrigError
+
+    if args.cache is not None:
+        if not args.cache.is_dir() or not os.access(args.cache, os.W_OK | os.X_OK):
+            raise FieldrigError(f"--cache {args.cache}: not a folder this user can write")
+        import numba
+
+        # Kernel modules are imported by the steps below, after this: they cache here.
+        os.environ["NUMBA_CACHE_DIR"] = numba.config.CACHE_DIR = str(args.cache.resolve())
 
     def report(line: str) -> None:
         print(f"fieldrig precompile: {line}", file=sys.stderr, flush=True)

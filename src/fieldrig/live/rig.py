@@ -2,7 +2,8 @@
 
 Built once by the daemon from the station file and the adapters the ``serve``
 command found. Its hot path runs in worker threads (one per camera, the
-recorder, the extractor); the HTTP loop only calls the cheap methods here
+extractor) and in the recorder's own process (fed through shared memory, watched
+by a thread here); the HTTP loop only calls the cheap methods here
 (:meth:`status`, :meth:`arm`, :meth:`disarm`, ...), which take a lock briefly.
 """
 
@@ -16,13 +17,13 @@ import shutil
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, PrivateAttr
 
 from fieldrig.errors import FieldrigError
 from fieldrig.events import EVENT_DTYPE
@@ -34,6 +35,7 @@ from fieldrig.live.acquisition import (
     TrackedClock,
 )
 from fieldrig.live.adapters import CameraAdapter, CameraError
+from fieldrig.live.armed_check import ArmedSyncCheck
 from fieldrig.live.bus import PacketBus
 from fieldrig.live.controller import ControllerError, ControllerStatus, ShotController
 from fieldrig.live.pulses import MasterPulses
@@ -64,9 +66,10 @@ class RigSettings(BaseModel):
 
     shots_dir: Path = Path("shots")
     recorder_queue_events: int = Field(default=(1 << 30) // EVENT_DTYPE.itemsize, gt=0)
-    """Bound of the recorder's queue (default: 1 GiB of events). A blast is a burst: the
-    default simulated shot brings 21 M events (340 MB) in 45 ms, which the recorder
-    writes over about half a second; the queue holds the difference."""
+    """Bound of the recorder's shared-memory rings, shared equally by the cameras (default:
+    1 GiB of events). A blast is a burst: the default simulated shot brings 21 M events
+    (340 MB) in 45 ms, which the recorder writes over about half a second; the rings hold
+    the difference. Memory is only used as far as the rings fill."""
     live_queue_events: int = Field(default=4_000_000, gt=0)
     live_max_age_s: float = Field(default=0.015, gt=0)
     """The live extractor skips (and counts) packets that waited longer than this: it
@@ -80,7 +83,9 @@ class RigSettings(BaseModel):
     it never thins, and skips instead). Every event of the simulated shot thinned 1/64:
     velocities at 4-8 m within 0.8 % of reading everything (1.7 % with ten times the
     default noise)."""
-    flush_interval_s: float = Field(default=1.0, gt=0)
+    flush_interval_s: float = Field(default=0.25, gt=0)
+    """The recorder process flushes the open shot file this often (at most about this
+    plus one turn of its loop is at risk in a crash; docs/recording.md)."""
     ring_margin_ms: float = Field(default=200.0, ge=0)
     min_free_bytes: int = Field(default=256 * 1024 * 1024, ge=0)
     """Disk space kept free beyond the shot's estimated size."""
@@ -95,12 +100,29 @@ class RigSettings(BaseModel):
     longest honest pause (a batch write of the burst: about a second on 2 cores)."""
 
 
+@dataclass(frozen=True)
+class LedEvidence:
+    """What an LED check used: kept so that the shot file can hold it (fieldrig.sync.stored)."""
+
+    events: dict[str, np.ndarray]
+    triggers: dict[str, np.ndarray]
+    """As the recorder keeps them (the packets' edges)."""
+    report: Any
+    """The fieldrig.sync SyncReport."""
+    window_us: tuple[int, int]
+
+
 class SyncReport(BaseModel):
     ok: bool
     method: str
     at: str
     cameras: dict[str, dict[str, Any]]
     detail: str = ""
+    _led: LedEvidence | None = PrivateAttr(default=None)
+
+    @property
+    def led(self) -> LedEvidence | None:
+        return self._led
 
 
 SyncCheck = Callable[["LiveRig"], SyncReport]
@@ -140,6 +162,7 @@ def led_sync_check(rig: LiveRig, span_ms: float = 60.0, timeout_s: float = 5.0) 
 
     subscription = rig.bus.subscribe(f"sync-check-{time.monotonic_ns()}", 50_000_000)
     chunks: dict[str, list[np.ndarray]] = {name: [] for name in rig.workers}
+    edges: dict[str, list[np.ndarray]] = {name: [] for name in rig.workers}
     first: dict[str, int] = {}
     last: dict[str, int] = {}
     deadline = time.monotonic() + timeout_s
@@ -158,6 +181,7 @@ def led_sync_check(rig: LiveRig, span_ms: float = 60.0, timeout_s: float = 5.0) 
             first.setdefault(packet.camera, packet.t_start)
             last[packet.camera] = packet.t_end
             chunks[packet.camera].append(packet.events)
+            edges[packet.camera].append(packet.triggers)
     finally:
         rig.bus.unsubscribe(subscription)
     t0 = max(first.values(), default=0)
@@ -171,8 +195,11 @@ def led_sync_check(rig: LiveRig, span_ms: float = 60.0, timeout_s: float = 5.0) 
     report = sync_check(rig.station, events, clocks, clock_fit=fit)
     cameras = {name: row.model_dump() for name, row in report.cameras.items()}
     failing = [f"{name}: {row.reason}" for name, row in report.cameras.items() if row.status != "PASS"]
-    return SyncReport(ok=report.passed, method="led", at=_now(), cameras=cameras,
-                      detail="; ".join(failing))
+    result = SyncReport(ok=report.passed, method="led", at=_now(), cameras=cameras,
+                        detail="; ".join(failing))
+    triggers = {name: np.concatenate(parts) for name, parts in edges.items() if parts}
+    result._led = LedEvidence(events, triggers, report, (t0, t0 + span_us))
+    return result
 
 
 def _now() -> str:
@@ -218,6 +245,8 @@ class LiveRig:
         self._last_sync_at = 0.0
         self.started_at = time.time()
         self.clocks = clock_factory or TrackedClocks(station)
+        self.armed_check = ArmedSyncCheck(
+            self.sync_check, refuse_on_fail=station.led is None or station.led.on_check_fail == "refuse")
         self.master_pulses = MasterPulses(
             PulseTrain(station.controller.pulse_period_us, station.controller.pulse_width_us),
             station.master.trigger_channel)
@@ -233,12 +262,12 @@ class LiveRig:
         self._stop = threading.Event()
         self._finalizers: list[threading.Thread] = []
         self.recorder = Recorder(
-            self.bus.subscribe("recorder", self.settings.recorder_queue_events, lossless=True),
-            self.machine, station, self.settings.shots_dir, writer_factory,
+            self.bus, self.machine, station, self.settings.shots_dir, writer_factory,
             clocks=lambda: {n: w.clock.model for n, w in self.workers.items()},
             live_cameras=self.streaming_cameras, on_closed=self._on_shot_closed,
             flush_interval_s=self.settings.flush_interval_s,
-            ring_margin_ms=self.settings.ring_margin_ms)
+            ring_margin_ms=self.settings.ring_margin_ms,
+            queue_events=self.settings.recorder_queue_events)
         self.extractor = extractor_factory(self) if extractor_factory else None
         self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
         self.watchdog = watchdog
@@ -258,6 +287,7 @@ class LiveRig:
 
     # --- life cycle -----------------------------------------------------------------
     def start(self) -> None:
+        self.recorder.start()  # first: its process starts and warms up before the cameras stream
         for name, worker in self.workers.items():
             try:
                 worker.open()
@@ -268,7 +298,6 @@ class LiveRig:
                 log.error("%s", error)
                 continue
             worker.start()
-        self.recorder.start()
         if self.extractor is not None:
             self.extractor.start()
         self._supervisor.start()
@@ -304,6 +333,8 @@ class LiveRig:
     def arm_problems(self, window: ShotWindow) -> list[str]:
         """Every reason arming would be refused now (empty when it is possible)."""
         problems = []
+        if self.recorder.fault is not None:
+            problems.append(self.recorder.fault)
         for name, worker in self.workers.items():
             if worker.stats.state != CameraState.STREAMING:
                 problems.append(f"camera {name!r} is {worker.stats.state.value}"
@@ -312,8 +343,11 @@ class LiveRig:
         if not status.connected:
             problems.append(f"pulse controller not connected: {status.detail}")
         report = self._sync_for_arming()
-        if not report.ok:
+        if not report.ok and self.armed_check.refuse_on_fail:
             problems.append(f"sync check failed: {report.detail}")
+        elif not report.ok:
+            log.warning("arming despite a failed sync check (led.on_check_fail = 'warn'): %s",
+                        report.detail)
         need = self.shot_bytes_estimate(window)
         free = shutil.disk_usage(self.settings.shots_dir).free
         if free < need + self.settings.min_free_bytes:
@@ -357,6 +391,7 @@ class LiveRig:
             raise ArmRefused([str(error)]) from None
         self._armed_at = time.monotonic()
         self.machine.begin(shot_id, window, actor, f"armed: {window.label or 'no label'}")
+        self.armed_check.start(shot_id)
         return shot_id
 
     def disarm(self, actor: str, reason: str = "disarm requested") -> bool:
@@ -377,6 +412,10 @@ class LiveRig:
         with self.machine.lock:
             if self.machine.state != ShotState.ARMED:
                 raise TransitionRefused(f"shot is {self.machine.state.value}, not armed")
+            shot_id = self.machine.shot_id
+        refusal = self.armed_check.fire_refusal(shot_id) if shot_id else None
+        if refusal:
+            raise TransitionRefused(f"fire refused: {refusal} (station led.on_check_fail)")
         log.info("fire requested by %s", actor)
         self.controller.fire()
 
@@ -472,6 +511,7 @@ class LiveRig:
                         for name in self.workers},
             "audit": [t.model_dump(mode="json") for t in self.machine.recent(outcome.shot_id)],
         }
+        summary["sync_check"] = self.armed_check.record(outcome.shot_id, outcome.path, self.station)
         # Stopping (SIGTERM): the file is closed; the summary must not hold the stop past the
         # unit's TimeoutStopSec, waiting for a stopped extractor or a whole analysis.
         stopping = self._stop.is_set()
@@ -542,8 +582,7 @@ class LiveRig:
             "station": self.station.name, "uptime_s": time.time() - self.started_at,
             "shot": shot, "cameras": cameras, "controller": controller.model_dump(),
             "bus": [asdict(s) for s in self.bus.stats()],
-            "recorder": {"flushes": self.recorder.flushes,
-                         "ring_events": self.recorder.ring.events if self.recorder.ring else 0},
+            "recorder": self.recorder.status().model_dump(),
             "live": self.extractor.stats() if self.extractor is not None else None,
             "sync": self.last_sync.model_dump() if self.last_sync else None,
             "shots_finalized": self.shots_finalized, "faults": self.faults[-20:],

@@ -22,9 +22,9 @@ class ServiceSettings(BaseSettings):
     tokens_file: Path | None = None
     """TOML file of bearer tokens (sha256) with roles; without it only /healthz answers."""
     shots_dir: Path = Path("shots")
-    speed: float = Field(default=1.0, gt=0)
+    speed: float = Field(default=1.0, gt=0, le=1000, allow_inf_nan=False)
     """Pace of simulated and replayed cameras (1 = real time)."""
-    flush_interval_s: float = Field(default=1.0, gt=0)
+    flush_interval_s: float = Field(default=0.25, gt=0)
     """At most this much recorded data is at risk in a crash."""
     live_hz: float = Field(default=10.0, gt=0, le=100)
     """Rate of the live stream's updates."""
