@@ -15,14 +15,14 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, MutableMapping
 from typing import Any
 
 FIELD_PC_CACHE = "/var/cache/fieldrig/numba"
 """The numba cache ``fieldrig install`` fills; the daemon's unit and the command line share it."""
 
 
-def use_field_pc_cache(environ: dict[str, str] | os._Environ[str] | None = None,
+def use_field_pc_cache(environ: MutableMapping[str, str] | None = None,
                        cache: str = FIELD_PC_CACHE) -> str | None:
     """Point numba at the field PC's cache when none is set and this user may write it
     (numba skips a cache folder it cannot write). The cache folder in use, if set."""
