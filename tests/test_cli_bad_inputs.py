@@ -146,6 +146,10 @@ CASES = [
      "--name"),
     ("token-empty-name", ["token", "{dir}/t.toml", "--name", "", "--role", "viewer"], "--name"),
     ("token-directory", ["token", "{dir}", "--name", "x", "--role", "viewer"], "bad"),
+    ("install-not-a-release", ["install", "--source", "{dir}", "--root", "{dir}"],
+     "no deploy/99-fieldrig.rules"),
+    ("uninstall-not-a-system", ["uninstall", "--root", "{missing}"], "no etc/ folder"),
+    ("precompile-cache-is-a-file", ["precompile", "--cache", "{empty}"], "not a folder"),
 ]
 
 

@@ -9,6 +9,9 @@ by a thread here); the HTTP loop only calls the cheap methods here
 
 from __future__ import annotations
 
+import contextlib
+import faulthandler
+import json
 import logging
 import shutil
 import threading
@@ -39,6 +42,7 @@ from fieldrig.live.pulses import MasterPulses
 from fieldrig.live.recorder import Recorder, ShotOutcome, WriterFactory, shot_writer
 from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow, TransitionRefused, shot_id_for
 from fieldrig.live.shot_store import ShotStore
+from fieldrig.live.stall import Progress, StallDetector, rig_progress
 from fieldrig.pulsebox.train import PulseTrain
 from fieldrig.station import Camera, Station
 
@@ -91,6 +95,10 @@ class RigSettings(BaseModel):
     sync_valid_s: float = Field(default=300.0, ge=0)
     """A passed sync check this recent stands at arming (with the clocks still locked);
     an older or failed one is run again, which takes the check's span of data."""
+    stall_after_s: float = Field(default=10.0, gt=0)
+    """A camera, the recorder or the live extractor that makes no progress this long while
+    it should is stalled: the watchdog pings stop (fieldrig.live.stall). Well above the
+    longest honest pause (a batch write of the burst: about a second on 2 cores)."""
 
 
 @dataclass(frozen=True)
@@ -221,7 +229,9 @@ class LiveRig:
                  sync_check: SyncCheck = led_sync_check,
                  analyzer: Analyzer | None = None,
                  extractor_factory: Callable[[LiveRig], Any] | None = None,
-                 environment: Any = None) -> None:
+                 environment: Any = None,
+                 watchdog: Callable[[], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.station = station
         self.environment = environment
         """What the adapters share (the sim session: fault injection in drills and tests)."""
@@ -267,6 +277,13 @@ class LiveRig:
             queue_events=self.settings.recorder_queue_events)
         self.extractor = extractor_factory(self) if extractor_factory else None
         self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
+        self.watchdog = watchdog
+        """Called by every supervision pass that finds no part stalled (systemd's watchdog)."""
+        self.stalls = StallDetector(self.settings.stall_after_s, clock)
+        self.stalled: dict[str, str] = {}
+        """The parts stalled now, each with what it did not do."""
+        self.watched: dict[str, Callable[[], Progress]] = {}
+        """More parts for the stall check, by name (the daemon adds its HTTP loop)."""
         controller.set_fire_listener(self._on_fire)
 
     def _clock_for(self, adapter: CameraAdapter) -> ClockFollower:
@@ -446,6 +463,26 @@ class LiveRig:
                 if state == ShotState.ARMED:
                     self.disarm("system", f"fault: {fault}")
             was_connected, line_faults = status.connected, status.line_faults
+            self.watch()
+
+    def watch(self) -> None:
+        """One supervision pass's stall check: ping the watchdog while nothing is stalled.
+
+        A stall is logged once, with every thread's stack (where it hangs), and kept in
+        the faults; without pings systemd restarts the daemon after ``WatchdogSec``."""
+        stalled = self.stalls.update(rig_progress(self))
+        newly = [line for part, line in stalled.items() if part not in self.stalled]
+        for line in newly:
+            self.faults.append(line)
+            log.error("%s; the watchdog pings stop", line)
+        if newly:
+            with contextlib.suppress(ValueError, OSError):  # stderr without a descriptor
+                faulthandler.dump_traceback(all_threads=True)
+        if self.stalled and not stalled:
+            log.warning("no part stalled any more; the watchdog pings resume")
+        self.stalled = stalled
+        if not stalled and self.watchdog is not None:
+            self.watchdog()
 
     def _sync_due(self) -> bool:
         """A background sync check keeps a recent pass, so that arming does not wait for the
@@ -495,9 +532,16 @@ class LiveRig:
             recovered, reason = self.store.recover_file(outcome.path)
             summary["recovery"] = {"at": _now(), "by": "recorder", "reason": reason,
                                    "file": recovered.model_dump() if recovered else None}
+        # Stopping (SIGTERM): the file is closed; the summary must not hold the stop past the
+        # unit's TimeoutStopSec, waiting for a stopped extractor or a whole analysis.
+        stopping = self._stop.is_set()
         if self.extractor is not None:
-            summary["live"] = self.extractor.shot_summary(outcome.shot_id)
-        if self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None:
+            summary["live"] = self.extractor.shot_summary(outcome.shot_id,
+                                                          timeout_s=0.0 if stopping else 30.0)
+        if stopping:
+            summary["offline_error"] = ("the daemon stopped before the offline analysis: "
+                                        f"run `fieldrig analyze {outcome.path.name}`")
+        elif self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None:
             try:
                 offline = self.analyzer(outcome.path)
                 summary["offline"] = offline
@@ -566,8 +610,8 @@ class LiveRig:
     def faults(self) -> list[str]:
         """Every reason the rig cannot record a shot well now (empty when healthy):
         cameras not streaming, the pulse controller gone, the recorder process dead, the disk
-        below its reserve, the last shot's recording fault, summaries not written.
-        ``/healthz`` answers 503 with them."""
+        below its reserve, the last shot's recording fault, summaries not written, parts
+        stalled (the watchdog pings have stopped for them). ``/healthz`` answers 503 with them."""
         reasons = self._cameras_not_streaming()
         controller = self.controller.status()
         if not controller.connected:
@@ -584,5 +628,5 @@ class LiveRig:
             reasons.append(f"shots directory {self.settings.shots_dir}: {error}")
         if self.shot_fault:
             reasons.append(self.shot_fault)
-        return reasons + self.store.faults()
+        return reasons + self.store.faults() + list(self.stalled.values())
 
