@@ -167,7 +167,11 @@ def test_disarm_while_recording_keeps_what_was_recorded(rig):
     time.sleep(0.03)
     rig.fire("alice")
     wait_for(lambda: rig.machine.state == ShotState.RECORDING)
-    time.sleep(0.05)
+    # Disarm once the recorder has flushed events of every camera (a 50 ms sleep was
+    # sometimes too short for any to be written on a loaded machine).
+    wait_for(lambda: all(c["flushed_events"] > 0
+                         for c in rig.status()["recorder"]["cameras"].values()),
+             what="flushed events of every camera")
     assert rig.disarm("bob")
     wait_for(lambda: rig.shots_finalized == 1)
     summary = rig.shots()[0]
