@@ -169,9 +169,12 @@ def test_disarm_while_recording_keeps_what_was_recorded(rig):
     rig.arm(ShotWindow(post_trigger_ms=5000), "alice")
     time.sleep(0.03)
     rig.fire("alice")
-    wait_for(lambda: rig.machine.state == ShotState.RECORDING and
-             rig.status()["recorder"]["cameras"]["left"]["received_through_us"] >
-             rig.machine.fire_time_us + 1000, what="data past the fire")
+    wait_for(lambda: rig.machine.state == ShotState.RECORDING)
+    # Disarm once the recorder has flushed events of every camera (a 50 ms sleep was
+    # sometimes too short for any to be written on a loaded machine).
+    wait_for(lambda: all(c["flushed_events"] > 0
+                         for c in rig.status()["recorder"]["cameras"].values()),
+             what="flushed events of every camera")
     assert rig.disarm("bob")
     wait_for(lambda: rig.shots_finalized == 1)
     summary = rig.shots()[0]
