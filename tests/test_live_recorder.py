@@ -3,6 +3,9 @@ in-process (its clock injected) for fairness and the timer flush."""
 
 from __future__ import annotations
 
+import contextlib
+import os
+
 import numpy as np
 import pytest
 
@@ -141,25 +144,26 @@ def test_the_flush_follows_the_clock_not_the_appends(recording_host):
     rng = np.random.default_rng(4)
     progress = recorder.progress
     row = progress.rows["middle"]
+    assert writer.flushes == 1  # at the open: the pre-trigger window (empty here) is durable
     recorder.rings["middle"].put(packet("middle", 0, 100, rng))
     clock.now += 0.1
     recorder.step()
-    assert writer.flushes == 0 and np.isnan(progress.table[row, host.FLUSHED_THROUGH_US])
+    assert writer.flushes == 1 and np.isnan(progress.table[row, host.FLUSHED_THROUGH_US])
     clock.now += 0.2  # 0.3 s since the fire: due, though only 100 events came
     recorder.step()
-    assert writer.flushes == 1
+    assert writer.flushes == 2
     assert progress.table[row, host.FLUSHED_THROUGH_US] == 1000
     assert progress.table[row, host.LAST_FLUSH_S] == clock.now
-    assert progress.table[0, host.FLUSHES] == 1
+    assert progress.table[0, host.FLUSHES] == 2
     # Many appends within one interval: still one flush per interval.
     for k in range(1, 8):
         recorder.rings["middle"].put(packet("middle", k * 1000, 100, rng))
         clock.now += 0.03
         recorder.step()
-    assert writer.flushes == 1 and progress.table[row, host.FLUSHED_THROUGH_US] == 1000
+    assert writer.flushes == 2 and progress.table[row, host.FLUSHED_THROUGH_US] == 1000
     clock.now += 0.05  # 0.26 s since the last flush
     recorder.step()
-    assert writer.flushes == 2 and progress.table[row, host.FLUSHED_THROUGH_US] == 8000
+    assert writer.flushes == 3 and progress.table[row, host.FLUSHED_THROUGH_US] == 8000
     assert progress.table[row, host.FLUSHED] == progress.table[row, host.WRITTEN] == 800
 
 
@@ -217,3 +221,104 @@ def test_with_the_daemon_gone_the_recorder_writes_what_the_rings_hold_and_leaves
         if child.is_alive():
             child.kill()
         progress.close()
+
+
+def test_segments_left_by_a_dead_daemon_are_removed_and_a_live_ones_kept(rings):
+    import subprocess
+    import sys
+    from multiprocessing import shared_memory
+
+    from fieldrig.live.shm_ring import remove_stale_segments
+
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    left = shared_memory.SharedMemory(name=f"fieldrig-ring-{gone.pid}-0", create=True, size=64)
+    left.close()
+    ours = rings("left", 10)  # named after this (running) process
+    try:
+        assert f"fieldrig-ring-{gone.pid}-0" in remove_stale_segments()
+        assert ours.spec.name.startswith(f"fieldrig-ring-{os.getpid()}-")
+        PacketRing.attach(ours.spec).close()  # still there
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            shared_memory.SharedMemory(name=f"fieldrig-ring-{gone.pid}-0").unlink()
+
+
+@pytest.mark.parametrize("fire_in_shared_memory", [True, False])
+def test_a_fire_read_late_loses_nothing_silently(station, tmp_path, rings, fire_in_shared_memory):
+    """The Fire message comes after the cameras streamed past the pre-trigger ring's span.
+    With the fire time in shared memory (as the daemon writes it) the ring keeps everything;
+    without it, what the ring let go of the window is counted as dropped."""
+    cameras = [c.name for c in station.camera]
+    progress = host.RecorderProgress.create(cameras)
+    sent: list = []
+    try:
+        recorder = host.RecorderHost({c: rings(c, 1 << 20) for c in cameras}, progress, station,
+                                     sent.append, flush_interval_s=0.25, ring_margin_us=0)
+        MemoryWriter.instances.clear()
+        recorder.handle(host.Arm("s1", ShotWindow(pre_trigger_ms=2, post_trigger_ms=100)))
+        fire_us = 10_000
+        if fire_in_shared_memory:
+            progress.table[0, host.FIRE_TIME_US] = fire_us
+        rng = np.random.default_rng(7)
+        sent_packets = [packet("left", k * 1000, 10, rng) for k in range(40)]  # to 40 ms
+        for p in sent_packets:
+            recorder.rings["left"].put(p)
+            recorder.step()
+        recorder.handle(host.Fire("s1", tmp_path / "s1.h5", fire_us, {}, MemoryWriter))
+        writer = MemoryWriter.instances[-1]
+        opened = next(m for m in sent if isinstance(m, host.Opened))
+        in_window = np.concatenate([p.events for p in sent_packets])
+        in_window = in_window[in_window["t"] >= fire_us - 2000]
+        written = len(writer.camera_events("left"))
+        if fire_in_shared_memory:
+            assert written == len(in_window) and opened.dropped == {}
+        else:
+            assert written < len(in_window)
+            assert opened.dropped["left"] >= len(in_window) - written
+            assert writer.dropped == opened.dropped
+    finally:
+        progress.close()
+
+
+def test_packets_that_come_before_the_arm_message_are_kept(station, tmp_path, rings):
+    cameras = [c.name for c in station.camera]
+    progress = host.RecorderProgress.create(cameras)
+    try:
+        recorder = host.RecorderHost({c: rings(c, 1 << 20) for c in cameras}, progress, station,
+                                     lambda message: None, flush_interval_s=0.25, ring_margin_us=0)
+        MemoryWriter.instances.clear()
+        first = packet("left", 0, 10, np.random.default_rng(8))
+        recorder.rings["left"].put(first)  # the daemon armed; its message not yet read
+        recorder.step()
+        recorder.handle(host.Arm("s1", ShotWindow(pre_trigger_ms=5, post_trigger_ms=10)))
+        recorder.handle(host.Fire("s1", tmp_path / "s1.h5", 1000, {}, MemoryWriter))
+        np.testing.assert_array_equal(MemoryWriter.instances[-1].camera_events("left"), first.events)
+    finally:
+        progress.close()
+
+
+def test_the_rings_fit_the_room_left_in_dev_shm(monkeypatch, caplog):
+    import fieldrig.live.recorder as recorder
+
+    monkeypatch.setattr(recorder, "shm_room_bytes", lambda: 100 << 20)
+    sink = recorder.RingSink(["left", "right"], 1 << 30, wanted=lambda: True,
+                             on_drop=lambda packet: None)
+    try:
+        total = sum(r.spec.capacity_events for r in sink.rings.values()) * EVENT_DTYPE.itemsize
+        assert total <= 80 << 20 and "/dev/shm has 100 MB free" in caplog.text
+    finally:
+        sink.release()
+
+
+def test_a_close_writes_what_the_daemon_had_received_first(recording_host):
+    recorder, _, sent = recording_host
+    writer = MemoryWriter.instances[-1]
+    rng = np.random.default_rng(9)
+    queued = [packet("right", k * 1000, 50, rng) for k in range(5)]
+    for p in queued:
+        recorder.rings["right"].put(p)
+    recorder.handle(host.Close("s1", "disarmed"))
+    closed = next(m for m in sent if isinstance(m, host.Closed))
+    assert closed.events == {"right": 250} and writer.closed
+    np.testing.assert_array_equal(writer.camera_events("right"), np.concatenate([p.events for p in queued]))

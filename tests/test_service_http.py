@@ -118,6 +118,7 @@ def test_health_metrics_and_page(daemon):
     assert 'fieldrig_dropped_events_total{camera="middle",cause="extractor_skipped"} 0' in metrics
     assert 'fieldrig_bus_dropped_events_total{consumer="live"}' not in metrics
     assert "fieldrig_live_keep_every 1" in metrics  # the daemon's live extractor never thins
+    assert "fieldrig_faults 0" in metrics
     assert "fieldrig live" in client.get("/").text
 
 
@@ -210,7 +211,10 @@ def test_shot_end_to_end(daemon):
     from fieldrig.sync.stored import load_check
 
     assert summary["sync_check"]["ok"] and summary["sync_check"]["method"] == "led"
-    stored = load_check(path)
+    from fieldrig.recording import ShotReader
+
+    with ShotReader(path) as reader:
+        stored = load_check(reader)
     assert stored is not None and stored.when.startswith("while armed")
     assert all(len(stored.events[c]) > 0 for c in ("left", "middle", "right"))
     assert main(["sync-check", str(path)]) == 0
@@ -265,6 +269,15 @@ def test_disk_full_mid_shot_ends_in_a_visible_fault_with_a_valid_file(daemon):
     assert summary["ended_by"] == "fault" and "No space left" in summary["fault"]
     status = client.get("/api/v1/status", headers=auth(VIEWER)).json()
     assert status["shot"]["state"] == "idle" and "No space left" in status["shot"]["last_fault"]
+    health = client.get("/healthz")
+    assert health.status_code == 503 and not health.json()["ok"]
+    assert any(f.startswith(f"shot {shot_id} failed") and "No space left" in f
+               for f in health.json()["faults"])
+    assert health.json()["faults"] == status["faults"]
+    listed = client.get("/api/v1/shots", headers=auth(VIEWER)).json()["shots"]
+    assert listed[0]["shot_id"] == shot_id and listed[0]["complete"] is False
+    assert "No space left" in listed[0]["reason"]
+    assert not list(rig.settings.shots_dir.glob("*.partial"))
     from fieldrig.recording import ShotReader
 
     with ShotReader(rig.settings.shots_dir / f"{shot_id}.h5") as shot:
@@ -313,3 +326,10 @@ def test_camera_unplugged_mid_shot(daemon):
     assert refused.status_code == 409 and "camera 'left' is lost" in refused.json()["detail"]
 
 
+
+
+def test_the_http_loop_beats_for_the_watchdog(daemon):
+    _, rig, _ = daemon
+    probe = rig.watched["HTTP loop"]
+    first = probe().marker
+    wait_for(lambda: probe().marker != first, timeout_s=10, what="a heartbeat of the event loop")

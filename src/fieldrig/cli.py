@@ -10,6 +10,7 @@ import sys
 from collections.abc import Sequence
 
 from fieldrig import __version__, commands
+from fieldrig.compiling import report_compiles, use_field_pc_cache
 from fieldrig.errors import FieldrigError
 
 
@@ -23,9 +24,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
         module = importlib.import_module(f"fieldrig.commands.{info.name}")
-        command = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
+        # argparse %-formats help texts: a '%' in one ("95 %") broke `fieldrig --help`.
+        help_text = module.HELP.replace("%", "%%")
+        command = sub.add_parser(module.NAME, help=help_text, description=help_text)
         module.add_arguments(command)
-        command.set_defaults(run=module.run)
+        # A command that runs no kernel (NUMBA = False) does not pay numba's import.
+        command.set_defaults(run=module.run, uses_numba=getattr(module, "NUMBA", True))
     return parser
 
 
@@ -35,6 +39,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
+    use_field_pc_cache()
+    if args.uses_numba:
+        report_compiles()
     try:
         return int(args.run(args) or 0)
     except FieldrigError as error:

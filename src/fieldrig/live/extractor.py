@@ -282,6 +282,7 @@ class LiveExtractor:
         track = _ShotTrack("warm-up", ShotWindow(post_trigger_ms=40), {name: polar})
         track.begin(0, 0)
         events = np.zeros(2, EVENT_DTYPE)
+        self._take(track, name, events[:1], keep_every=1)  # a one-event slice: contiguous
         self._take(track, name, events, keep_every=1)
         time_cuts(events["t"], np.zeros(1, np.int64))
         height, width = polar.sector.shape

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from pydantic import BaseModel
 
 from fieldrig.clock import ClockModel
@@ -47,6 +48,8 @@ from fieldrig.live.shm_ring import (
     OFFERED_T_END,
     TAKEN_EVENTS,
     PacketRing,
+    remove_stale_segments,
+    shm_room_bytes,
 )
 from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow, Transition, TransitionRefused
 from fieldrig.station import Station
@@ -122,6 +125,14 @@ class RingSink:
     def __init__(self, cameras: list[str], queue_events: int, wanted: Callable[[], bool],
                  on_drop: Callable[[Packet], None]) -> None:
         per_camera = max(1, queue_events // max(1, len(cameras)))
+        room = shm_room_bytes()
+        need = len(cameras) * per_camera * EVENT_DTYPE.itemsize
+        if room is not None and need > room * 0.8:
+            # A write past the room of /dev/shm would kill the daemon (SIGBUS), not fail.
+            fitted = max(1, int(room * 0.8) // (len(cameras) * EVENT_DTYPE.itemsize))
+            log.warning("/dev/shm has %d MB free; the recorder's rings get %d MB instead of %d MB",
+                        room >> 20, (fitted * len(cameras) * EVENT_DTYPE.itemsize) >> 20, need >> 20)
+            per_camera = fitted
         self.rings = {camera: PacketRing.create(camera, per_camera) for camera in cameras}
         self.wanted = wanted
         self.on_drop = on_drop
@@ -192,6 +203,7 @@ class Recorder:
         self.fault: str | None = None
         """None while the recorder process runs; else what happened to it (module doc)."""
         cameras = [c.name for c in station.camera]
+        remove_stale_segments()
         self.sink = RingSink(cameras, queue_events,
                              wanted=lambda: machine.state in _RECORDING, on_drop=self._on_drop)
         self.progress = host.RecorderProgress.create(cameras)
@@ -263,6 +275,7 @@ class Recorder:
         """Tell the process at once (this runs in the thread that moved the state)."""
         machine = self.machine
         if record.to_state == ShotState.ARMED:
+            self.progress.table[0, host.FIRE_TIME_US] = np.nan
             with self._drops_lock:
                 self._dropped_spans.clear()
                 self._drops_unsent = {}
@@ -272,6 +285,7 @@ class Recorder:
             with machine.lock:
                 shot_id, window, fire_us = machine.shot_id, machine.window, machine.fire_time_us
             assert shot_id is not None and window is not None and fire_us is not None
+            self.progress.table[0, host.FIRE_TIME_US] = fire_us  # before the message: see there
             self._shot = ShotOutcome(shot_id, self.shots_dir / f"{shot_id}.h5", window, fire_us)
             self._last_progress = time.monotonic()
             self._send(host.Fire(shot_id, self._shot.path, fire_us, self.clocks(),
@@ -313,6 +327,10 @@ class Recorder:
 
     def _receive(self, message: Any) -> None:
         if isinstance(message, host.Opened):
+            shot = self._shot
+            if shot is not None and shot.shot_id == message.shot_id:
+                for camera, n in message.dropped.items():  # already in the file
+                    shot.dropped[camera] = shot.dropped.get(camera, 0) + n
             with contextlib.suppress(TransitionRefused):  # disarmed meanwhile: Close is sent
                 self.machine.transition(ShotState.RECORDING, "recorder", "pre-trigger window written",
                                         expect={ShotState.TRIGGERED})

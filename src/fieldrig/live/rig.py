@@ -9,7 +9,8 @@ by a thread here); the HTTP loop only calls the cheap methods here
 
 from __future__ import annotations
 
-import json
+import contextlib
+import faulthandler
 import logging
 import shutil
 import threading
@@ -40,6 +41,8 @@ from fieldrig.live.controller import ControllerError, ControllerStatus, ShotCont
 from fieldrig.live.pulses import MasterPulses
 from fieldrig.live.recorder import Recorder, ShotOutcome, WriterFactory, shot_writer
 from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow, TransitionRefused, shot_id_for
+from fieldrig.live.shot_store import ShotStore
+from fieldrig.live.stall import Progress, StallDetector, rig_progress
 from fieldrig.pulsebox.train import PulseTrain
 from fieldrig.station import Camera, Station
 
@@ -92,6 +95,10 @@ class RigSettings(BaseModel):
     sync_valid_s: float = Field(default=300.0, ge=0)
     """A passed sync check this recent stands at arming (with the clocks still locked);
     an older or failed one is run again, which takes the check's span of data."""
+    stall_after_s: float = Field(default=10.0, gt=0)
+    """A camera, the recorder or the live extractor that makes no progress this long while
+    it should is stalled: the watchdog pings stop (fieldrig.live.stall). Well above the
+    longest honest pause (a batch write of the burst: about a second on 2 cores)."""
 
 
 @dataclass(frozen=True)
@@ -222,7 +229,9 @@ class LiveRig:
                  sync_check: SyncCheck = led_sync_check,
                  analyzer: Analyzer | None = None,
                  extractor_factory: Callable[[LiveRig], Any] | None = None,
-                 environment: Any = None) -> None:
+                 environment: Any = None,
+                 watchdog: Callable[[], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.station = station
         self.environment = environment
         """What the adapters share (the sim session: fault injection in drills and tests)."""
@@ -252,7 +261,13 @@ class LiveRig:
         self.latest_result: dict[str, Any] | None = None
         """The newest closed shot's result as the live page shows it: the live side at once,
         the offline analysis when it is done (``offline_pending`` until then)."""
-        self.faults: list[str] = []
+        self.fault_log: list[str] = []
+        """Every fault seen since start, oldest first (:meth:`faults` has those standing)."""
+        self.shot_fault: str | None = None
+        """The last shot's recording fault (a full disk...), standing until the next arm."""
+        self.store = ShotStore(self.settings.shots_dir, self.machine)
+        self.recovered: list[str] = []
+        """Shots recovered at start: their files left open by a writer that died."""
         self._armed_at = 0.0
         self._stop = threading.Event()
         self._finalizers: list[threading.Thread] = []
@@ -265,6 +280,13 @@ class LiveRig:
             queue_events=self.settings.recorder_queue_events)
         self.extractor = extractor_factory(self) if extractor_factory else None
         self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
+        self.watchdog = watchdog
+        """Called by every supervision pass that finds no part stalled (systemd's watchdog)."""
+        self.stalls = StallDetector(self.settings.stall_after_s, clock)
+        self.stalled: dict[str, str] = {}
+        """The parts stalled now, each with what it did not do."""
+        self.watched: dict[str, Callable[[], Progress]] = {}
+        """More parts for the stall check, by name (the daemon adds its HTTP loop)."""
         controller.set_fire_listener(self._on_fire)
 
     def _clock_for(self, adapter: CameraAdapter) -> ClockFollower:
@@ -275,6 +297,7 @@ class LiveRig:
 
     # --- life cycle -----------------------------------------------------------------
     def start(self) -> None:
+        self.recovered = self.store.recover_all()  # before the recorder can open a file
         self.recorder.start()  # first: its process starts and warms up before the cameras stream
         for name, worker in self.workers.items():
             try:
@@ -310,7 +333,7 @@ class LiveRig:
 
     def _camera_state(self, camera: str, state: CameraState, error: str | None) -> None:
         if state == CameraState.LOST:
-            self.faults.append(error or f"camera {camera!r} lost")
+            self.fault_log.append(error or f"camera {camera!r} lost")
             with self.machine.lock:
                 shot, current = self.machine.shot_id, self.machine.state
             if current != ShotState.IDLE:
@@ -379,6 +402,7 @@ class LiveRig:
             raise ArmRefused([str(error)]) from None
         self._armed_at = time.monotonic()
         self.machine.begin(shot_id, window, actor, f"armed: {window.label or 'no label'}")
+        self.shot_fault = None  # arming checked the disk again
         self.armed_check.start(shot_id)
         return shot_id
 
@@ -436,12 +460,32 @@ class LiveRig:
             if lost or status.line_faults > line_faults:
                 # A drop that healed may still have lost the fire notification.
                 fault = f"pulse controller {'lost' if lost else 'line dropped'}: {status.detail}"
-                self.faults.append(fault)
+                self.fault_log.append(fault)
                 self.machine.last_fault = fault
                 log.error("%s", fault)
                 if state == ShotState.ARMED:
                     self.disarm("system", f"fault: {fault}")
             was_connected, line_faults = status.connected, status.line_faults
+            self.watch()
+
+    def watch(self) -> None:
+        """One supervision pass's stall check: ping the watchdog while nothing is stalled.
+
+        A stall is logged once, with every thread's stack (where it hangs), and kept in
+        the faults; without pings systemd restarts the daemon after ``WatchdogSec``."""
+        stalled = self.stalls.update(rig_progress(self))
+        newly = [line for part, line in stalled.items() if part not in self.stalled]
+        for line in newly:
+            self.faults.append(line)
+            log.error("%s; the watchdog pings stop", line)
+        if newly:
+            with contextlib.suppress(ValueError, OSError):  # stderr without a descriptor
+                faulthandler.dump_traceback(all_threads=True)
+        if self.stalled and not stalled:
+            log.warning("no part stalled any more; the watchdog pings resume")
+        self.stalled = stalled
+        if not stalled and self.watchdog is not None:
+            self.watchdog()
 
     def _sync_due(self) -> bool:
         """A background sync check keeps a recent pass, so that arming does not wait for the
@@ -481,7 +525,22 @@ class LiveRig:
         }
         # (The armed LED check is written into the file: before the analysis opens it.)
         summary["sync_check"] = self.armed_check.record(outcome.shot_id, outcome.path, self.station)
-        analyse = self.analyzer is not None and outcome.fault is None and outcome.fire_time_us is not None
+        problems = self._shot_problems(outcome)
+        summary["complete"] = not problems
+        summary["reason"] = "; ".join(problems) or None
+        if outcome.fault is not None:
+            self.shot_fault = f"shot {outcome.shot_id} failed: {outcome.fault}"
+            self.fault_log.append(self.shot_fault)
+            # A writer that failed may leave the file flagged open: clear that now (5 bytes
+            # in place, so a full disk allows it) and say what the file holds per camera.
+            recovered, reason = self.store.recover_file(outcome.path)
+            summary["recovery"] = {"at": _now(), "by": "recorder", "reason": reason,
+                                   "file": recovered.model_dump() if recovered else None}
+        # Stopping (SIGTERM): the file is closed; the summary must not hold the stop past the
+        # unit's TimeoutStopSec, waiting for a stopped extractor or a whole analysis.
+        stopping = self._stop.is_set()
+        analyse = (not stopping and self.analyzer is not None and outcome.fault is None
+                   and outcome.fire_time_us is not None)
         # The offline pass starts now, beside the live side's last fit (its own process).
         pending = None
         if analyse:
@@ -489,9 +548,13 @@ class LiveRig:
             pending = analysis.submit(self.analyzer, outcome.path)
             analysis.shutdown(wait=False)  # (the submitted analysis still runs)
         if self.extractor is not None:
-            summary["live"] = self.extractor.shot_summary(outcome.shot_id)
+            summary["live"] = self.extractor.shot_summary(outcome.shot_id,
+                                                          timeout_s=0.0 if stopping else 30.0)
         self.latest_result = {**summary, "offline_pending": analyse}
-        if pending is not None:
+        if stopping:
+            summary["offline_error"] = ("the daemon stopped before the offline analysis: "
+                                        f"run `fieldrig analyze {outcome.path.name}`")
+        elif pending is not None:
             try:
                 offline = pending.result()
                 summary["offline"] = offline
@@ -502,35 +565,27 @@ class LiveRig:
                 summary["offline_error"] = f"{type(error).__name__}: {error}"
             summary["analysed_at"] = _now()
         self.latest_result = {**summary, "offline_pending": False}
-        path = self.settings.shots_dir / f"{outcome.shot_id}.json"
-        try:
-            partial = path.with_suffix(".json.partial")  # readers never see half a summary
-            partial.write_text(json.dumps(summary, indent=2, default=str))
-            partial.replace(path)
-        except OSError as error:
-            log.error("shot %s: cannot write summary %s: %s", outcome.shot_id, path, error)
+        unsaved = self.store.write_summary(summary)
+        if unsaved:
+            self.fault_log.append(unsaved)
         self.shots_finalized += 1
         with self.machine.lock:
             if self.machine.state == ShotState.FINALIZING and self.machine.shot_id == outcome.shot_id:
                 self.machine.transition(ShotState.IDLE, "recorder", "shot file closed, summary written")
 
+    def _shot_problems(self, outcome: ShotOutcome) -> list[str]:
+        """Why a closed shot is not complete: its fault, cameras lost, events lost."""
+        problems = ([outcome.fault] if outcome.fault else []) + self._cameras_not_streaming()
+        problems += [f"camera {name!r}: {n:,} events lost before the recorder"
+                     for name, n in outcome.dropped.items() if n]
+        return problems
+
     def shots(self) -> list[dict[str, Any]]:
-        out = []
-        for path in sorted(self.settings.shots_dir.glob("*.json"), reverse=True):
-            if path.name.endswith(".analysis.json"):
-                continue
-            try:
-                summary = json.loads(path.read_text())
-            except (OSError, ValueError):
-                continue
-            out.append(summary)
-        return out
+        """Every shot's summary, newest first; failed and recovered ones say so."""
+        return self.store.list()
 
     def shot_summary(self, shot_id: str) -> dict[str, Any] | None:
-        path = self.settings.shots_dir / f"{shot_id}.json"
-        if "/" in shot_id or not path.exists():
-            return None
-        return json.loads(path.read_text())
+        return self.store.get(shot_id)
 
     def shot_file(self, shot_id: str) -> Path | None:
         path = self.settings.shots_dir / f"{shot_id}.h5"
@@ -557,6 +612,36 @@ class LiveRig:
             "recorder": self.recorder.status().model_dump(),
             "live": self.extractor.stats() if self.extractor is not None else None,
             "sync": self.last_sync.model_dump() if self.last_sync else None,
-            "shots_finalized": self.shots_finalized, "faults": self.faults[-20:],
+            "shots_finalized": self.shots_finalized, "faults": self.faults(),
+            "fault_log": self.fault_log[-20:],
         }
+
+    def _cameras_not_streaming(self) -> list[str]:
+        return [f"camera {name!r} {worker.stats.state.value}"
+                + (f": {worker.stats.error}" if worker.stats.error else "")
+                for name, worker in self.workers.items()
+                if worker.stats.state != CameraState.STREAMING]
+
+    def faults(self) -> list[str]:
+        """Every reason the rig cannot record a shot well now (empty when healthy):
+        cameras not streaming, the pulse controller gone, the recorder process dead, the disk
+        below its reserve, the last shot's recording fault, summaries not written, parts
+        stalled (the watchdog pings have stopped for them). ``/healthz`` answers 503 with them."""
+        reasons = self._cameras_not_streaming()
+        controller = self.controller.status()
+        if not controller.connected:
+            reasons.append(f"pulse controller not connected: {controller.detail}")
+        if self.recorder.fault is not None:
+            reasons.append(self.recorder.fault)
+        try:
+            free = shutil.disk_usage(self.settings.shots_dir).free
+            if free < self.settings.min_free_bytes:
+                reasons.append(f"disk at {self.settings.shots_dir} has {free / 1e6:.0f} MB "
+                               f"free, below the {self.settings.min_free_bytes / 1e6:.0f} MB "
+                               "reserve")
+        except OSError as error:
+            reasons.append(f"shots directory {self.settings.shots_dir}: {error}")
+        if self.shot_fault:
+            reasons.append(self.shot_fault)
+        return reasons + self.store.faults() + list(self.stalled.values())
 

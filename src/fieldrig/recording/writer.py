@@ -5,23 +5,25 @@ The file is in SWMR mode from the moment it exists, so a reader with plain h5py
 everything flushed before the kill. An SWMR writer cannot create objects or add
 attributes, so every group and dataset is made up front; values that change during
 the shot (fire time, clock models, counters) live in small ``state`` datasets
-rewritten on each flush, and are mirrored into attributes at close.
+rewritten on each flush, and are mirrored into attributes at close. Every chunk
+carries a Fletcher32 checksum (docs/adr/0009), and while it writes the writer holds a
+shared ``flock`` on the file, which tells ``recover`` to keep off.
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime
+import fcntl
 import json
 import logging
-import os
 import threading
 import time
 from collections import deque
 from concurrent.futures import Future
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import IO, Any
 
 import h5py
 import numpy as np
@@ -33,6 +35,7 @@ from fieldrig.recording import _bshuf, _kernels
 from fieldrig.recording.layout import (
     CAMERA_STATE_DTYPE,
     CAMERAS_GROUP,
+    CHECKSUMS,
     CLOCK_JSON_BYTES,
     DEFAULT_CHUNK_EVENTS,
     DEFAULT_COMPRESSION,
@@ -51,6 +54,7 @@ from fieldrig.recording.layout import (
     WRITE_BATCH_CHUNKS,
     RecordingError,
     filter_options,
+    io_reason,
 )
 from fieldrig.recording.tree import write_tree
 from fieldrig.station import Station
@@ -66,12 +70,13 @@ def _clock_json(camera: str, clock: ClockModel) -> bytes:
     return text
 
 
-def _reason(error: Exception) -> str:
-    """One line for an I/O error: HDF5's own messages run over several lines."""
-    if isinstance(error, OSError) and error.errno:
-        return f"{os.strerror(error.errno)} (errno {error.errno})"
-    text = str(error).strip()
-    return text.splitlines()[0] if text else type(error).__name__
+def _hold_shared_lock(path: Path) -> IO[bytes]:
+    """A shared ``flock`` on the file for as long as it is written: HDF5 drops its own lock
+    in SWMR mode, and this one tells ``recover`` (which asks for an exclusive lock) that
+    the writer is alive; readers take shared locks too, so none is refused."""
+    hold = path.open("rb")
+    fcntl.flock(hold, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    return hold
 
 
 def _write_rows(dataset: h5py.Dataset, block: np.ndarray, start: int) -> None:
@@ -118,9 +123,11 @@ class _CameraStream:
             "events", shape=(0,), maxshape=(None,), chunks=(chunk_events,), dtype=EVENT_DTYPE,
             **filters)
         self.triggers = group.create_dataset(
-            "triggers", shape=(0,), maxshape=(None,), chunks=(TRIGGER_CHUNK,), dtype=TRIGGER_DTYPE)
+            "triggers", shape=(0,), maxshape=(None,), chunks=(TRIGGER_CHUNK,), dtype=TRIGGER_DTYPE,
+            **CHECKSUMS)
         self.index = group.create_dataset(
-            "index", shape=(0,), maxshape=(None,), chunks=(INDEX_CHUNK,), dtype=INDEX_DTYPE)
+            "index", shape=(0,), maxshape=(None,), chunks=(INDEX_CHUNK,), dtype=INDEX_DTYPE,
+            **CHECKSUMS)
         self.index.attrs["step_us"] = index_step_us
         self.state = group.create_dataset("state", shape=(1,), dtype=CAMERA_STATE_DTYPE)
         self.chunk = chunk_events
@@ -296,6 +303,8 @@ class _DirectStream(_CameraStream):
     def __init__(self, group: h5py.Group, chunk_events: int, index_step_us: int,
                  filters: dict[str, Any]) -> None:
         super().__init__(group, chunk_events, index_step_us, filters)
+        self.checksum = bool(filters.get("fletcher32"))
+        """Append the Fletcher32 checksum as the dataset's pipeline does after bitshuffle."""
         self.slot = _Slot(chunk_events)
         self.filled = 0
         self.partial_stored = False
@@ -320,7 +329,8 @@ class _DirectStream(_CameraStream):
                 self.write_index()
                 self.partial_stored = False
             else:
-                job = _bshuf.pool().submit(_bshuf.compress_chunk, self.slot.events, self.slot.out)
+                job = _bshuf.pool().submit(_bshuf.compress_chunk, self.slot.events, self.slot.out,
+                                           self.checksum)
                 self.in_flight.append((self.slot, job))
                 self.slot = self.free.pop() if self.free else _Slot(self.chunk)
             self.filled = 0
@@ -375,7 +385,7 @@ class ShotWriter:
             # No chunk cache: whole chunks go straight to the filter (about 10 % faster).
             self._file = h5py.File(self.path, "w", libver="latest", rdcc_nbytes=0)
         except OSError as error:
-            raise RecordingError(f"{self.path}: cannot create shot file: {_reason(error)}") from None
+            raise RecordingError(f"{self.path}: cannot create shot file: {io_reason(error)}") from None
         try:
             self._create_layout(shot_id, label, truth, compression, chunk_events, index_step_us,
                                 filters)
@@ -383,6 +393,7 @@ class ShotWriter:
                 self._stream(name).clock = clock
             self._file.swmr_mode = True
             self._flush_locked()
+            self._hold = _hold_shared_lock(self.path)
         except BaseException:
             self._file.close()
             raise
@@ -440,7 +451,7 @@ class ShotWriter:
 
     def _fail(self, error: Exception, camera: str | None, doing: str) -> RecordingError:
         where = f"camera {camera!r}: " if camera else ""
-        self._failed = f"{where}{doing} failed: {_reason(error)}"
+        self._failed = f"{where}{doing} failed: {io_reason(error)}"
         log.error("%s: %s", self.path, self._failed)
         return RecordingError(f"{self.path}: {self._failed}; data flushed before this point "
                               f"stays readable")
@@ -519,7 +530,9 @@ class ShotWriter:
                     self._file.close()
                 except (OSError, RuntimeError) as error:
                     raise RecordingError(f"{self.path}: closing the shot file failed: "
-                                         f"{_reason(error)}") from error
+                                         f"{io_reason(error)}") from error
+                finally:
+                    self._hold.close()  # before the reopen below, which locks the file
             if not self._failed:
                 self._write_final_attributes()
 
@@ -534,4 +547,4 @@ class ShotWriter:
         except OSError as error:
             # The state datasets already hold these values; readers use those.
             raise RecordingError(f"{self.path}: shot data is complete, but writing the final "
-                                 f"attributes failed: {_reason(error)}") from error
+                                 f"attributes failed: {io_reason(error)}") from error

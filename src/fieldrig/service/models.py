@@ -81,6 +81,9 @@ class Status(BaseModel):
     sync: SyncReport | None
     shots_finalized: int
     faults: list[str]
+    """Standing faults (LiveRig.faults); empty when healthy."""
+    fault_log: list[str] = []
+    """The last faults seen since start, oldest first."""
 
 
 class ShotSummary(BaseModel):
@@ -96,6 +99,10 @@ class ShotSummary(BaseModel):
     fault: str | None
     cameras: dict[str, dict[str, Any]]
     audit: list[Transition]
+    complete: bool = True
+    """False for a failed shot (a fault, a camera lost, events lost) or a recovered one."""
+    reason: str | None = None
+    """Why it is not complete."""
 
 
 class ShotList(BaseModel):
@@ -106,6 +113,7 @@ class Health(BaseModel):
     ok: bool
     state: str
     detail: str = ""
+    faults: list[str] = []
 
 
 class CameraDrops(BaseModel):
@@ -157,3 +165,4 @@ class LiveUpdate(BaseModel):
     result_key: str | None
     """Shot id and offline state of the newest result (a ``result`` event follows a change)."""
     faults: list[str]
+    """The standing faults (what /healthz names)."""

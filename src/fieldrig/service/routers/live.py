@@ -70,7 +70,7 @@ def live_snapshot(rig: RigView) -> LiveUpdate:
         extractor=extractor.reading() if extractor is not None else None,
         tracks_revision=None if tracks is None else f"{tracks.shot_id}/{tracks.revision}",
         result_key=None if result is None else f"{result['shot_id']}/{result.get('offline_pending')}",
-        faults=rig.faults[-5:])
+        faults=rig.faults())
 
 
 class SharedSnapshot:
