@@ -171,7 +171,8 @@ def combine_cameras(cameras: Mapping[str, CameraResult], distances_m: Sequence[f
     rows = [_combine(cameras, d, nominal_kg, placed) for d in distances_m]
     charges = [_charge_at(row) for row in rows]
     combined = _combine_charges(rows, charges)
-    _attach_intervals(cameras, rows, charges, combined, config.front_offset_px)
+    if any(row.count for row in rows):  # (no sector reached any distance: no interval)
+        _attach_intervals(cameras, rows, charges, combined, config.front_offset_px)
     return rows, charges, combined
 
 
