@@ -127,7 +127,8 @@ class CameraDrops(BaseModel):
     extractor_skipped: int
     """Skipped by the live extractor (in the file; not in the live estimate)."""
     extractor_thinned: int
-    """Passed over by the live extractor's thinned reading (in the file)."""
+    """Passed over at first by the live extractor's thinned reading (in the file; read again
+    once the extractor caught up, so in the shot's live result too)."""
 
 
 class CameraLive(BaseModel):
