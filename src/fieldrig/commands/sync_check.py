@@ -49,8 +49,12 @@ def run(args: argparse.Namespace) -> int:
     from fieldrig.sync.stored import load_check
 
     window_us = round(args.window_ms * 1000)
-    with ShotReader(args.shot) as reader:  # first: it names a missing or damaged file
-        stored = load_check(args.shot) if args.t0_us is None else None
+    with ShotReader(args.shot):  # first: it names a missing or damaged file
+        pass
+    # Not inside the reader: HDF5 refuses a second open of a file in one process with
+    # other locking flags (load_check opens without locking).
+    stored = load_check(args.shot) if args.t0_us is None else None
+    with ShotReader(args.shot) as reader:
         station = reader.station
         if station.led is None:
             raise FieldrigError(f"{args.shot}: station {station.name!r} has no [led] table: "
