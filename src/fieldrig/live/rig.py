@@ -472,11 +472,12 @@ class LiveRig:
         """One supervision pass's stall check: ping the watchdog while nothing is stalled.
 
         A stall is logged once, with every thread's stack (where it hangs), and kept in
-        the faults; without pings systemd restarts the daemon after ``WatchdogSec``."""
+        the fault log; while it lasts it is among :meth:`faults`; without pings systemd
+        restarts the daemon after ``WatchdogSec``."""
         stalled = self.stalls.update(rig_progress(self))
         newly = [line for part, line in stalled.items() if part not in self.stalled]
         for line in newly:
-            self.faults.append(line)
+            self.fault_log.append(line)
             log.error("%s; the watchdog pings stop", line)
         if newly:
             with contextlib.suppress(ValueError, OSError):  # stderr without a descriptor
