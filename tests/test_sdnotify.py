@@ -222,7 +222,7 @@ def stall_and_recover(rig, clock, sock, part: str, stall, resume) -> None:
     step_until(clock, lambda: "WATCHDOG=1" in drain(sock), "a first watchdog ping")
     stall()
     step_until(clock, lambda: part in rig.stalled, f"{part} found stalled")
-    assert any(line.startswith(f"{part} stalled") for line in rig.faults)
+    assert any(line.startswith(f"{part} stalled") for line in rig.faults())
     drain(sock)  # pings sent before the stall was found
     seen = rig.stalled[part]
     step_until(clock, lambda: rig.stalled.get(part, seen) != seen, "more supervision passes")
