@@ -60,7 +60,9 @@ def _fire_once_the_ring_filled(rig) -> None:
 def _record(rig, post_trigger_ms=2000) -> str:
     shot_id = rig.arm(ShotWindow(post_trigger_ms=post_trigger_ms), "alice")
     _fire_once_the_ring_filled(rig)
-    wait_for(lambda: rig.machine.state == ShotState.RECORDING, what="recording")
+    # Reached, not current: a shot whose disk fills can pass through in a moment.
+    wait_for(lambda: any(t.to_state == ShotState.RECORDING for t in rig.machine.recent(shot_id)),
+             what="recording")
     return shot_id
 
 

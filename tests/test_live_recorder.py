@@ -71,6 +71,23 @@ def test_the_ring_gives_back_every_packet_it_took_intact_across_wraps(rings):
     assert ring.empty() and ring.queued_events() == 0
 
 
+def test_packets_on_either_side_of_the_areas_end_come_back_whole(rings):
+    """The one packet ends exactly at the end of the event area and the next starts over
+    at its beginning: adjacent positions, not one slice (merged, the second was cut off)."""
+    rng = np.random.default_rng(4)
+    ring = rings("left", 300)
+    assert ring.put(packet("left", 0, 100, rng))
+    ring.take(1000)
+    ring.release()
+    ending, starting = packet("left", 1000, 200, rng), packet("left", 2000, 100, rng)
+    assert ring.put(ending) and ring.put(starting)
+    taken = ring.take(1000)
+    np.testing.assert_array_equal(np.concatenate([p.events for p in taken]),
+                                  np.concatenate([ending.events, starting.events]))
+    assert (taken[0].t_start, taken[-1].t_end) == (1000, 3000)
+    del taken  # views into the segment: gone before it is unmapped
+
+
 def test_a_packet_larger_than_the_ring_is_refused_and_counted(rings):
     ring = rings("left", 100)
     assert not ring.put(packet("left", 0, 101, np.random.default_rng(0)))

@@ -188,7 +188,9 @@ class PacketRing:
             ev_pos, n, tr_pos, m, t_start, t_end = (int(v) for v in row)
             if (out or run is not None) and taken_events + n > max_events:
                 break  # (the first packet is always taken, however large)
-            if run is not None and ev_pos != run[0] + run[1]:  # wrapped: close this run
+            # A run is one slice of the area: it ends where the next packet is not right
+            # behind it, or where the area ends (the next one starts over at offset 0).
+            if run is not None and (ev_pos != run[0] + run[1] or ev_pos % spec.capacity_events == 0):
                 out.append(self._packet(run, triggers))
                 run, triggers = None, []
             if run is None:
