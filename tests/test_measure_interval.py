@@ -141,3 +141,17 @@ def test_coverage_summary_and_plot(tmp_path):
     data = {"summary": {k: v for k, v in summary.items() if k != "charge combined"},
             "shots": [{"scene": s.scene, "rows": s.rows} for s in shots]}
     assert coverage_plot(data, tmp_path / "c.png").stat().st_size > 5000
+
+
+def test_the_bootstrap_median_kernel_matches_numpy_nanmedian():
+    from fieldrig.measure import _interval_kernels
+
+    rng = np.random.default_rng(11)
+    values = rng.normal(400.0, 5.0, (50, 9, 4))
+    values[rng.random(values.shape) < 0.3] = np.nan
+    values[:, :, 3] = np.nan  # a distance no sector reaches
+    values[7, :8, 1] = np.nan  # one value left
+    got = _interval_kernels.median_over_sectors(values)
+    with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
+        expected = np.nanmedian(values, axis=1)
+    np.testing.assert_array_equal(got, expected)

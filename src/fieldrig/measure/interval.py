@@ -138,14 +138,11 @@ def _combined(charges: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return charges[..., used] @ w
 
 
-def _nanmedian(values: np.ndarray, axis: int) -> np.ndarray:
-    """Median over ``axis`` of the finite values (NaN where there are none): a sort
-    puts NaN last, so the median sits at the finite count's middle."""
-    ordered = np.sort(np.moveaxis(values, axis, -1), axis=-1)
-    n = np.isfinite(ordered).sum(axis=-1)
-    lo = np.take_along_axis(ordered, np.maximum((n - 1) // 2, 0)[..., None], axis=-1)[..., 0]
-    hi = np.take_along_axis(ordered, np.maximum(n // 2, 0)[..., None], axis=-1)[..., 0]
-    return np.where(n > 0, 0.5 * (lo + hi), np.nan)
+def _nanmedian_over_sectors(values: np.ndarray) -> np.ndarray:
+    """(..., sectors, distances) -> (..., distances): the median of the finite values."""
+    sectors, distances = values.shape[-2:]
+    flat = np.ascontiguousarray(values, float).reshape(-1, sectors, distances)
+    return _interval_kernels.median_over_sectors(flat).reshape((*values.shape[:-2], distances))
 
 
 def _variance(values: np.ndarray, axis: int = 0) -> np.ndarray:
@@ -179,7 +176,7 @@ def intervals(table: SectorTable, charge_weights: Sequence[float], front_offset_
 
     def statistics(values: np.ndarray) -> np.ndarray:
         """(..., sectors, distances) -> (..., distances + 1): velocities, combined charge."""
-        v = _nanmedian(values, axis=-2)
+        v = _nanmedian_over_sectors(values)
         return np.concatenate([v, _combined(_charges(distances, v), weights)[..., None]], axis=-1)
 
     estimate = statistics(pooled)
