@@ -331,3 +331,32 @@ def test_packets_past_the_fire_that_came_before_its_notice_are_taken(station, tm
     on_time, late = run(0), run(12_000)
     assert on_time["middle"] > 1000
     assert late == on_time
+
+
+def test_what_is_held_for_the_revisit_is_bounded_and_the_rest_counted(station, tmp_path):
+    """A long overload reads thinned for as long as it lasts: holding every such slice for
+    the revisit grew the daemon by 12 GB over 30 s at 3 x 30 M events/s."""
+    from fieldrig.live.bus import Delivery
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    bound = 30_000
+    rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
+                          settings=RigSettings(shots_dir=tmp_path, live_max_revisit_events=bound))
+    live = LiveExtractor(rig)  # not started: this test drives it
+    live.thinning.update = lambda waited_ns, more_waiting: 16
+    sim = fire(live, machine)
+    held = []
+    for t0 in range(FIRE_US, FIRE_US + 20_000, 1000):
+        events, triggers = sim.window("middle", t0, t0 + 1000)
+        live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000),
+                               time.monotonic_ns()))
+        held.append(live._track.census["middle"].deferred_events)
+    assert max(held) <= bound and held[-1] > 0
+    live._refit(force_chain=True)
+    live._finish(live._track)
+    result = live._finished["s1"]
+    assert result["not_revisited_events"] > 0
+    census = live._track.census["middle"]
+    assert census.deferred == [] and census.deferred_events == 0
+    assert result["revisited_events"] == held[-1]  # what was held was read again
+    assert result["thinned_events"] > result["not_revisited_events"]

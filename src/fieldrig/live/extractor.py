@@ -20,8 +20,9 @@ in its output:
 - behind, the extractor reads a sample of each packet (:class:`Thinning`, ``keep_every``,
   ``thinned_events``); what it passed over is read again in full once it has caught up,
   at the latest at the close (``revisited_events``), so the shot's result is that of
-  reading everything. Packets older than ``RigSettings.live_max_age_s`` are skipped
-  (``skipped_events``): those are lost to the live pass;
+  reading everything, as far as ``RigSettings.live_max_revisit_events`` allows holding
+  them (``not_revisited_events`` past it). Packets older than ``RigSettings.live_max_age_s``
+  are skipped (``skipped_events``): those are lost to the live pass;
 - hot pixels are counted over the pre-trigger data held since the arm (offline: over
   the whole recording); the flash is taken at the fire (offline: found in the rate).
 """
@@ -133,6 +134,9 @@ class _Census:
         self.thinned = 0
         self.deferred: list[np.ndarray] = []
         """Slices read thinned, to be read again in full once the extractor has caught up."""
+        self.deferred_events = 0
+        self.not_revisited = 0
+        """Events passed over by thinning in slices not held (the revisit bound was reached)."""
         self.revisited = 0
         self.newest_us = 0
         self.chained_n = -1
@@ -153,6 +157,7 @@ class _Census:
                                      self.t, self.sector, np.int64(n))
             count += len(events)
         self.deferred = []
+        self.deferred_events = 0
         order = np.argsort(self.t[:n], kind="stable")
         self.pixel[:n], self.t[:n], self.sector[:n] = (self.pixel[:n][order], self.t[:n][order],
                                                        self.sector[:n][order])
@@ -262,6 +267,7 @@ class LiveExtractor:
         self._skipped_by_camera: dict[str, int] = {}
         self.subscription.on_drop = self._count_skipped
         self.thinning = Thinning(settings.live_max_keep_every)
+        self.max_revisit_events = settings.live_max_revisit_events
         self._thinned = 0
         """Events of shot windows passed over by thinning, since start."""
         self._thinned_by_camera: dict[str, int] = {}
@@ -457,7 +463,12 @@ class LiveExtractor:
         self._thinned += passed_over
         if passed_over:
             self._thinned_by_camera[name] = self._thinned_by_camera.get(name, 0) + passed_over
-            census.deferred.append(events)
+            held = sum(c.deferred_events for c in track.census.values())
+            if held + len(events) <= self.max_revisit_events:
+                census.deferred.append(events)
+                census.deferred_events += len(events)
+            else:
+                census.not_revisited += passed_over
         track.keep_every_max = max(track.keep_every_max, keep_every)
 
     # --- the chain --------------------------------------------------------------------
@@ -589,6 +600,7 @@ class LiveExtractor:
                     for name, camera in cameras.items()},
             "thinned_events": sum(c.thinned for c in track.census.values()),
             "revisited_events": sum(c.revisited for c in track.census.values()),
+            "not_revisited_events": sum(c.not_revisited for c in track.census.values()),
             "keep_every_max": track.keep_every_max, "skipped_events": skipped,
             "final_fit_s": time.perf_counter() - started,
             "method": "measure's chain (extract_first_events, fit_camera, combine_cameras) on "

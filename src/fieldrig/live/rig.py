@@ -84,6 +84,11 @@ class RigSettings(BaseModel):
     it never thins, and skips instead). Every event of the simulated shot thinned 1/64:
     velocities at 4-8 m within 0.8 % of reading everything (1.7 % with ten times the
     default noise)."""
+    live_max_revisit_events: int = Field(default=32_000_000, ge=0)
+    """At most this many events read thinned are held for the full reading again at the
+    close (512 MB at the default); past it, thinned slices are not held and the shot's
+    live result counts them (``not_revisited_events``): a long overload must not grow
+    the daemon's memory without bound. The recording has every event either way."""
     flush_interval_s: float = Field(default=0.25, gt=0)
     """The recorder process flushes the open shot file this often (at most about this
     plus one turn of its loop is at risk in a crash; docs/recording.md)."""
