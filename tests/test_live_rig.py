@@ -102,7 +102,9 @@ def test_arm_refused_lists_every_reason(rig):
 
 
 def test_camera_unplugged_mid_shot_others_keep_recording(rig):
-    shot_id = rig.arm(ShotWindow(post_trigger_ms=2000), "alice")
+    # A window of 2 s of wall time: the unplug must come while the shot records, however
+    # late this thread gets to run on a loaded machine.
+    shot_id = rig.arm(ShotWindow(post_trigger_ms=20_000), "alice")
     time.sleep(0.03)
     rig.fire("alice")
     wait_for(lambda: rig.machine.state == ShotState.RECORDING, what="recording")
@@ -113,7 +115,7 @@ def test_camera_unplugged_mid_shot_others_keep_recording(rig):
     assert "unplugged" in summary["cameras"]["right"]["error"]
     with ShotReader(rig.settings.shots_dir / f"{shot_id}.h5") as shot:
         for camera in ("left", "middle"):
-            assert shot.events(camera)["t"][-1] > shot.fire_time_us + 1_999_000
+            assert shot.events(camera)["t"][-1] > shot.fire_time_us + 19_999_000
     assert any("right" in f for f in rig.status()["faults"])
 
 
