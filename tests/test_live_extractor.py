@@ -360,3 +360,39 @@ def test_what_is_held_for_the_revisit_is_bounded_and_the_rest_counted(station, t
     assert census.deferred == [] and census.deferred_events == 0
     assert result["revisited_events"] == held[-1]  # what was held was read again
     assert result["thinned_events"] > result["not_revisited_events"]
+
+
+def test_a_census_that_did_not_grow_is_not_fitted_again(station, tmp_path):
+    """Under a long overload every pixel has been seen: the chain would fit the same census
+    again and again (taking the CPU the recorder needs). It runs again on new first events
+    or once the outer window has moved; meanwhile the estimate's reach moves on."""
+    from fieldrig.live.bus import Delivery
+    from fieldrig.live.extractor import RECHAIN_OUTER_M
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
+                          settings=RigSettings(shots_dir=tmp_path))
+    live = LiveExtractor(rig)  # not started: this test drives it
+    sim = fire(live, machine)
+    t0 = FIRE_US + 8000  # the front is in view
+    events, triggers = sim.window("middle", t0, t0 + 1000)
+
+    def feed(shift_us: int) -> None:  # the same pixels again, later: no new first events
+        later = events.copy()
+        later["t"] += shift_us
+        live._consume(Delivery(Packet("middle", later, triggers[:0], t0 + shift_us,
+                                      t0 + shift_us + 1000), time.monotonic_ns()))
+        live._refit(force_chain=True)
+
+    feed(0)
+    fits, first = live.fits, live.latest().cameras["middle"]
+    assert first.first_events > 0
+    feed(200)  # the front moves about 0.1 m meanwhile
+    now = live.latest().cameras["middle"]
+    assert live.fits == fits and now.first_events == first.first_events
+    assert now.t_after_fire_ms == pytest.approx(first.t_after_fire_ms + 0.2)
+    track = live._track
+    assert abs(live.outer_window_m(track, "middle") - first.outer_window_m) < RECHAIN_OUTER_M
+    feed(3000)  # the outer window has moved on: fitted again
+    assert abs(live.outer_window_m(track, "middle") - first.outer_window_m) >= RECHAIN_OUTER_M
+    assert live.fits == fits + 1

@@ -71,6 +71,9 @@ REACH_FRACTION = 0.7
 nominal charge's radius at the newest time: behind the front for any charge above a
 third of the nominal (radius scales with its cube root), so the window has seen the
 front pass."""
+RECHAIN_OUTER_M = 0.25
+"""With no new first events, the chain runs again once the outer window has moved this
+far (about a millisecond of the front's travel at the charge's nominal speed)."""
 TRACK_BIN_US = 250
 """The r(t) track streamed per sector: the median of its front points per bin this long."""
 SLICE_US = 1000
@@ -141,6 +144,8 @@ class _Census:
         self.newest_us = 0
         self.chained_n = -1
         """``n`` at the last chain run (-1: none yet)."""
+        self.chained_outer_m = 0.0
+        """The outer monitoring window of the last chain run."""
 
     def revisit(self, sector_of_pixel: np.ndarray, t0: int, t_end: int) -> int:
         """Read the deferred slices again in full (kernel ``revisit_first_events``), then put
@@ -487,6 +492,7 @@ class LiveExtractor:
         census = track.census[name]
         n = census.n
         outer = self.config.window_radius_m[1] if final else self.outer_window_m(track, name)
+        census.chained_n, census.chained_outer_m = n, outer
         if not final and outer <= self.config.window_radius_m[0] + 0.5:
             # The front has not passed the inner window yet: counts only.
             track.cameras[name] = CameraEstimate(
@@ -499,7 +505,6 @@ class LiveExtractor:
             np.arange(n, dtype=np.int64), census.pixel[:n], census.t[:n], census.sector[:n],
             census.hot, self.polars[name], self.config, flash_onset_us=None,
             t_min_us=track.start_us, t_max_us=census.newest_us, outer_radius_m=outer)
-        census.chained_n = n
         sectors, radii, speeds, times = [], [], [], []
         for sector in fronts.sectors:
             row = SectorTrack(sector=sector.sector, alpha_deg=sector.alpha_deg,
@@ -529,6 +534,16 @@ class LiveExtractor:
             return
         if not force_chain and time.monotonic() - self._last_chain < CHAIN_PERIOD_S:
             return
+        for name in [n for n in track.dirty if not self._chain_would_change(track, n)]:
+            # The same input as its last run: the same fit; only the data's reach moves on.
+            track.dirty.discard(name)
+            census = track.census[name]
+            track.cameras[name] = track.cameras[name].model_copy(
+                update={"t_after_fire_ms": (census.newest_us - track.fire_us) / 1000,
+                        "thinned_events": census.thinned})
+            self._publish(track, name)
+        if not track.dirty:
+            return
         self._last_chain = time.monotonic()
         # One camera per run, the one whose census grew most since its last run: a run
         # costs tens of ms a camera, and the census waits meanwhile.
@@ -537,6 +552,15 @@ class LiveExtractor:
         track.dirty.discard(name)
         self.fits += 1
         self._publish(track, name)
+
+    def _chain_would_change(self, track: _ShotTrack, name: str) -> bool:
+        """Whether the chain has new input for the camera: first events gathered since its
+        last run, or an outer window moved by ``RECHAIN_OUTER_M`` (a census that has seen
+        every pixel, as under a long overload, would otherwise be fitted again and again,
+        taking the CPU the recorder needs)."""
+        census = track.census[name]
+        return name not in track.cameras or census.n != census.chained_n or \
+            abs(self.outer_window_m(track, name) - census.chained_outer_m) >= RECHAIN_OUTER_M
 
     def _publish(self, track: _ShotTrack, camera: str | None = None) -> None:
         """Publish the track's estimates; the slices taken of ``camera`` (None: every
