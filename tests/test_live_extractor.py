@@ -238,6 +238,42 @@ def test_thinning_reads_less_while_behind_and_everything_once_caught_up():
     assert thinning.update(1_000_000, more_waiting=True) == 32
     never = Thinning(max_keep_every=1, behind_s=0.005, caught_up_s=0.002)
     assert [never.update(14_000_000, more_waiting=True) for _ in range(3)] == [1, 1, 1]
+    # The recording behind: read less though this slice is fresh and nothing else waits.
+    yielding = Thinning(max_keep_every=64, behind_s=0.005, caught_up_s=0.002)
+    assert [yielding.update(0, False, recording_behind=True) for _ in range(3)] == [2, 4, 8]
+    assert yielding.update(0, False) == 4  # caught up once the recording is
+
+
+def test_while_the_recording_is_behind_the_extractor_reads_thinned(station, tmp_path):
+    """On 2 cores the CPU the live pass saves is the recorder's: while a lossless consumer
+    (the recorder's rings) is fuller than RECORDING_BEHIND_FILL, fresh packets are read
+    thinned too; what was passed over is read again at the close."""
+    import numpy as np
+
+    from fieldrig.live.bus import Delivery
+    from fieldrig.live.extractor import RECORDING_BEHIND_FILL
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    bus = PacketBus()
+    recording = bus.subscribe("recorder", 1_000_000, lossless=True)
+    rig = SimpleNamespace(station=station, bus=bus, machine=machine,
+                          settings=RigSettings(shots_dir=tmp_path))
+    live = LiveExtractor(rig)  # not started: this test drives it
+    sim = fire(live, machine)
+    t0 = FIRE_US + 8000
+    events, triggers = sim.window("middle", t0, t0 + 1000)
+    backlog = np.zeros(int(1_000_000 * RECORDING_BEHIND_FILL) + 1, events.dtype)
+    recording.put(Packet("middle", backlog, triggers[:0], 0, 1))
+    assert bus.lossless_fill() > RECORDING_BEHIND_FILL
+    live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000),
+                           time.monotonic_ns()))
+    assert live.stats()["keep_every"] == 2 and live.stats()["thinned_events"] > 0
+    recording.drain()
+    assert bus.lossless_fill() == 0.0
+    later, _ = sim.window("middle", t0 + 1000, t0 + 2000)
+    live._consume(Delivery(Packet("middle", later, triggers[:0], t0 + 1000, t0 + 2000),
+                           time.monotonic_ns()))
+    assert live.stats()["keep_every"] == 1
 
 
 def test_a_backlog_is_read_thinned_and_what_was_passed_over_is_counted(station, tmp_path):
@@ -279,7 +315,7 @@ def test_thinned_reading_keeps_the_velocity_in_a_noisy_scene(station, tmp_path, 
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
                           settings=RigSettings(shots_dir=tmp_path))
     live = LiveExtractor(rig)  # not started: this test drives it
-    live.thinning.update = lambda waited_ns, more_waiting: keep_every
+    live.thinning.update = lambda waited_ns, more_waiting, recording_behind: keep_every
     sim = SimRig(station, SimConfig(flash=False, background_hz=5.0, hot_pixels=200))
     sim.detonate(FIRE_US)
     machine.begin("s1", ShotWindow(post_trigger_ms=40), "test", "armed")
@@ -343,7 +379,7 @@ def test_what_is_held_for_the_revisit_is_bounded_and_the_rest_counted(station, t
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
                           settings=RigSettings(shots_dir=tmp_path, live_max_revisit_events=bound))
     live = LiveExtractor(rig)  # not started: this test drives it
-    live.thinning.update = lambda waited_ns, more_waiting: 16
+    live.thinning.update = lambda waited_ns, more_waiting, recording_behind: 16
     sim = fire(live, machine)
     held = []
     for t0 in range(FIRE_US, FIRE_US + 20_000, 1000):

@@ -152,6 +152,10 @@ class Subscription:
         """Packets waiting now (no lock: a consumer's hint of whether it is behind)."""
         return len(self._queue)
 
+    def fill(self) -> float:
+        """The share of the bound that waits now (no lock: a hint)."""
+        return self._queued / self.max_events
+
     def drain(self, max_events: int | None = None) -> list[Delivery]:
         """What is queued now, oldest first, up to ``max_events`` (at least one packet, if
         any): for consumers that batch their work."""
@@ -187,10 +191,12 @@ class Consumer(Protocol):
     recorder's shared-memory rings, fieldrig.live.recorder.RingSink)."""
 
     name: str
+    lossless: bool
 
     def put(self, packet: Packet, arrived_ns: int | None = None) -> bool: ...
     def close(self) -> None: ...
     def stats(self) -> SubscriptionStats: ...
+    def fill(self) -> float: ...
 
 
 class PacketBus:
@@ -239,3 +245,8 @@ class PacketBus:
         with self._lock:
             subscriptions = self._subscriptions
         return [s.stats() for s in subscriptions]
+
+    def lossless_fill(self) -> float:
+        """The fullest lossless consumer's share of its bound now (0 with none): how far the
+        recording is behind, for consumers that can do with less to give it the CPU."""
+        return max((s.fill() for s in self._subscriptions if s.lossless), default=0.0)

@@ -18,8 +18,9 @@ in its output:
   passed: at ``REACH_FRACTION`` of the nominal charge's radius at the newest time
   (``outer_window_m`` per camera); at the close it is the configured one;
 - behind, the extractor reads a sample of each packet (:class:`Thinning`, ``keep_every``,
-  ``thinned_events``); what it passed over is read again in full once it has caught up,
-  at the latest at the close (``revisited_events``), so the shot's result is that of
+  ``thinned_events``), and while the recorder's rings fill (``RECORDING_BEHIND_FILL``:
+  the recording comes first); what it passed over is read again in full at the close
+  (``revisited_events``), so the shot's result is that of
   reading everything, as far as ``RigSettings.live_max_revisit_events`` allows holding
   them (``not_revisited_events`` past it). Packets older than ``RigSettings.live_max_age_s``
   are skipped (``skipped_events``): those are lost to the live pass;
@@ -88,6 +89,10 @@ DISTANCES_M = (4.0, 6.0, 8.0)
 """Where the shot's live result gives velocity (``fieldrig analyze``'s default)."""
 
 
+RECORDING_BEHIND_FILL = 0.05
+"""While the recorder's rings are fuller than this (5 % of 1 GiB: about 60 ms at 3 x 20 M
+events/s), the extractor reads thinned whatever its own queue: the recording comes first,
+and on 2 cores the CPU the extractor saves is the recorder's."""
 THIN_BEHIND_S = 0.05
 """A slice that waited longer than this, with more waiting, halves what is read."""
 THIN_CAUGHT_UP_S = 0.02
@@ -113,8 +118,10 @@ class Thinning:
         self.behind_ns = int(behind_s * 1e9)
         self.caught_up_ns = int(caught_up_s * 1e9)
 
-    def update(self, waited_ns: int, more_waiting: bool) -> int:
-        if waited_ns > self.behind_ns and more_waiting:
+    def update(self, waited_ns: int, more_waiting: bool, recording_behind: bool = False) -> int:
+        """The share for the next slice; ``recording_behind``: the recorder needs the CPU,
+        read less as if behind."""
+        if recording_behind or (waited_ns > self.behind_ns and more_waiting):
             self.keep_every = min(self.max_keep_every, self.keep_every * 2)
         elif waited_ns < self.caught_up_ns:
             self.keep_every = max(1, self.keep_every // 2)
@@ -136,7 +143,7 @@ class _Census:
         self.hot = np.zeros((height, width), np.bool_)
         self.thinned = 0
         self.deferred: list[np.ndarray] = []
-        """Slices read thinned, to be read again in full once the extractor has caught up."""
+        """Slices read thinned, to be read again in full at the close."""
         self.deferred_events = 0
         self.not_revisited = 0
         """Events passed over by thinning in slices not held (the revisit bound was reached)."""
@@ -240,6 +247,7 @@ class LiveExtractor:
         from fieldrig.measure.polar import PolarMap
 
         self.rig = rig
+        self.bus = rig.bus
         self._clock_ns = clock_ns
         self.machine = rig.machine
         self.station = rig.station
@@ -350,8 +358,7 @@ class LiveExtractor:
                 self._synced_ns = time.monotonic_ns()
             if delivery is not None:
                 self._consume(delivery)
-            else:  # idle: read again what was read thinned, run the chain on what came
-                self._revisit(self._track)
+            else:  # idle: run the chain on what came
                 self._refit(force_chain=True)
 
     def _sync_shot(self) -> None:
@@ -428,6 +435,7 @@ class LiveExtractor:
         cuts = [*time_cuts(t, np.array(ends[:-1], np.int64)).tolist(), len(t)]
         start = 0
         max_age_ns = self.subscription.max_age_ns
+        recording_behind = self.bus.lossless_fill() > RECORDING_BEHIND_FILL
         for end, cut in zip(ends, cuts, strict=True):
             waited_ns = self._clock_ns() - delivery.arrived_ns
             more_waiting = self.subscription.queued() > 0
@@ -441,7 +449,7 @@ class LiveExtractor:
                 break
             if cut > start:
                 self._take(track, name, events[start:cut],
-                           self.thinning.update(waited_ns, more_waiting))
+                           self.thinning.update(waited_ns, more_waiting, recording_behind))
                 self._pending.setdefault(name, []).append((delivery.arrived_ns, cut - start))
             start = cut
             census.newest_us = max(census.newest_us, end)

@@ -159,6 +159,11 @@ class RingSink:
                         self.dropped_by_camera())
         return False
 
+    def fill(self) -> float:
+        """The fullest camera ring's share of its capacity (events) now."""
+        return max((r.queued_events() / r.spec.capacity_events for r in self.rings.values()),
+                   default=0.0)
+
     def dropped_by_camera(self) -> dict[str, int]:
         return {c: int(r.header[DROPPED_EVENTS]) for c, r in self.rings.items()
                 if r.header[DROPPED_EVENTS]}
