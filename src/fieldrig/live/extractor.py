@@ -457,11 +457,9 @@ class LiveExtractor:
         if self.subscription.queued() < CAUGHT_UP_EVENTS:
             self._refit()
 
-    def _revisit(self, track: _ShotTrack | None) -> None:
-        """Caught up (or at the close): every slice read thinned is read again in full, so
-        the shot's census (and result) is that of reading everything; the estimates follow."""
-        if track is None:
-            return
+    def _revisit(self, track: _ShotTrack) -> None:
+        """At the close: every slice read thinned (and held) is read again in full, so the
+        shot's census (and result) is that of reading everything."""
         for name, census in track.census.items():
             if census.revisit(self.polars[name].sector, track.start_us, track.end_us):
                 track.dirty.add(name)
