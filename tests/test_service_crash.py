@@ -47,6 +47,20 @@ def _every_camera_flushed(path) -> bool:
         return False
 
 
+def _wait_gone(pid: int, timeout_s: float = 60.0) -> None:
+    """Until process ``pid`` has exited (gone, or a zombie nobody reaps)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (FileNotFoundError, ProcessLookupError):
+            return
+        if state == "Z":
+            return
+        assert time.monotonic() < deadline, f"process {pid} still running"
+        time.sleep(0.1)
+
+
 def _until_ok(request, deadline: float, what: str) -> httpx.Response:
     """``request()`` again until it answers 200 (the daemon is starting meanwhile)."""
     while True:
@@ -91,18 +105,29 @@ def test_shot_file_survives_kill_9_and_is_recovered_at_restart(tmp_path):
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as client:
             deadline = time.monotonic() + 90
-            armed = _until_ok(lambda: client.post("/api/v1/arm", json={"post_trigger_ms": 30_000},
+            # The longest window: however slowly this machine gets there, the kill comes
+            # while the shot records.
+            armed = _until_ok(lambda: client.post("/api/v1/arm", json={"post_trigger_ms": 60_000},
                                                   headers=headers), deadline, "daemon never armed")
             shot_id = armed.json()["shot_id"]
-            client.post("/api/v1/fire", headers=headers)
+            fired_at = time.monotonic()
+            assert client.post("/api/v1/fire", headers=headers).status_code == 200
             path = shots / f"{shot_id}.h5"
             # Read it while it is written (SWMR) until every camera's data shows.
             while not _every_camera_flushed(path):
                 assert time.monotonic() < deadline + 60, "no flushed data from every camera"
                 time.sleep(0.5)
+            status = client.get("/api/v1/status", headers=headers).json()
+            assert status["shot"]["state"] == "recording", \
+                f"{status['shot']} {time.monotonic() - fired_at:.1f} s after the fire"
+            recorder_pid = status["recorder"]["pid"]
     finally:
         daemon.send_signal(signal.SIGKILL)
         daemon.wait(10)
+    # The recorder process outlives the daemon: it writes what the rings still hold, flushes
+    # and exits, leaving the file open for write. Read before it is done, the file was
+    # still growing (and recovery found more events than were counted here).
+    _wait_gone(recorder_pid)
     import h5py
 
     from fieldrig.recording import ShotReader
