@@ -161,6 +161,25 @@ def _sums(x: np.ndarray, y: np.ndarray, weight: np.ndarray, m: int, scratch: np.
 
 
 @numba.njit(cache=True)
+def normal_matrix(x: np.ndarray, y: np.ndarray, weight: np.ndarray, m: int,
+                  scratch: np.ndarray, ata: np.ndarray, aty: np.ndarray) -> None:
+    """The normal equations of a weighted polynomial fit of degree m - 1 into ``ata`` and
+    ``aty`` (:func:`_sums`, then :func:`_hankel`)."""
+    moments = np.empty(2 * m - 1)
+    _sums(x, y, weight, m, scratch, moments, aty)
+    _hankel(moments, ata)
+
+
+@numba.njit(cache=True)
+def _hankel(moments: np.ndarray, ata: np.ndarray) -> None:
+    """A polynomial fit's normal matrix from its moments: entry (a, b) is moment a + b."""
+    m = ata.shape[0]
+    for a in range(m):
+        for b in range(m):
+            ata[a, b] = moments[a + b]
+
+
+@numba.njit(cache=True)
 def _normal_fit(x: np.ndarray, y: np.ndarray, weight: np.ndarray, m: int,
                 scratch: np.ndarray, ata: np.ndarray, aty: np.ndarray) -> np.ndarray:
     """Weighted least squares of degree m - 1 through the normal equations.
@@ -170,11 +189,7 @@ def _normal_fit(x: np.ndarray, y: np.ndarray, weight: np.ndarray, m: int,
     about [-1, 1]; ``scratch`` as long as x, overwritten). Points of weight 0 take
     no part. Solved by Gaussian elimination with partial pivoting, as LAPACK's gesv.
     """
-    moments = np.empty(2 * m - 1)
-    _sums(x, y, weight, m, scratch, moments, aty)
-    for a in range(m):
-        for b in range(m):
-            ata[a, b] = moments[a + b]
+    normal_matrix(x, y, weight, m, scratch, ata, aty)
     return _solve(ata, aty)
 
 
@@ -317,9 +332,7 @@ def _quantile_step(x: np.ndarray, y: np.ndarray, coefficients: np.ndarray,
             _quantile_sums4(x, y, coefficients, inlier, quantile, floor, moments, aty)
         else:
             _quantile_sums6(x, y, coefficients, inlier, quantile, floor, moments, aty)
-        for a in range(m):
-            for b in range(m):
-                ata[a, b] = moments[a + b]
+        _hankel(moments, ata)
         return _solve(ata, aty)
     _quantile_weights(residual, inlier, quantile, floor, weight)
     out = _normal_fit(x, y, weight, m, scratch, ata, aty)

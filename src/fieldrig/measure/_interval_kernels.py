@@ -10,7 +10,13 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fieldrig.measure._fit_kernels import _normal_fit, _residuals, _solve, _sums, near_window
+from fieldrig.measure._fit_kernels import (
+    _normal_fit,
+    _residuals,
+    _solve,
+    near_window,
+    normal_matrix,
+)
 from fieldrig.measure._stats_kernels import median_inplace, median_of
 
 
@@ -68,11 +74,7 @@ def local_velocity_stderr(t: np.ndarray, r: np.ndarray, radius: float, half_widt
             count += keep
         if count < 2 * k:
             return np.nan
-    moments = np.empty(2 * k - 1)
-    _sums(x, y, weight, k, scratch, moments, aty)
-    for a in range(k):
-        for b in range(k):
-            ata[a, b] = moments[a + b]
+    normal_matrix(x, y, weight, k, scratch, ata, aty)  # of the points kept at the end
     x_at = (t_at - mid) / scale
     gradient = np.zeros(k)
     for a in range(1, k):
