@@ -35,7 +35,7 @@ def extractor(station, tmp_path):
     machine = ShotMachine(tmp_path / "audit.jsonl")
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
                           settings=RigSettings(shots_dir=tmp_path))
-    live = LiveExtractor(rig)
+    live = LiveExtractor(rig.station, rig.machine, rig.bus, rig.settings)
     live.start()
     yield live, rig
     live.stop()
@@ -95,7 +95,7 @@ def test_a_shot_counts_only_the_skipped_events_of_its_window(station, tmp_path):
     machine = ShotMachine(tmp_path / "audit.jsonl")
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
                           settings=RigSettings(shots_dir=tmp_path))
-    live = LiveExtractor(rig, queue_events=10)  # not started: the queue stays full
+    live = LiveExtractor(rig.station, rig.machine, rig.bus, rig.settings, queue_events=10)  # not started: the queue stays full
 
     def publish(*t_us: int) -> None:
         events = np.zeros(len(t_us), EVENT_DTYPE)
@@ -129,7 +129,7 @@ def test_packets_that_waited_too_long_are_skipped_and_counted_in_the_shot(statio
     machine = ShotMachine(tmp_path / "audit.jsonl")
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
                           settings=RigSettings(shots_dir=tmp_path, live_max_age_s=0.005))
-    live = LiveExtractor(rig)  # not started: packets wait in its queue
+    live = LiveExtractor(rig.station, rig.machine, rig.bus, rig.settings)  # not started: packets wait in its queue
     machine.begin("s1", ShotWindow(post_trigger_ms=10), "test", "armed")
     machine.fire_time_us = FIRE_US
     machine.transition(ShotState.TRIGGERED, "controller", "fire")
@@ -160,7 +160,7 @@ def test_a_packet_gone_stale_while_newer_ones_wait_is_left_for_them(station, tmp
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
                           settings=RigSettings(shots_dir=tmp_path, live_max_age_s=0.005,
                                             live_max_keep_every=1))
-    live = LiveExtractor(rig)  # not started: this test drives it; it may not thin, so it skips
+    live = LiveExtractor(rig.station, rig.machine, rig.bus, rig.settings)  # not started: this test drives it; it may not thin, so it skips
     machine.begin("s1", ShotWindow(post_trigger_ms=10), "test", "armed")
     machine.fire_time_us = FIRE_US
     machine.transition(ShotState.TRIGGERED, "controller", "fire")
@@ -184,7 +184,7 @@ def test_a_packet_gone_stale_while_newer_ones_wait_is_left_for_them(station, tmp
 
 def fire(live: LiveExtractor, machine: ShotMachine) -> SimRig:
     """Arm and fire a 20 ms shot that ``live`` (not started) takes; the blast to feed it."""
-    sim = SimRig(live.rig.station, SimConfig(**SCENE))
+    sim = SimRig(live.station, SimConfig(**SCENE))
     sim.detonate(FIRE_US)
     machine.begin("s1", ShotWindow(post_trigger_ms=20), "test", "armed")
     live._sync_shot()
@@ -205,7 +205,7 @@ def test_the_warm_up_compiles_every_kernel_layout_a_shot_uses(station, tmp_path)
     machine = ShotMachine(tmp_path / "audit.jsonl")
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
                           settings=RigSettings(shots_dir=tmp_path))
-    live = LiveExtractor(rig)  # not started: this test drives it
+    live = LiveExtractor(rig.station, rig.machine, rig.bus, rig.settings)  # not started: this test drives it
     from fieldrig.measure import _extract_kernels, _fit_kernels, _stats_kernels
 
     dispatchers = {f"{module.__name__}.{name}": k
@@ -258,7 +258,7 @@ def test_while_the_recording_is_behind_the_extractor_reads_thinned(station, tmp_
     recording = bus.subscribe("recorder", 1_000_000, lossless=True)
     rig = SimpleNamespace(station=station, bus=bus, machine=machine,
                           settings=RigSettings(shots_dir=tmp_path))
-    live = LiveExtractor(rig)  # not started: this test drives it
+    live = LiveExtractor(rig.station, rig.machine, rig.bus, rig.settings)  # not started: this test drives it
     sim = fire(live, machine)
     t0 = FIRE_US + 8000
     events, triggers = sim.window("middle", t0, t0 + 1000)
@@ -285,7 +285,7 @@ def test_a_backlog_is_read_thinned_and_what_was_passed_over_is_counted(station, 
     now_ns = time.monotonic_ns()
     # Stopped clock: each slice has waited the same however long the machine takes to read
     # it (with the real clock, a slow slice went past the age bound and the rest was skipped).
-    live = LiveExtractor(rig, clock_ns=lambda: now_ns)  # not started: this test drives it
+    live = LiveExtractor(rig.station, rig.machine, rig.bus, rig.settings, clock_ns=lambda: now_ns)  # not started: this test drives it
     sim = fire(live, machine)
     t0 = FIRE_US + 8000  # the front is in view
     events, triggers = sim.window("middle", t0, t0 + PACKET_US)
@@ -314,7 +314,7 @@ def test_thinned_reading_keeps_the_velocity_in_a_noisy_scene(station, tmp_path, 
     machine = ShotMachine(tmp_path / "audit.jsonl")
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
                           settings=RigSettings(shots_dir=tmp_path))
-    live = LiveExtractor(rig)  # not started: this test drives it
+    live = LiveExtractor(rig.station, rig.machine, rig.bus, rig.settings)  # not started: this test drives it
     live.thinning.update = lambda waited_ns, more_waiting, recording_behind: keep_every
     sim = SimRig(station, SimConfig(flash=False, background_hz=5.0, hot_pixels=200))
     sim.detonate(FIRE_US)
@@ -348,7 +348,7 @@ def test_packets_past_the_fire_that_came_before_its_notice_are_taken(station, tm
         machine = ShotMachine(tmp_path / f"audit{notice_after_us}.jsonl")
         rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
                               settings=RigSettings(shots_dir=tmp_path, live_max_age_s=60.0))
-        live = LiveExtractor(rig)  # not started: this test drives it
+        live = LiveExtractor(rig.station, rig.machine, rig.bus, rig.settings)  # not started: this test drives it
         sim = SimRig(station, SimConfig(**SCENE))
         sim.detonate(FIRE_US)
         machine.begin("s1", ShotWindow(post_trigger_ms=20), "test", "armed")
@@ -378,7 +378,7 @@ def test_what_is_held_for_the_revisit_is_bounded_and_the_rest_counted(station, t
     bound = 30_000
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
                           settings=RigSettings(shots_dir=tmp_path, live_max_revisit_events=bound))
-    live = LiveExtractor(rig)  # not started: this test drives it
+    live = LiveExtractor(rig.station, rig.machine, rig.bus, rig.settings)  # not started: this test drives it
     live.thinning.update = lambda waited_ns, more_waiting, recording_behind: 16
     sim = fire(live, machine)
     held = []
@@ -408,7 +408,7 @@ def test_a_census_that_did_not_grow_is_not_fitted_again(station, tmp_path):
     machine = ShotMachine(tmp_path / "audit.jsonl")
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
                           settings=RigSettings(shots_dir=tmp_path))
-    live = LiveExtractor(rig)  # not started: this test drives it
+    live = LiveExtractor(rig.station, rig.machine, rig.bus, rig.settings)  # not started: this test drives it
     sim = fire(live, machine)
     t0 = FIRE_US + 8000  # the front is in view
     events, triggers = sim.window("middle", t0, t0 + 1000)

@@ -43,7 +43,7 @@ import numpy as np
 from fieldrig import physics
 from fieldrig.events import EVENT_DTYPE, Packet
 from fieldrig.live._kernels import collect_first_events, revisit_first_events, time_cuts
-from fieldrig.live.bus import BusClosed, Delivery
+from fieldrig.live.bus import BusClosed, Delivery, PacketBus
 from fieldrig.live.estimates import (
     CameraEstimate,
     ExtractorReading,
@@ -52,12 +52,13 @@ from fieldrig.live.estimates import (
     SectorTrack,
 )
 from fieldrig.live.ring import PreTriggerRing
-from fieldrig.live.shot import ShotState, ShotWindow
+from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow
 
 if TYPE_CHECKING:
-    from fieldrig.live.rig import LiveRig
+    from fieldrig.live.rig import RigSettings
     from fieldrig.measure.config import MeasureConfig
     from fieldrig.measure.polar import PolarMap
+    from fieldrig.station import Station
 
 log = logging.getLogger(__name__)
 
@@ -238,27 +239,29 @@ class LiveExtractor:
     """A bus consumer in its own thread; :meth:`latest` and :meth:`tracks` are what the
     HTTP stream shows."""
 
-    def __init__(self, rig: LiveRig, queue_events: int | None = None,
+    def __init__(self, station: Station, machine: ShotMachine, bus: PacketBus,
+                 settings: RigSettings, queue_events: int | None = None,
                  config: MeasureConfig | None = None,
                  clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
-        """``clock_ns`` tells how long a packet has waited since the bus took it (the
-        bus's clock); tests that drive :meth:`_consume` fix it."""
+        """The parts it reads: the station (geometry, charge, ``[measure]``), the shot
+        machine (it listens to its transitions), the bus (a lossy subscription; the
+        recorder's fill) and the rig's settings (``live_*``, ``ring_margin_ms``).
+        ``clock_ns`` tells how long a packet has waited since the bus took it (the bus's
+        clock); tests that drive :meth:`_consume` fix it."""
         from fieldrig.measure.config import MeasureConfig
         from fieldrig.measure.polar import PolarMap
 
-        self.rig = rig
-        self.bus = rig.bus
+        self.bus = bus
         self._clock_ns = clock_ns
-        self.machine = rig.machine
-        self.station = rig.station
-        settings = rig.settings
-        self.config = config or MeasureConfig.of_station(rig.station)
-        self.subscription = rig.bus.subscribe(
+        self.machine = machine
+        self.station = station
+        self.config = config or MeasureConfig.of_station(station)
+        self.subscription = bus.subscribe(
             "live", queue_events or settings.live_queue_events, lossless=False,
             max_age_s=settings.live_max_age_s)
         self.ring_margin_us = int(settings.ring_margin_ms * 1000)
-        self.polars = {cam.name: PolarMap.cached(rig.station, cam, self.config)
-                       for cam in rig.station.camera}
+        self.polars = {cam.name: PolarMap.cached(station, cam, self.config)
+                       for cam in station.camera}
         self._track: _ShotTrack | None = None
         self._armed: _ShotTrack | None = None
         """The armed shot's track, made before its fire."""

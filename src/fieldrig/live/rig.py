@@ -137,6 +137,10 @@ SyncCheck = Callable[["LiveRig"], SyncReport]
 Analyzer = Callable[[Path], dict[str, Any]]
 """The offline measurement of a closed shot file (measure's analysis)."""
 
+ExtractorFactory = Callable[[Station, ShotMachine, PacketBus, "RigSettings"], Any]
+"""Makes the live extractor from the parts it reads (``LiveExtractor``); it never sees
+the rig itself."""
+
 
 class ClockFactory(Protocol):
     def __call__(self, camera: Camera, station: Station) -> ClockFollower: ...
@@ -233,7 +237,7 @@ class LiveRig:
                  clock_factory: ClockFactory | None = None,
                  sync_check: SyncCheck = led_sync_check,
                  analyzer: Analyzer | None = None,
-                 extractor_factory: Callable[[LiveRig], Any] | None = None,
+                 extractor_factory: ExtractorFactory | None = None,
                  environment: Any = None,
                  watchdog: Callable[[], None] | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
@@ -283,7 +287,8 @@ class LiveRig:
             flush_interval_s=self.settings.flush_interval_s,
             ring_margin_ms=self.settings.ring_margin_ms,
             queue_events=self.settings.recorder_queue_events)
-        self.extractor = extractor_factory(self) if extractor_factory else None
+        self.extractor = (extractor_factory(station, self.machine, self.bus, self.settings)
+                          if extractor_factory else None)
         self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
         self.watchdog = watchdog
         """Called by every supervision pass that finds no part stalled (systemd's watchdog)."""
