@@ -305,6 +305,31 @@ def test_a_backlog_is_read_thinned_and_what_was_passed_over_is_counted(station, 
     assert live._track.census["middle"].n > 0
 
 
+def test_estimates_are_published_at_most_once_a_chain_period(station, tmp_path):
+    """Per packet, publishing the estimate models would cost the recorder's CPU at rated
+    load: packets that come within one chain period are published together."""
+    from fieldrig.live.bus import Delivery
+    from fieldrig.live.extractor import CHAIN_PERIOD_S
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    now_ns = [time.monotonic_ns()]
+    live = LiveExtractor(station, machine, PacketBus(), RigSettings(shots_dir=tmp_path),
+                         clock_ns=lambda: now_ns[0])  # not started: this test drives it
+    sim = fire(live, machine)
+    revisions = []
+    for k, t0 in enumerate(range(FIRE_US + 8000, FIRE_US + 20_000, 1000)):  # 1 ms packets
+        if k == 6:
+            now_ns[0] += int(CHAIN_PERIOD_S * 1e9)  # one period later
+        events, triggers = sim.window("middle", t0, t0 + 1000)
+        live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000), now_ns[0]))
+        revisions.append(live.tracks().revision)
+    first = revisions[0]
+    assert revisions == [first] * 6 + [first + 1] * 6
+    live._refit(force_chain=True)  # idle: what came is published at once
+    assert live.tracks().revision == first + 2
+    assert live.tracks().cameras["middle"] and live._track.dirty == set()
+
+
 @pytest.mark.parametrize("keep_every", [1, 16])
 def test_thinned_reading_keeps_the_velocity_in_a_noisy_scene(station, tmp_path, keep_every):
     """Read 1 event run in 16 throughout, with ten times the default background and hot

@@ -287,7 +287,8 @@ class LiveExtractor:
         self._thinned = 0
         """Events of shot windows passed over by thinning, since start."""
         self._thinned_by_camera: dict[str, int] = {}
-        self._last_chain = 0.0
+        self._last_refit = 0
+        """When :meth:`_refit` last looked at the dirty cameras (``clock_ns``)."""
         self.fits = 0
         self._shot_changed = threading.Event()
         """Set by the shot machine on every transition (it pushes its changes)."""
@@ -541,8 +542,12 @@ class LiveExtractor:
         track = self._track
         if track is None or not track.dirty:
             return
-        if not force_chain and time.monotonic() - self._last_chain < CHAIN_PERIOD_S:
+        now = self._clock_ns()
+        if not force_chain and now - self._last_refit < CHAIN_PERIOD_S * 1e9:
             return
+        # Unchanged estimates too are published at most this often: per packet, the
+        # estimate models cost the recorder's CPU while the stream shows 10 a second.
+        self._last_refit = now
         for name in [n for n in track.dirty if not self._chain_would_change(track, n)]:
             # The same input as its last run: the same fit; only the data's reach moves on.
             track.dirty.discard(name)
@@ -553,7 +558,6 @@ class LiveExtractor:
             self._publish(track, name)
         if not track.dirty:
             return
-        self._last_chain = time.monotonic()
         # One camera per run, the one whose census grew most since its last run: a run
         # costs tens of ms a camera, and the census waits meanwhile.
         name = max(track.dirty, key=lambda n: track.census[n].n - track.census[n].chained_n)
