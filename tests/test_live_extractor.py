@@ -330,6 +330,34 @@ def test_estimates_are_published_at_most_once_a_chain_period(station, tmp_path):
     assert live.tracks().cameras["middle"] and live._track.dirty == set()
 
 
+def test_after_a_long_chain_reading_goes_on_as_long_before_the_next(station, tmp_path):
+    """Behind, chains back to back would leave the queue waiting behind them: after a
+    chain that took longer than the chain period, the next waits as long."""
+    from fieldrig.live.bus import Delivery
+    from fieldrig.live.extractor import CHAIN_PERIOD_S
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    now_ns = [time.monotonic_ns()]
+    live = LiveExtractor(station, machine, PacketBus(), RigSettings(shots_dir=tmp_path),
+                         clock_ns=lambda: now_ns[0])  # not started: this test drives it
+    sim = fire(live, machine)
+    chain, chain_ns = live._chain, int(5 * CHAIN_PERIOD_S * 1e9)
+
+    def slow_chain(*args, **kwargs):  # a chain that takes five chain periods
+        chain(*args, **kwargs)
+        now_ns[0] += chain_ns
+
+    live._chain = slow_chain
+    fits, before = [], live.fits
+    for t0 in range(FIRE_US + 8000, FIRE_US + 20_000, 1000):
+        events, triggers = sim.window("middle", t0, t0 + 1000)
+        live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000), now_ns[0]))
+        fits.append(live.fits - before)
+        now_ns[0] += int(CHAIN_PERIOD_S * 1e9)  # a packet every chain period
+    # A chain, then five packets read before the next (by the period alone, one each).
+    assert fits == [1, 1, 1, 1, 1, 2, 2, 2, 2, 2, 3, 3]
+
+
 @pytest.mark.parametrize("keep_every", [1, 16])
 def test_thinned_reading_keeps_the_velocity_in_a_noisy_scene(station, tmp_path, keep_every):
     """Read 1 event run in 16 throughout, with ten times the default background and hot

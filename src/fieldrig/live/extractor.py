@@ -288,7 +288,9 @@ class LiveExtractor:
         """Events of shot windows passed over by thinning, since start."""
         self._thinned_by_camera: dict[str, int] = {}
         self._last_refit = 0
-        """When :meth:`_refit` last looked at the dirty cameras (``clock_ns``)."""
+        """When :meth:`_refit` last looked at the dirty cameras or ended a chain (``clock_ns``)."""
+        self._last_chain_ns = 0
+        """How long the last chain run took."""
         self.fits = 0
         self._shot_changed = threading.Event()
         """Set by the shot machine on every transition (it pushes its changes)."""
@@ -508,7 +510,7 @@ class LiveExtractor:
             track.cameras[name] = CameraEstimate(
                 radius_m=None, velocity_mps=None, estimate_t_after_fire_ms=None,
                 t_after_fire_ms=(census.newest_us - track.fire_us) / 1000, first_events=n,
-                hot_pixels=int(census.hot.sum()), sectors_ok=0, outer_window_m=outer,
+                hot_pixels=int(np.count_nonzero(census.hot)), sectors_ok=0, outer_window_m=outer,
                 thinned_events=census.thinned)
             return
         fronts = extract_first_events(
@@ -535,7 +537,7 @@ class LiveExtractor:
             velocity_mps=float(median(speeds)) if ok else None,
             estimate_t_after_fire_ms=(median(times) - track.fire_us) / 1000 if ok else None,
             t_after_fire_ms=(census.newest_us - track.fire_us) / 1000, first_events=n,
-            hot_pixels=int(census.hot.sum()), sectors_ok=ok, outer_window_m=outer,
+            hot_pixels=int(np.count_nonzero(census.hot)), sectors_ok=ok, outer_window_m=outer,
             thinned_events=census.thinned)
 
     def _refit(self, force_chain: bool = False) -> None:
@@ -543,10 +545,13 @@ class LiveExtractor:
         if track is None or not track.dirty:
             return
         now = self._clock_ns()
-        if not force_chain and now - self._last_refit < CHAIN_PERIOD_S * 1e9:
+        if not force_chain and now - self._last_refit < max(CHAIN_PERIOD_S * 1e9,
+                                                            self._last_chain_ns):
             return
         # Unchanged estimates too are published at most this often: per packet, the
         # estimate models cost the recorder's CPU while the stream shows 10 a second.
+        # After a chain, reading goes on at least as long as the chain took: behind, the
+        # queue then drains between chains instead of waiting behind them.
         self._last_refit = now
         for name in [n for n in track.dirty if not self._chain_would_change(track, n)]:
             # The same input as its last run: the same fit; only the data's reach moves on.
@@ -562,6 +567,8 @@ class LiveExtractor:
         # costs tens of ms a camera, and the census waits meanwhile.
         name = max(track.dirty, key=lambda n: track.census[n].n - track.census[n].chained_n)
         self._chain(track, name)
+        self._last_refit = self._clock_ns()
+        self._last_chain_ns = self._last_refit - now
         track.dirty.discard(name)
         self.fits += 1
         self._publish(track, name)

@@ -155,7 +155,7 @@ def extract_camera(events: np.ndarray, polar: PolarMap, config: MeasureConfig,
     d_all, t_all = polar.distance_px[y[index], x[index]], t[index]
     pixel_all = y[index].astype(np.int32) * cam.width + x[index]
     result = CameraFronts(camera=cam.name, polar=polar, flash_onset_us=flash, t_min_us=t_min,
-                          t_max_us=t_max, hot_pixels=int(hot.sum()), events=events)
+                          t_max_us=t_max, hot_pixels=int(np.count_nonzero(hot)), events=events)
     return _search_sectors(result, offsets, index, pixel_all, d_all, t_all, config)
 
 
@@ -176,7 +176,7 @@ def extract_first_events(index: np.ndarray, pixel: np.ndarray, t: np.ndarray, se
     offsets, grouped, pixel_all, d_all, t_all = _extract_kernels.group_by_sector(
         index, pixel, t, sector, hot, *polar.centre_px, config.sector_count)
     result = CameraFronts(camera=polar.camera.name, polar=polar, flash_onset_us=flash_onset_us,
-                          t_min_us=t_min_us, t_max_us=t_max_us, hot_pixels=int(hot.sum()),
+                          t_min_us=t_min_us, t_max_us=t_max_us, hot_pixels=int(np.count_nonzero(hot)),
                           events=events)
     return _search_sectors(result, offsets, grouped, pixel_all, d_all, t_all, config,
                            outer_radius_m)
