@@ -130,3 +130,26 @@ def test_revisiting_thinned_slices_gives_the_census_of_reading_everything():
     n_after = revisit_first_events(index, seen, sector_lut, x, y, t, t0, t_end, *thin, n_thin)
     got = sorted(zip(*(a[:n_after].tolist() for a in thin), strict=True))
     assert got == sorted(zip(*(a[:n_full].tolist() for a in full), strict=True))
+
+
+def naive_binned_track(t: np.ndarray, r: np.ndarray, bin_us: float) -> tuple[np.ndarray, np.ndarray]:
+    bins = ((t - t[0]) // bin_us).astype(np.int64)
+    starts = np.flatnonzero(np.concatenate(([True], bins[1:] != bins[:-1])))
+    counts = np.diff(np.append(starts, t.size))
+    by_radius = np.lexsort((r, bins))  # within each bin (bins never decrease), by radius
+    return np.add.reduceat(t, starts) / counts, r[by_radius[starts + (counts - 1) // 2]]
+
+
+@pytest.mark.parametrize("n,span_us", [(1, 10.0), (2, 10.0), (7, 3000.0), (5000, 20_000.0),
+                                       (5000, 400.0)])
+def test_binned_track_matches_the_reference(n, span_us):
+    from fieldrig.live._kernels import binned_track
+
+    rng = np.random.default_rng(n)
+    t = np.sort(rng.uniform(1e6, 1e6 + span_us, n))
+    t[n // 2:n // 2 + 3] = t[n // 2]  # equal times, and a bin edge met exactly
+    r = rng.normal(5.0, 1.0, n)
+    got_t, got_r = binned_track(t, r, 250.0)
+    want_t, want_r = naive_binned_track(t, r, 250.0)
+    np.testing.assert_allclose(got_t, want_t, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(got_r, want_r)

@@ -113,3 +113,31 @@ def revisit_first_events(index: np.ndarray, seen: np.ndarray, sector_of_pixel: n
         elif t[i] < out_t[k]:
             out_t[k] = t[i]
     return n
+
+
+@numba.njit(cache=True)
+def binned_track(t: np.ndarray, r: np.ndarray, bin_us: float) -> tuple[np.ndarray, np.ndarray]:
+    """A sector's front points (``t`` in time order, radius ``r``) as one point per bin of
+    ``bin_us`` from ``t[0]``: the bin's mean time and the lower median of its radii."""
+    n = t.shape[0]
+    t_out = np.empty(n)
+    r_out = np.empty(n)
+    buffer = np.empty(n)
+    bins = 0
+    start = 0
+    while start < n:
+        edge = np.floor((t[start] - t[0]) / bin_us)
+        end = start + 1
+        while end < n and np.floor((t[end] - t[0]) / bin_us) == edge:
+            end += 1
+        count = end - start
+        total = 0.0
+        for i in range(start, end):
+            total += t[i]
+            buffer[i - start] = r[i]
+        ordered = np.sort(buffer[:count])
+        t_out[bins] = total / count
+        r_out[bins] = ordered[(count - 1) // 2]
+        bins += 1
+        start = end
+    return t_out[:bins], r_out[:bins]

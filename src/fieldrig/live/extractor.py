@@ -42,7 +42,12 @@ import numpy as np
 
 from fieldrig import physics
 from fieldrig.events import EVENT_DTYPE, Packet
-from fieldrig.live._kernels import collect_first_events, revisit_first_events, time_cuts
+from fieldrig.live._kernels import (
+    binned_track,
+    collect_first_events,
+    revisit_first_events,
+    time_cuts,
+)
 from fieldrig.live.bus import BusClosed, Delivery, PacketBus
 from fieldrig.live.estimates import (
     CameraEstimate,
@@ -221,16 +226,12 @@ def _event_percentile(samples: np.ndarray, q: float) -> float | None:
 
 def _binned_track(t: np.ndarray, r: np.ndarray, psi: Any
                   ) -> tuple[list[float], list[float], list[float]]:
-    """A sector's front points (in time order) as one point per TRACK_BIN_US bin: the
-    mean time and the (lower) median radius of the bin's points, and Psi's velocity there."""
+    """A sector's front points (in time order) as one point per TRACK_BIN_US bin (kernel
+    ``binned_track``: the mean time and the lower median radius of the bin's points), and
+    Psi's velocity there."""
     if not t.size:
         return [], [], []
-    bins = ((t - t[0]) // TRACK_BIN_US).astype(np.int64)
-    starts = np.flatnonzero(np.concatenate(([True], bins[1:] != bins[:-1])))
-    counts = np.diff(np.append(starts, t.size))
-    by_radius = np.lexsort((r, bins))  # within each bin (bins never decrease), by radius
-    rb = r[by_radius[starts + (counts - 1) // 2]]
-    tb = np.add.reduceat(t, starts) / counts
+    tb, rb = binned_track(t, r, float(TRACK_BIN_US))
     return (np.round(tb).tolist(), np.round(rb, 4).tolist(),
             np.round(psi.velocity(tb), 1).tolist())
 
