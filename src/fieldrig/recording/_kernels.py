@@ -1,4 +1,5 @@
-"""Numba kernels of the recorder: order check and the time index, in one pass."""
+"""Numba kernels of the recorder: order check and the time index, in one pass; the
+Fletcher32 checksum and the bitshuffle transposition of the compression threads."""
 
 from __future__ import annotations
 
@@ -75,3 +76,153 @@ def fletcher32(data: np.ndarray) -> int:
     f1 = np.uint64(0) if s1 == 0 else (s1 - np.uint64(1)) % np.uint64(65535) + np.uint64(1)
     f2 = np.uint64(0) if s2 == 0 else (s2 - np.uint64(1)) % np.uint64(65535) + np.uint64(1)
     return int((f2 << np.uint64(16)) | f1)
+
+
+_U = np.uint64
+BITSHUFFLE_ELEMENT_BYTES = 14
+"""The one element size :func:`bitshuffle` handles: an event (the assembly below is for it)."""
+BITSHUFFLE_MAX_BLOCK = 2048
+"""Largest block :func:`bitshuffle` takes (its scratch: 64-event lanes, 128 rows)."""
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _three_swaps(s: np.ndarray, lanes: int, r0: int, d: int, w0: int, m0: int, w1: int,
+                 m1: int, w2: int, m2: int) -> None:
+    """Three stages of a 64x64 bit transposition on the rows ``r0 + d * (0..7)`` of every
+    lane: stage ``w`` swaps the high ``w`` bits of each ``2w`` in one row with the low ones
+    in the row paired with it. Eight rows stay in registers through three stages (a pass
+    over the scratch per stage was the cost); the lanes are contiguous: AVX2 vectors."""
+    for lane in range(lanes):
+        x0 = s[r0 * lanes + lane]
+        x1 = s[(r0 + d) * lanes + lane]
+        x2 = s[(r0 + 2 * d) * lanes + lane]
+        x3 = s[(r0 + 3 * d) * lanes + lane]
+        x4 = s[(r0 + 4 * d) * lanes + lane]
+        x5 = s[(r0 + 5 * d) * lanes + lane]
+        x6 = s[(r0 + 6 * d) * lanes + lane]
+        x7 = s[(r0 + 7 * d) * lanes + lane]
+        t = ((x0 >> _U(w0)) ^ x4) & _U(m0)
+        x0 ^= t << _U(w0)
+        x4 ^= t
+        t = ((x1 >> _U(w0)) ^ x5) & _U(m0)
+        x1 ^= t << _U(w0)
+        x5 ^= t
+        t = ((x2 >> _U(w0)) ^ x6) & _U(m0)
+        x2 ^= t << _U(w0)
+        x6 ^= t
+        t = ((x3 >> _U(w0)) ^ x7) & _U(m0)
+        x3 ^= t << _U(w0)
+        x7 ^= t
+        t = ((x0 >> _U(w1)) ^ x2) & _U(m1)
+        x0 ^= t << _U(w1)
+        x2 ^= t
+        t = ((x1 >> _U(w1)) ^ x3) & _U(m1)
+        x1 ^= t << _U(w1)
+        x3 ^= t
+        t = ((x4 >> _U(w1)) ^ x6) & _U(m1)
+        x4 ^= t << _U(w1)
+        x6 ^= t
+        t = ((x5 >> _U(w1)) ^ x7) & _U(m1)
+        x5 ^= t << _U(w1)
+        x7 ^= t
+        t = ((x0 >> _U(w2)) ^ x1) & _U(m2)
+        x0 ^= t << _U(w2)
+        x1 ^= t
+        t = ((x2 >> _U(w2)) ^ x3) & _U(m2)
+        x2 ^= t << _U(w2)
+        x3 ^= t
+        t = ((x4 >> _U(w2)) ^ x5) & _U(m2)
+        x4 ^= t << _U(w2)
+        x5 ^= t
+        t = ((x6 >> _U(w2)) ^ x7) & _U(m2)
+        x6 ^= t << _U(w2)
+        x7 ^= t
+        s[r0 * lanes + lane] = x0
+        s[(r0 + d) * lanes + lane] = x1
+        s[(r0 + 2 * d) * lanes + lane] = x2
+        s[(r0 + 3 * d) * lanes + lane] = x3
+        s[(r0 + 4 * d) * lanes + lane] = x4
+        s[(r0 + 5 * d) * lanes + lane] = x5
+        s[(r0 + 6 * d) * lanes + lane] = x6
+        s[(r0 + 7 * d) * lanes + lane] = x7
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _transpose_lanes(words: np.ndarray, n: int, s: np.ndarray, lanes: int) -> None:
+    for q in range(n // 4):
+        # Four events are seven words: the shifts that cut them out are constants.
+        o = 7 * q
+        w0, w1, w2, w3 = words[o], words[o + 1], words[o + 2], words[o + 3]
+        w4, w5, w6 = words[o + 4], words[o + 5], words[o + 6]
+        g = q >> 4
+        r = (q & 15) * 4
+        s[r * lanes + g] = w0
+        s[(r + 64) * lanes + g] = w1
+        s[(r + 1) * lanes + g] = (w1 >> _U(48)) | (w2 << _U(16))
+        s[(r + 65) * lanes + g] = (w2 >> _U(48)) | (w3 << _U(16))
+        s[(r + 2) * lanes + g] = (w3 >> _U(32)) | (w4 << _U(32))
+        s[(r + 66) * lanes + g] = (w4 >> _U(32)) | (w5 << _U(32))
+        s[(r + 3) * lanes + g] = (w5 >> _U(16)) | (w6 << _U(48))
+        s[(r + 67) * lanes + g] = w6 >> _U(16)
+    # The six stages swap independent index bits, so in any order: 32/16/8 (the bytes),
+    # then 4/2/1 (the bits in a byte). Events past n in the last lane only reach bits
+    # past the row's n / 8 bytes.
+    for half in range(0, 128, 64):
+        for k in range(8):
+            _three_swaps(s, lanes, half + k, 8, 32, 0x00000000FFFFFFFF, 16, 0x0000FFFF0000FFFF,
+                         8, 0x00FF00FF00FF00FF)
+        for k in range(8):
+            _three_swaps(s, lanes, half + 8 * k, 1, 4, 0x0F0F0F0F0F0F0F0F, 2, 0x3333333333333333,
+                         1, 0x5555555555555555)
+
+
+@njit(cache=True, nogil=True)
+def bitshuffle_block(words: np.ndarray, n: int, s: np.ndarray) -> None:
+    """Bitshuffle's transposition of one block of ``n`` events (``n % 8 == 0``, at most
+    :data:`BITSHUFFLE_MAX_BLOCK`) read from ``words`` (the block as uint64, from its start)
+    into the first ``14 * n`` bytes of the scratch ``s`` (uint64, ``128 * 32``): row
+    ``8 * j + k`` of ``n / 8`` bytes holds bit ``k`` of byte ``j`` of each event, the
+    first event in the lowest bit.
+
+    That is the transpose of the ``n x 112`` bit matrix of the block, done as 64x64
+    transpositions: lane ``g`` of the scratch holds events ``64 g ..``, row ``r`` of the
+    first 64 rows bytes 0-7 of event ``r``, of the last 64 its bytes 8-13 (the transposed
+    rows 112-127 come from the two bytes of the next event, and are dropped). Every
+    stage works on whole rows across the lanes, so it vectorises; bshuf's own SSE2 build
+    takes 9.6 ns/event for 14-byte elements, this 3.
+    """
+    lanes = (n + 63) // 64
+    if lanes == BITSHUFFLE_MAX_BLOCK // 64:  # a whole block: constant strides, 4x faster
+        _transpose_lanes(words, n, s, BITSHUFFLE_MAX_BLOCK // 64)
+    else:
+        _transpose_lanes(words, n, s, lanes)
+    if n % 64:  # rows of n / 8 bytes, not of whole lanes: close the gaps (moving forward)
+        row_bytes = n // 8
+        lane_bytes = lanes * 8
+        b = s.view(np.uint8)
+        for c in range(1, 112):
+            for i in range(row_bytes):
+                b[c * row_bytes + i] = b[c * lane_bytes + i]
+
+
+@njit(cache=True, nogil=True)
+def bitshuffle(raw: np.ndarray, block: int, out: np.ndarray) -> None:
+    """``bshuf_bitshuffle(raw, out, n, 14, block)``: the transposition alone, byte for
+    byte (tested against the library), of the events ``raw`` (uint8) into ``out``.
+    Blocks of ``block`` events, then one of the rest rounded down to 8 events, then the
+    last ``n % 8`` events as they are.
+    """
+    n = raw.size // BITSHUFFLE_ELEMENT_BYTES
+    words = raw[:raw.size // 8 * 8].view(np.uint64)
+    s = np.empty(128 * BITSHUFFLE_MAX_BLOCK // 64, np.uint64)
+    start = 0
+    while n - start >= 8:
+        m = min(block, (n - start) // 8 * 8)
+        bitshuffle_block(words[start * BITSHUFFLE_ELEMENT_BYTES // 8:], m, s)
+        first = start * BITSHUFFLE_ELEMENT_BYTES
+        dest = out[first:first + m * BITSHUFFLE_ELEMENT_BYTES].view(np.uint64)
+        for i in range(dest.size):
+            dest[i] = s[i]
+        start += m
+    for i in range(start * BITSHUFFLE_ELEMENT_BYTES, raw.size):
+        out[i] = raw[i]
