@@ -6,6 +6,11 @@ instead compresses whole chunks on a small pool of threads and stores them with
 very library HDF5 uses for filter 32008 (hdf5plugin's ``libh5bshuf``, the upstream
 bitshuffle C code), through ctypes, which releases the GIL for the call: the chunks
 are byte for byte those the filter writes (tested), so readers see no difference.
+
+For events the bit transposition is a numba kernel instead (``_kernels.bitshuffle_lz4``,
+without the GIL), with the same library's LZ4 on each block: hdf5plugin's wheel is
+built for SSE2 only and takes bitshuffle's slow path for 14-byte elements, 9.6 ns/event
+of the 13.7 a chunk cost; the kernel's AVX2 transposition takes 2.9, the chunk 6.6.
 """
 
 from __future__ import annotations
@@ -45,10 +50,23 @@ def _load() -> ctypes.CDLL | None:
     return lib
 
 
+def _lz4_address(lib: ctypes.CDLL | None) -> int | None:
+    try:
+        return ctypes.cast(lib.LZ4_compress_default, ctypes.c_void_p).value if lib else None
+    except AttributeError:
+        return None
+
+
 _LIB = _load()
 AVAILABLE = _LIB is not None
 """False if this hdf5plugin build does not export bitshuffle's C API: the writer then
 lets HDF5 run the filter, as before."""
+_LZ4 = _lz4_address(_LIB)
+"""``LZ4_compress_default`` of the same library, which bitshuffle calls: the numba
+kernel's LZ4 (events are compressed by the library alone without it)."""
+_KERNEL = (_LZ4 is not None and BLOCK_EVENTS % 8 == 0
+           and BLOCK_EVENTS <= _kernels.BITSHUFFLE_MAX_BLOCK)
+"""Chunks of events go through the numba kernel (any other element size: the library)."""
 
 _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
@@ -80,8 +98,12 @@ def compress_chunk(chunk: np.ndarray, out: np.ndarray, checksum: bool = True) ->
     assert _LIB is not None and chunk.flags.c_contiguous
     n, size = len(chunk), chunk.dtype.itemsize
     struct.pack_into(">QI", out, 0, n * size, BLOCK_EVENTS * size)
-    written = _LIB.bshuf_compress_lz4(chunk.ctypes.data, out.ctypes.data + HEADER_BYTES, n, size,
-                                      BLOCK_EVENTS)
+    if _KERNEL and size == _kernels.BITSHUFFLE_ELEMENT_BYTES:
+        written = _kernels.bitshuffle_lz4(chunk.view(np.uint8), BLOCK_EVENTS, out, HEADER_BYTES,
+                                          _LZ4)
+    else:
+        written = _LIB.bshuf_compress_lz4(chunk.ctypes.data, out.ctypes.data + HEADER_BYTES, n,
+                                          size, BLOCK_EVENTS)
     if written < 0:
         raise RuntimeError(f"bitshuffle compression failed (code {written})")
     end = HEADER_BYTES + written

@@ -3,8 +3,12 @@ Fletcher32 checksum and the bitshuffle transposition of the compression threads.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 
 @njit(cache=True)
@@ -226,3 +230,63 @@ def bitshuffle(raw: np.ndarray, block: int, out: np.ndarray) -> None:
         start += m
     for i in range(start * BITSHUFFLE_ELEMENT_BYTES, raw.size):
         out[i] = raw[i]
+
+
+@intrinsic
+def _call_lz4(typingctx: Any, function: Any, src: Any, dst: Any, offset: Any, size: Any,
+              capacity: Any) -> Any:
+    """``LZ4_compress_default(src, dst + offset, size, capacity)`` through the address
+    ``function``: given at run time, it keeps the kernel cacheable (a ctypes function is
+    compiled in as a constant address, which numba will not cache)."""
+    if not (isinstance(function, types.Integer) and isinstance(offset, types.Integer)
+            and isinstance(size, types.Integer) and isinstance(capacity, types.Integer)
+            and isinstance(src, types.Array) and isinstance(dst, types.Array)):
+        return None
+    signature = types.int32(function, src, dst, offset, size, capacity)
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        byte_pointer, int32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        c_type = ir.FunctionType(int32, [byte_pointer, byte_pointer, int32, int32])
+        call = builder.inttoptr(args[0], c_type.as_pointer())
+        source = context.make_array(sig.args[1])(context, builder, args[1]).data
+        target = context.make_array(sig.args[2])(context, builder, args[2]).data
+        target = builder.gep(builder.bitcast(target, byte_pointer), [args[3]])
+        return builder.call(call, [builder.bitcast(source, byte_pointer), target,
+                                   builder.trunc(args[4], int32), builder.trunc(args[5], int32)])
+
+    return signature, codegen
+
+
+@njit(cache=True, nogil=True)
+def bitshuffle_lz4(raw: np.ndarray, block: int, out: np.ndarray, start: int, lz4: int) -> int:
+    """``bshuf_compress_lz4(raw, out + start, n, 14, block)``, byte for byte (tested):
+    each block transposed by :func:`bitshuffle_block` and compressed by the library's
+    ``LZ4_compress_default`` (at the address ``lz4``) straight from the scratch, which
+    stays in cache; each as its size (u4 BE) and the LZ4 block, then the last ``n % 8``
+    events as they are. The bytes written, or -1 if LZ4 failed or ``out`` is too short.
+    """
+    n = raw.size // BITSHUFFLE_ELEMENT_BYTES
+    words = raw[:raw.size // 8 * 8].view(np.uint64)
+    s = np.empty(128 * BITSHUFFLE_MAX_BLOCK // 64, np.uint64)
+    at = start
+    done = 0
+    while n - done >= 8:
+        m = min(block, (n - done) // 8 * 8)
+        bitshuffle_block(words[done * BITSHUFFLE_ELEMENT_BYTES // 8:], m, s)
+        size = m * BITSHUFFLE_ELEMENT_BYTES
+        bound = size + size // 255 + 16  # LZ4_compressBound, the capacity bshuf gives LZ4
+        if at + 4 + bound > out.size:
+            return -1
+        packed = _call_lz4(lz4, s, out, at + 4, size, bound)
+        if packed <= 0:
+            return -1
+        for k in range(4):
+            out[at + k] = (packed >> (24 - 8 * k)) & 0xFF
+        at += 4 + packed
+        done += m
+    first = done * BITSHUFFLE_ELEMENT_BYTES
+    if at + raw.size - first > out.size:
+        return -1
+    for i in range(raw.size - first):
+        out[at + i] = raw[first + i]
+    return at + raw.size - first - start
