@@ -94,8 +94,8 @@ def _three_swaps(s: np.ndarray, lanes: int, r0: int, d: int, w0: int, m0: int, w
                  m1: int, w2: int, m2: int) -> None:
     """Three stages of a 64x64 bit transposition on the rows ``r0 + d * (0..7)`` of every
     lane: stage ``w`` swaps the high ``w`` bits of each ``2w`` in one row with the low ones
-    in the row paired with it. Eight rows stay in registers through three stages (a pass
-    over the scratch per stage was the cost); the lanes are contiguous: AVX2 vectors."""
+    in the row paired with it. Eight rows stay in registers through three stages: one
+    pass over the scratch for three, not one each; the lanes are contiguous: AVX2 vectors."""
     for lane in range(lanes):
         x0 = s[r0 * lanes + lane]
         x1 = s[(r0 + d) * lanes + lane]
@@ -192,8 +192,8 @@ def bitshuffle_block(words: np.ndarray, n: int, s: np.ndarray) -> None:
     transpositions: lane ``g`` of the scratch holds events ``64 g ..``, row ``r`` of the
     first 64 rows bytes 0-7 of event ``r``, of the last 64 its bytes 8-13 (the transposed
     rows 112-127 come from the two bytes of the next event, and are dropped). Every
-    stage works on whole rows across the lanes, so it vectorises; bshuf's own SSE2 build
-    takes 9.6 ns/event for 14-byte elements, this 3.
+    stage works on whole rows across the lanes, so it vectorises: 2.4 ns/event, where
+    hdf5plugin's bshuf (built for SSE2, its slow path for 14-byte elements) takes 9.6.
     """
     lanes = (n + 63) // 64
     if lanes == BITSHUFFLE_MAX_BLOCK // 64:  # a whole block: constant strides, 4x faster
