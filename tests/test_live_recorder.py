@@ -94,6 +94,26 @@ def test_a_packet_larger_than_the_ring_is_refused_and_counted(rings):
     assert ring.header[DROPPED_EVENTS] == 101 and ring.empty()
 
 
+def test_a_new_rings_pages_are_in_memory_before_its_first_packet(rings):
+    """A page fault per 4 KiB on a ring's first pass put the sources 0.3-0.4 s behind
+    schedule in a shot's first seconds at 3 x 20 M events/s: the pages come in at creation."""
+    import resource
+
+    events = 4_000_000  # 56 MB, about 13,700 pages
+    big = packet("left", 0, events, np.random.default_rng(0))
+    ring = rings("left", events + 1)
+    other = PacketRing.attach(ring.spec)
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    assert ring.put(big)
+    taken = other.take(events)  # a second mapping, as the recorder process has
+    newest = max(int(p.events["t"].max()) for p in taken)
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults
+    assert sum(len(p.events) for p in taken) == events and newest == int(big.events["t"][-1])
+    del taken  # views into the segment: it cannot close under them
+    other.close()
+    assert faults < 1_000
+
+
 def test_a_consumer_attached_by_name_sees_the_producers_packets(rings):
     rng = np.random.default_rng(1)
     ring = rings("middle", 10_000)

@@ -4,7 +4,8 @@ The live extractor's kernels keep the GIL: each runs for well under a millisecon
 kernel that released it would wait to get it back behind the camera threads, which on
 a loaded 2-core machine cost the extractor several times the kernel's own time (on the
 simulated shot: 450 ms of wall time for 60 ms of work). The camera threads' clock
-conversion releases it.
+conversion releases it, and so does the revisit at a shot's close: tens of millions of
+events in a row, during which the camera threads must keep their pace.
 """
 
 from __future__ import annotations
@@ -82,7 +83,7 @@ def collect_first_events(seen: np.ndarray, sector_of_pixel: np.ndarray, x: np.nd
     return n, passed_over
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def revisit_first_events(index: np.ndarray, seen: np.ndarray, sector_of_pixel: np.ndarray,
                          x: np.ndarray, y: np.ndarray, t: np.ndarray, t0: np.int64,
                          t_end: np.int64, out_pixel: np.ndarray, out_t: np.ndarray,

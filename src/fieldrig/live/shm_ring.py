@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import mmap
 import os
 from dataclasses import dataclass
 from multiprocessing import shared_memory
@@ -109,13 +110,27 @@ class PacketRing:
         memory = create_segment("ring", probe.nbytes)
         spec = RingSpec(memory.name, camera, capacity_events, capacity_packets, capacity_triggers)
         ring = cls(spec, memory, owner=True)
+        ring._touch(write=True)
         ring.header[:] = 0
         ring.header[OFFERED_T_END] = NO_TIME
         return ring
 
     @classmethod
     def attach(cls, spec: RingSpec) -> PacketRing:
-        return cls(spec, shared_memory.SharedMemory(name=spec.name), owner=False)
+        ring = cls(spec, shared_memory.SharedMemory(name=spec.name), owner=False)
+        ring._touch(write=False)
+        return ring
+
+    def _touch(self, write: bool) -> None:
+        """Fault every page of the segment in now (the creator allocates them, each process
+        maps them): else the first pass of a shot through an unused ring pays a page fault
+        per 4 KiB in the camera threads and the recorder, at 3 x 20 M events/s 0.3-0.4 s
+        of sources behind schedule in the shot's first seconds."""
+        pages = np.frombuffer(self._memory.buf, np.uint8)[::mmap.PAGESIZE]
+        if write:
+            pages[:] = 0
+        else:
+            int(pages.sum())
 
     # --- producer -----------------------------------------------------------------------
     def offer(self, t_end: int) -> None:
