@@ -360,6 +360,8 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
         published0 = rig.bus.published_events
         extracted0 = rig.extractor.subscription.stats().delivered_events
         rig.fire("bench")
+        for source in sources.values():  # the shot's schedule, not the rig's start-up
+            source.behind_max = 0
         started = time.monotonic()
         deadline = started + seconds * 20 + 60
         while rig.shot_summary(shot_id) is None and time.monotonic() < deadline:
@@ -456,7 +458,8 @@ def _throughput(quick: bool) -> list[BenchResult]:
                             note=f"{run['events'] / 1e6:.0f} M events written, ended by "
                                  f"{run['ended_by']}; {load}"),
                 BenchResult(NAME, f"{label}: sources behind schedule, largest", run["behind_ms"],
-                            "ms", target=50.0, lower_is_better=True),
+                            "ms", target=50.0, lower_is_better=True,
+                            note="from the fire to the shot's summary, in 1 ms packets"),
                 BenchResult(NAME, f"{label}: live latency p99", run["p99"] * 1000, "ms",
                             target=50.0, lower_is_better=True,
                             note=f"live skipped {run['skipped'] / 1e6:.1f} M, thinned "
