@@ -305,21 +305,26 @@ def test_a_backlog_is_read_thinned_and_what_was_passed_over_is_counted(station, 
     assert live._track.census["middle"].n > 0
 
 
-def test_estimates_are_published_at_most_once_a_chain_period(station, tmp_path):
-    """Per packet, publishing the estimate models would cost the recorder's CPU at rated
-    load: packets that come within one chain period are published together."""
+@pytest.mark.parametrize("census_grows", [True, False])
+def test_estimates_are_published_at_most_once_a_period(station, tmp_path, census_grows):
+    """Per packet, chains and even publishing unchanged estimates would cost the recorder's
+    CPU at rated load: packets that come within one period are published together (a
+    chain period while the census grows, a publish period while the chain's input stays)."""
     from fieldrig.live.bus import Delivery
-    from fieldrig.live.extractor import CHAIN_PERIOD_S
+    from fieldrig.live.extractor import CHAIN_PERIOD_S, PUBLISH_PERIOD_S
 
     machine = ShotMachine(tmp_path / "audit.jsonl")
     now_ns = [time.monotonic_ns()]
     live = LiveExtractor(station, machine, PacketBus(), RigSettings(shots_dir=tmp_path),
                          clock_ns=lambda: now_ns[0])  # not started: this test drives it
     sim = fire(live, machine)
+    period = CHAIN_PERIOD_S if census_grows else PUBLISH_PERIOD_S
     revisions = []
     for k, t0 in enumerate(range(FIRE_US + 8000, FIRE_US + 20_000, 1000)):  # 1 ms packets
+        if k == 1 and not census_grows:  # from the second packet on, the same input
+            live._chain_would_change = lambda track, name: False
         if k == 6:
-            now_ns[0] += int(CHAIN_PERIOD_S * 1e9)  # one period later
+            now_ns[0] += int(period * 1e9)  # one period later
         events, triggers = sim.window("middle", t0, t0 + 1000)
         live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000), now_ns[0]))
         revisions.append(live.tracks().revision)

@@ -14,6 +14,7 @@ import pytest
 from fieldrig.drivers.sim import sim_camera, sim_session
 from fieldrig.live.acquisition import SharedTimebase
 from fieldrig.live.adapters import AdapterEnvironment, build_adapters
+from fieldrig.live.bus import PacketBus
 from fieldrig.live.rig import LiveRig, RigSettings, clock_check
 from fieldrig.live.shot import ShotWindow
 from fieldrig.live.stall import Progress, StallDetector
@@ -150,8 +151,8 @@ class GatedData:
 class GatedExtractor:
     """A live consumer that takes packets only while its gate is open (a hung extractor)."""
 
-    def __init__(self, rig: LiveRig) -> None:
-        self.subscription = rig.bus.subscribe("live", 1_000_000)
+    def __init__(self, station, machine, bus: PacketBus, settings: RigSettings) -> None:
+        self.subscription = bus.subscribe("live", 1_000_000)
         self.gate = threading.Event()
         self.gate.set()
         self._stop = threading.Event()

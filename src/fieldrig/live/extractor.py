@@ -69,6 +69,9 @@ log = logging.getLogger(__name__)
 
 CHAIN_PERIOD_S = 0.02
 """While a shot runs, the chain is rerun on the census at most this often."""
+PUBLISH_PERIOD_S = 0.005
+"""Estimates whose input has not changed are published at most this often (the slices
+taken meanwhile are in them: their latency is measured to there)."""
 CAUGHT_UP_EVENTS = 200_000
 """The chain runs only with fewer events than this waiting: taking every packet into the
 census (a bit test per event) goes first; the chain (tens of ms a camera) waits for a gap,
@@ -288,8 +291,10 @@ class LiveExtractor:
         self._thinned = 0
         """Events of shot windows passed over by thinning, since start."""
         self._thinned_by_camera: dict[str, int] = {}
-        self._last_refit = 0
-        """When :meth:`_refit` last looked at the dirty cameras or ended a chain (``clock_ns``)."""
+        self._last_publish = 0
+        """When :meth:`_refit` last published what had not changed (``clock_ns``)."""
+        self._last_chain_end = 0
+        """When the last chain run ended (``clock_ns``)."""
         self._last_chain_ns = 0
         """How long the last chain run took."""
         self.fits = 0
@@ -546,14 +551,11 @@ class LiveExtractor:
         if track is None or not track.dirty:
             return
         now = self._clock_ns()
-        if not force_chain and now - self._last_refit < max(CHAIN_PERIOD_S * 1e9,
-                                                            self._last_chain_ns):
+        # Unchanged estimates are published at most every PUBLISH_PERIOD_S: per packet, the
+        # estimate models cost the CPU the recorder needs at rated load.
+        if not force_chain and now - self._last_publish < PUBLISH_PERIOD_S * 1e9:
             return
-        # Unchanged estimates too are published at most this often: per packet, the
-        # estimate models cost the recorder's CPU while the stream shows 10 a second.
-        # After a chain, reading goes on at least as long as the chain took: behind, the
-        # queue then drains between chains instead of waiting behind them.
-        self._last_refit = now
+        self._last_publish = now
         for name in [n for n in track.dirty if not self._chain_would_change(track, n)]:
             # The same input as its last run: the same fit; only the data's reach moves on.
             track.dirty.discard(name)
@@ -562,14 +564,17 @@ class LiveExtractor:
                 update={"t_after_fire_ms": (census.newest_us - track.fire_us) / 1000,
                         "thinned_events": census.thinned})
             self._publish(track, name)
-        if not track.dirty:
+        # After a chain, reading goes on at least as long as the chain took: behind, the
+        # queue then drains between chains instead of waiting behind them.
+        if not track.dirty or (not force_chain and now - self._last_chain_end <
+                               max(CHAIN_PERIOD_S * 1e9, self._last_chain_ns)):
             return
         # One camera per run, the one whose census grew most since its last run: a run
         # costs tens of ms a camera, and the census waits meanwhile.
         name = max(track.dirty, key=lambda n: track.census[n].n - track.census[n].chained_n)
         self._chain(track, name)
-        self._last_refit = self._clock_ns()
-        self._last_chain_ns = self._last_refit - now
+        self._last_chain_end = self._clock_ns()
+        self._last_chain_ns = self._last_chain_end - now
         track.dirty.discard(name)
         self.fits += 1
         self._publish(track, name)
