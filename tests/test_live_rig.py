@@ -4,6 +4,7 @@ The recorder runs in its own process with the real writer; the tests read its fi
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -271,3 +272,25 @@ def test_the_recorder_warm_up_loads_the_writers_kernels_before_any_shot(station,
     writer.append("middle", packet_events[100:], triggers)
     writer.close()
     assert [len(k.signatures) for k in dispatchers] == before
+
+
+def test_a_rig_that_fails_to_build_leaves_no_shared_memory(station, tmp_path):
+    """The recorder's rings are made before the extractor; an extractor that cannot be made
+    must not leave 1 GiB of tmpfs pages behind."""
+    from pathlib import Path
+
+    def broken_extractor(*parts):
+        raise RuntimeError("no extractor")
+
+    def ours() -> set[str]:
+        return {p.name for p in Path("/dev/shm").glob(f"fieldrig-*-{os.getpid()}-*")}
+
+    before = ours()
+    env = AdapterEnvironment(station, speed=SPEED)
+    sim_session(env, rig=UniformRig(station))
+    adapters = build_adapters(station, env, {"sim": sim_camera})
+    with pytest.raises(RuntimeError, match="no extractor"):
+        LiveRig(station, adapters, FakeController(lambda: 0), shot_writer_where_the_disk_fills,
+                RigSettings(shots_dir=tmp_path, recorder_queue_events=1_000_000),
+                extractor_factory=broken_extractor)
+    assert ours() == before

@@ -250,6 +250,13 @@ class Recorder:
             log.error("%s", self.fault)
         self._thread.start()
 
+    def discard(self) -> None:
+        """Remove the rings and the progress table of a recorder never started (the rig
+        that made it failed to build): tmpfs pages stay until removed."""
+        self.sink.close()
+        self.sink.release()
+        self.progress.close()
+
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(5.0)

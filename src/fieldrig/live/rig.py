@@ -287,8 +287,12 @@ class LiveRig:
             flush_interval_s=self.settings.flush_interval_s,
             ring_margin_ms=self.settings.ring_margin_ms,
             queue_events=self.settings.recorder_queue_events)
-        self.extractor = (extractor_factory(station, self.machine, self.bus, self.settings)
-                          if extractor_factory else None)
+        try:
+            self.extractor = (extractor_factory(station, self.machine, self.bus, self.settings)
+                              if extractor_factory else None)
+        except BaseException:
+            self.recorder.discard()
+            raise
         self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
         self.watchdog = watchdog
         """Called by every supervision pass that finds no part stalled (systemd's watchdog)."""
