@@ -363,6 +363,54 @@ def test_after_a_long_chain_reading_goes_on_as_long_before_the_next(station, tmp
     assert fits == [1, 1, 1, 1, 1, 2, 2, 2, 2, 2, 3, 3]
 
 
+def test_the_camera_whose_slices_waited_longest_is_chained_first(station, tmp_path):
+    """Chosen by how much its census grew, a camera that grew less than the others waited
+    for the shot's close; chosen by its oldest slice, no camera waits behind the others."""
+    from fieldrig.live.bus import Delivery
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    now_ns = [time.monotonic_ns()]
+    live = LiveExtractor(station, machine, PacketBus(), RigSettings(shots_dir=tmp_path),
+                         clock_ns=lambda: now_ns[0])  # not started: this test drives it
+    sim = fire(live, machine)
+    live._last_chain_end = now_ns[0]  # a chain just ended: the next waits a chain period
+    t0 = FIRE_US + 8000
+    # The same front seen by both (on left's sensor map): 1 ms of it for left, first, then
+    # 4 ms for middle, whose census then grows more.
+    for name, span_us, arrived_ms in (("left", 1000, 0), ("middle", 4000, 5)):
+        events, triggers = sim.window("middle", t0, t0 + span_us)
+        live._consume(Delivery(Packet(name, events, triggers, t0, t0 + span_us),
+                               now_ns[0] + arrived_ms * 1_000_000))
+    census = live._track.census
+    assert census["middle"].n > census["left"].n > 0 and live._track.dirty == {"left", "middle"}
+    chained = []
+    chain = live._chain
+    live._chain = lambda track, name, final=False: (chained.append(name), chain(track, name, final))
+    live._refit(force_chain=True)
+    assert chained == ["left"]
+
+
+def test_at_the_close_what_came_is_published_before_the_revisit(station, tmp_path):
+    """The close's revisit and final fits take a second or so: slices taken since their
+    camera's last estimate are not kept waiting for them."""
+    from fieldrig.live.bus import Delivery
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    now_ns = [time.monotonic_ns()]
+    live = LiveExtractor(station, machine, PacketBus(), RigSettings(shots_dir=tmp_path),
+                         clock_ns=lambda: now_ns[0])  # not started: this test drives it
+    sim = fire(live, machine)
+    for t0 in range(FIRE_US + 8000, FIRE_US + 12_000, 1000):  # one clock instant: one chain
+        events, triggers = sim.window("middle", t0, t0 + 1000)
+        live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000), now_ns[0]))
+    assert live._pending.get("middle")  # taken, not yet in an estimate
+    seen = []
+    revisit = live._revisit
+    live._revisit = lambda track: (seen.append(dict(live._pending)), revisit(track))
+    live._finish(live._track)
+    assert seen == [{}]
+
+
 @pytest.mark.parametrize("keep_every", [1, 16])
 def test_thinned_reading_keeps_the_velocity_in_a_noisy_scene(station, tmp_path, keep_every):
     """Read 1 event run in 16 throughout, with ten times the default background and hot

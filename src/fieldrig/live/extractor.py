@@ -72,10 +72,6 @@ CHAIN_PERIOD_S = 0.02
 PUBLISH_PERIOD_S = 0.005
 """Estimates whose input has not changed are published at most this often (the slices
 taken meanwhile are in them: their latency is measured to there)."""
-CAUGHT_UP_EVENTS = 200_000
-"""The chain runs only with fewer events than this waiting: taking every packet into the
-census (a bit test per event) goes first; the chain (tens of ms a camera) waits for a gap,
-else its time would be paid in skipped packets."""
 REACH_FRACTION = 0.7
 """While the front runs, the outer monitoring window is placed at this fraction of the
 nominal charge's radius at the newest time: behind the front for any charge above a
@@ -466,8 +462,7 @@ class LiveExtractor:
             start = cut
             census.newest_us = max(census.newest_us, end)
             track.dirty.add(name)
-        if self.subscription.queued() < CAUGHT_UP_EVENTS:
-            self._refit()
+        self._refit()
 
     def _revisit(self, track: _ShotTrack) -> None:
         """At the close: every slice read thinned (and held) is read again in full, so the
@@ -557,27 +552,38 @@ class LiveExtractor:
             return
         self._last_publish = now
         for name in [n for n in track.dirty if not self._chain_would_change(track, n)]:
-            # The same input as its last run: the same fit; only the data's reach moves on.
-            track.dirty.discard(name)
-            census = track.census[name]
-            track.cameras[name] = track.cameras[name].model_copy(
-                update={"t_after_fire_ms": (census.newest_us - track.fire_us) / 1000,
-                        "thinned_events": census.thinned})
-            self._publish(track, name)
+            self._renew(track, name)
         # After a chain, reading goes on at least as long as the chain took: behind, the
         # queue then drains between chains instead of waiting behind them.
         if not track.dirty or (not force_chain and now - self._last_chain_end <
                                max(CHAIN_PERIOD_S * 1e9, self._last_chain_ns)):
             return
-        # One camera per run, the one whose census grew most since its last run: a run
-        # costs tens of ms a camera, and the census waits meanwhile.
-        name = max(track.dirty, key=lambda n: track.census[n].n - track.census[n].chained_n)
-        self._chain(track, name)
+        # One camera per run (a run costs milliseconds a camera, and the census waits
+        # meanwhile): the one whose slices have waited longest for an estimate. (Chosen by
+        # how much its census grew, a camera that grew less than the others waited for the
+        # shot's close: 1.3 s in the simulated shot.)
+        self._renew(track, min(track.dirty, key=self._oldest_pending_ns))
         self._last_chain_end = self._clock_ns()
         self._last_chain_ns = self._last_chain_end - now
+
+    def _renew(self, track: _ShotTrack, name: str) -> None:
+        """The camera's estimate with what came since its last, published: the chain again
+        if its input changed, else the same fit with only the data's reach moved on."""
         track.dirty.discard(name)
-        self.fits += 1
+        if self._chain_would_change(track, name):
+            self._chain(track, name)
+            self.fits += 1
+        else:
+            census = track.census[name]
+            track.cameras[name] = track.cameras[name].model_copy(
+                update={"t_after_fire_ms": (census.newest_us - track.fire_us) / 1000,
+                        "thinned_events": census.thinned})
         self._publish(track, name)
+
+    def _oldest_pending_ns(self, name: str) -> float:
+        """When the camera's oldest slice not yet in a published estimate arrived."""
+        slices = self._pending.get(name)
+        return slices[0][0] if slices else float("inf")
 
     def _chain_would_change(self, track: _ShotTrack, name: str) -> bool:
         """Whether the chain has new input for the camera: first events gathered since its
@@ -613,6 +619,10 @@ class LiveExtractor:
         from fieldrig.measure.result import CameraResult
 
         started = time.perf_counter()
+        # What came since each camera's last estimate gets one now: the revisit and the
+        # final fits below take a second or so, and those slices would wait for them.
+        for name in list(track.dirty):
+            self._renew(track, name)
         self._revisit(track)
         cameras: dict[str, CameraResult] = {}
         per_camera: dict[str, dict[str, Any]] = {}
