@@ -85,6 +85,24 @@ def test_arm_fire_records_pre_and_post_window(rig):
         summary["cameras"]["middle"]["events"] == pytest.approx(7000, abs=3)
 
 
+def test_a_shots_result_is_announced_only_once_its_summary_is_listed(rig):
+    """The page reloads the shot list when the latest result changes: announced before its
+    summary was written, the shot was missing from the list until the next shot."""
+    write, announced = rig.store.write_summary, []
+
+    def write_summary(summary):
+        announced.append(rig.latest_result)  # as it stood while the summary was written
+        return write(summary)
+
+    rig.store.write_summary = write_summary
+    shot_id = rig.arm(ShotWindow(label="t", pre_trigger_ms=10, post_trigger_ms=20), "alice")
+    rig.fire("alice")
+    wait_for(lambda: rig.machine.state == ShotState.IDLE and rig.shots_finalized == 1, what="shot end")
+    assert announced == [None]
+    assert rig.latest_result["shot_id"] == shot_id and not rig.latest_result["offline_pending"]
+    assert rig.shot_summary(shot_id) is not None
+
+
 def test_auto_disarm_after_timeout(rig):
     rig.arm(ShotWindow(timeout_s=0.2), "alice")
     wait_for(lambda: rig.machine.state == ShotState.IDLE, what="auto-disarm")

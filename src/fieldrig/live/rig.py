@@ -565,7 +565,8 @@ class LiveRig:
         if self.extractor is not None:
             summary["live"] = self.extractor.shot_summary(outcome.shot_id,
                                                           timeout_s=0.0 if stopping else 30.0)
-        self.latest_result = {**summary, "offline_pending": analyse}
+        if analyse:  # the live side's result now, the offline one when it is done
+            self.latest_result = {**summary, "offline_pending": True}
         if stopping:
             summary["offline_error"] = ("the daemon stopped before the offline analysis: "
                                         f"run `fieldrig analyze {outcome.path.name}`")
@@ -579,10 +580,12 @@ class LiveRig:
                 log.exception("shot %s: offline analysis failed", outcome.shot_id)
                 summary["offline_error"] = f"{type(error).__name__}: {error}"
             summary["analysed_at"] = _now()
-        self.latest_result = {**summary, "offline_pending": False}
+        # Written before it is announced: the page reloads the shot list when the result
+        # changes, and must find the shot there.
         unsaved = self.store.write_summary(summary)
         if unsaved:
             self.fault_log.append(unsaved)
+        self.latest_result = {**summary, "offline_pending": False}
         self.shots_finalized += 1
         with self.machine.lock:
             if self.machine.state == ShotState.FINALIZING and self.machine.shot_id == outcome.shot_id:

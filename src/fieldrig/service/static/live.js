@@ -6,7 +6,7 @@ const PALETTE = ["#4cf", "#fa4", "#8e6", "#f6c", "#ff6", "#c9f", "#6fc", "#f86"]
 const NOMINAL_COLOUR = "#bbb";
 const page = {
   token: "", role: null, cameras: [], tracks: null, nominal: null, result: null,
-  live: null, lastShotsKey: null,
+  live: null, lastShotsKey: null, shotsAsked: 0,
 };
 const $ = id => document.getElementById(id);
 const fmt = (x, d) => (x === null || x === undefined || Number.isNaN(x)) ? "-" : Number(x).toFixed(d);
@@ -247,8 +247,9 @@ async function download(path, name) {
 
 async function loadShots() {
   if (!page.token) return;
+  const asked = ++page.shotsAsked;
   const reply = await api("GET", "shots");
-  if (!reply.ok) return;
+  if (!reply.ok || asked !== page.shotsAsked) return;  // a newer list is on its way
   $("shots").tBodies[0].innerHTML = reply.data.shots.slice(0, 30).map(s => {
     const v = ((s.offline || {}).velocity_at || []).map(r => fmt(r.velocity_mps, 0)).join(" / ") || "-";
     const w = ((s.offline || {}).charge_combined || {}).charge_kg;
