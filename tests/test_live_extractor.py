@@ -478,6 +478,8 @@ def test_packets_past_the_fire_that_came_before_its_notice_are_taken(station, tm
 def test_what_is_held_for_the_revisit_is_bounded_and_the_rest_counted(station, tmp_path):
     """A long overload reads thinned for as long as it lasts: holding every such slice for
     the revisit grew the daemon by 12 GB over 30 s at 3 x 30 M events/s."""
+    import numpy as np
+
     from fieldrig.live.bus import Delivery
 
     machine = ShotMachine(tmp_path / "audit.jsonl")
@@ -487,17 +489,24 @@ def test_what_is_held_for_the_revisit_is_bounded_and_the_rest_counted(station, t
     live = LiveExtractor(rig.station, rig.machine, rig.bus, rig.settings)  # not started: this test drives it
     live.thinning.update = lambda waited_ns, more_waiting, recording_behind: 16
     sim = fire(live, machine)
-    held = []
+    held, packets = [], []
     for t0 in range(FIRE_US, FIRE_US + 20_000, 1000):
         events, triggers = sim.window("middle", t0, t0 + 1000)
+        packets.append(events)
         live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000),
                                time.monotonic_ns()))
         held.append(live._track.census["middle"].deferred_events)
     assert max(held) <= bound and held[-1] > 0
+    # Copies in the extractor's own buffer: the packets' memory is free for new packets.
+    deferred = live._track.census["middle"].deferred
+    assert not any(np.shares_memory(d, e) for d in deferred for e in packets)
+    everything = np.concatenate(packets).tobytes()
+    assert all(d.tobytes() in everything for d in deferred)
     live._refit(force_chain=True)
     live._finish(live._track)
     result = live._finished["s1"]
     assert result["not_revisited_events"] > 0
+    assert live._revisit_store.used == 0  # free for the next shot
     census = live._track.census["middle"]
     assert census.deferred == [] and census.deferred_events == 0
     assert result["revisited_events"] == held[-1]  # what was held was read again

@@ -31,6 +31,7 @@ in its output:
 from __future__ import annotations
 
 import logging
+import mmap
 import threading
 import time
 from collections import deque
@@ -131,6 +132,34 @@ class Thinning:
         elif waited_ns < self.caught_up_ns:
             self.keep_every = max(1, self.keep_every // 2)
         return self.keep_every
+
+
+class _RevisitStore:
+    """Where the slices read thinned wait for the close's revisit: one buffer of the
+    extractor's, its pages faulted in when it is made. (Holding the packets themselves kept
+    their memory from being reused: every new packet then faulted in fresh pages in the
+    camera threads, 300 k faults and 40-100 ms more behind schedule in a 30 s shot at 3 x 20
+    M events/s.) Copying a slice in costs the extractor about a nanosecond an event."""
+
+    def __init__(self, capacity_events: int) -> None:
+        self._raw = np.empty(capacity_events, np.dtype((np.void, EVENT_DTYPE.itemsize)))
+        pages = self._raw.view(np.uint8)[::mmap.PAGESIZE]
+        pages[:] = 0
+        self.used = 0
+
+    def hold(self, events: np.ndarray) -> np.ndarray | None:
+        """A copy of ``events`` in the buffer, valid until :meth:`clear`; None when full."""
+        n = len(events)
+        if self.used + n > len(self._raw):
+            return None
+        held = self._raw[self.used:self.used + n]
+        held[:] = np.ascontiguousarray(events).view(held.dtype)
+        self.used += n
+        return held.view(EVENT_DTYPE)
+
+    def clear(self) -> None:
+        """The revisit is done: the buffer is free for the next shot."""
+        self.used = 0
 
 
 class _Census:
@@ -283,7 +312,7 @@ class LiveExtractor:
         self._skipped_by_camera: dict[str, int] = {}
         self.subscription.on_drop = self._count_skipped
         self.thinning = Thinning(settings.live_max_keep_every)
-        self.max_revisit_events = settings.live_max_revisit_events
+        self._revisit_store = _RevisitStore(settings.live_max_revisit_events)
         self._thinned = 0
         """Events of shot windows passed over by thinning, since start."""
         self._thinned_by_camera: dict[str, int] = {}
@@ -470,6 +499,7 @@ class LiveExtractor:
         for name, census in track.census.items():
             if census.revisit(self.polars[name].sector, track.start_us, track.end_us):
                 track.dirty.add(name)
+        self._revisit_store.clear()
 
     def _take(self, track: _ShotTrack, name: str, events: np.ndarray, keep_every: int) -> None:
         census = track.census[name]
@@ -481,9 +511,9 @@ class LiveExtractor:
         self._thinned += passed_over
         if passed_over:
             self._thinned_by_camera[name] = self._thinned_by_camera.get(name, 0) + passed_over
-            held = sum(c.deferred_events for c in track.census.values())
-            if held + len(events) <= self.max_revisit_events:
-                census.deferred.append(events)
+            held = self._revisit_store.hold(events)
+            if held is not None:
+                census.deferred.append(held)
                 census.deferred_events += len(events)
             else:
                 census.not_revisited += passed_over
