@@ -31,7 +31,6 @@ in its output:
 from __future__ import annotations
 
 import logging
-import mmap
 import threading
 import time
 from collections import deque
@@ -57,6 +56,7 @@ from fieldrig.live.estimates import (
     LiveTracks,
     SectorTrack,
 )
+from fieldrig.live.process import fault_in
 from fieldrig.live.ring import PreTriggerRing
 from fieldrig.live.shot import ShotMachine, ShotState, ShotWindow
 
@@ -143,8 +143,7 @@ class _RevisitStore:
 
     def __init__(self, capacity_events: int) -> None:
         self._raw = np.empty(capacity_events, np.dtype((np.void, EVENT_DTYPE.itemsize)))
-        pages = self._raw.view(np.uint8)[::mmap.PAGESIZE]
-        pages[:] = 0
+        fault_in(self._raw)
         self.used = 0
 
     def hold(self, events: np.ndarray) -> np.ndarray | None:
@@ -582,7 +581,7 @@ class LiveExtractor:
             return
         self._last_publish = now
         for name in [n for n in track.dirty if not self._chain_would_change(track, n)]:
-            self._renew(track, name)
+            self._renew(track, name, chain=False)
         # After a chain, reading goes on at least as long as the chain took: behind, the
         # queue then drains between chains instead of waiting behind them.
         if not track.dirty or (not force_chain and now - self._last_chain_end <
@@ -592,15 +591,15 @@ class LiveExtractor:
         # meanwhile): the one whose slices have waited longest for an estimate. (Chosen by
         # how much its census grew, a camera that grew less than the others waited for the
         # shot's close: 1.3 s in the simulated shot.)
-        self._renew(track, min(track.dirty, key=self._oldest_pending_ns))
+        self._renew(track, min(track.dirty, key=self._oldest_pending_ns), chain=True)
         self._last_chain_end = self._clock_ns()
         self._last_chain_ns = self._last_chain_end - now
 
-    def _renew(self, track: _ShotTrack, name: str) -> None:
+    def _renew(self, track: _ShotTrack, name: str, chain: bool) -> None:
         """The camera's estimate with what came since its last, published: the chain again
-        if its input changed, else the same fit with only the data's reach moved on."""
+        (``chain``: its input changed), else the same fit with only the data's reach moved on."""
         track.dirty.discard(name)
-        if self._chain_would_change(track, name):
+        if chain:
             self._chain(track, name)
             self.fits += 1
         else:
@@ -652,7 +651,7 @@ class LiveExtractor:
         # What came since each camera's last estimate gets one now: the revisit and the
         # final fits below take a second or so, and those slices would wait for them.
         for name in list(track.dirty):
-            self._renew(track, name)
+            self._renew(track, name, chain=self._chain_would_change(track, name))
         self._revisit(track)
         cameras: dict[str, CameraResult] = {}
         per_camera: dict[str, dict[str, Any]] = {}

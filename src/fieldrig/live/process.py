@@ -19,8 +19,11 @@ from __future__ import annotations
 import contextlib
 import gc
 import logging
+import mmap
 import sys
 from collections.abc import Callable, Iterator
+
+import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -59,3 +62,14 @@ def settle() -> None:
     every later garbage collection (``gc.freeze``), so collections stay short."""
     gc.collect()
     gc.freeze()
+
+
+def fault_in(buffer: np.ndarray, write: bool = True) -> None:
+    """Fault every page of ``buffer`` (a contiguous array) in now, at start, rather than
+    one 4 KiB page at a time on its first use mid-shot: ``write`` allocates them (a new
+    buffer), else they are only mapped (shared memory another process made)."""
+    pages = buffer.view(np.uint8)[::mmap.PAGESIZE]
+    if write:
+        pages[:] = 0
+    else:
+        int(pages.sum())

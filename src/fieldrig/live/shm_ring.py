@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import mmap
 import os
 from dataclasses import dataclass
 from multiprocessing import shared_memory
@@ -29,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from fieldrig.events import EVENT_DTYPE, TRIGGER_DTYPE, Packet
+from fieldrig.live.process import fault_in
 
 # Header slots (int64). Producer-written: HEAD, EV_HEAD, TR_HEAD, PUT_EVENTS, DROPPED_*,
 # OFFERED_T_END, HIGH_WATER. Consumer-written: TAIL, EV_TAIL, TR_TAIL, TAKEN_EVENTS.
@@ -126,11 +126,7 @@ class PacketRing:
         maps them): else the first pass of a shot through an unused ring pays a page fault
         per 4 KiB in the camera threads and the recorder, at 3 x 20 M events/s 0.3-0.4 s
         of sources behind schedule in the shot's first seconds."""
-        pages = np.frombuffer(self._memory.buf, np.uint8)[::mmap.PAGESIZE]
-        if write:
-            pages[:] = 0
-        else:
-            int(pages.sum())
+        fault_in(np.frombuffer(self._memory.buf, np.uint8), write)
 
     # --- producer -----------------------------------------------------------------------
     def offer(self, t_end: int) -> None:
