@@ -103,11 +103,12 @@ def test_a_new_rings_pages_are_in_memory_before_its_first_packet(rings):
     big = packet("left", 0, events, np.random.default_rng(0))
     ring = rings("left", events + 1)
     other = PacketRing.attach(ring.spec)
-    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    # This thread's faults only: other threads of the test process may be winding down.
+    faults = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
     assert ring.put(big)
     taken = other.take(events)  # a second mapping, as the recorder process has
     newest = max(int(p.events["t"].max()) for p in taken)
-    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults
+    faults = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt - faults
     assert sum(len(p.events) for p in taken) == events and newest == int(big.events["t"][-1])
     del taken  # views into the segment: it cannot close under them
     other.close()
