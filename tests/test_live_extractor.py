@@ -411,6 +411,29 @@ def test_at_the_close_what_came_is_published_before_the_revisit(station, tmp_pat
     assert seen == [{}]
 
 
+def test_after_the_window_what_came_last_is_published_as_the_stream_goes_on(station, tmp_path):
+    """After the window the cameras keep streaming, so the extractor is never idle until
+    the shot closes: the packets it does not need still let the last slices' estimate out
+    (they waited for the close's fits: 100-150 ms in the simulated shot)."""
+    from fieldrig.live.bus import Delivery
+    from fieldrig.live.extractor import CHAIN_PERIOD_S
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    now_ns = [time.monotonic_ns()]
+    live = LiveExtractor(station, machine, PacketBus(), RigSettings(shots_dir=tmp_path),
+                         clock_ns=lambda: now_ns[0])  # not started: this test drives it
+    sim = fire(live, machine)
+    end_us = live._track.end_us
+    for t0 in range(end_us - 3000, end_us, 1000):  # the window's last packets, one instant
+        events, triggers = sim.window("middle", t0, t0 + 1000)
+        live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000), now_ns[0]))
+    assert live._pending.get("middle")  # taken, not yet in an estimate
+    now_ns[0] += int(CHAIN_PERIOD_S * 1e9)
+    events, triggers = sim.window("middle", end_us, end_us + 1000)  # past the window
+    live._consume(Delivery(Packet("middle", events, triggers, end_us, end_us + 1000), now_ns[0]))
+    assert not live._pending.get("middle") and live._track.dirty == set()
+
+
 @pytest.mark.parametrize("keep_every", [1, 16])
 def test_thinned_reading_keeps_the_velocity_in_a_noisy_scene(station, tmp_path, keep_every):
     """Read 1 event run in 16 throughout, with ten times the default background and hot

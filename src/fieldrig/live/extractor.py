@@ -464,7 +464,11 @@ class LiveExtractor:
         events, name = packet.events, packet.camera
         census = track.census[name]
         if packet.t_end <= track.start_us or packet.t_start >= track.end_us:
-            return  # before the flash or after the window: not needed
+            # Before the flash or after the window: not needed. The estimates still go out:
+            # after the window the stream goes on, so the extractor is never idle until
+            # the close, and what it read last would wait for the close's fits.
+            self._refit()
+            return
         t = events["t"]
         first = (int(t[0]) // SLICE_US + 1) * SLICE_US if len(t) else packet.t_end
         ends = [*range(first, packet.t_end, SLICE_US), packet.t_end]
