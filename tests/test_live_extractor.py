@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
 from fieldrig import physics
@@ -496,6 +497,37 @@ def test_packets_past_the_fire_that_came_before_its_notice_are_taken(station, tm
     on_time, late = run(0), run(12_000)
     assert on_time["middle"] > 1000
     assert late == on_time
+
+
+def test_the_hot_pixels_at_the_fire_are_those_of_the_held_pre_trigger_data(station, tmp_path):
+    """Counted as the held packets come and go while armed: the pixels with more than
+    ``hot_pixel_events`` events of what was held before the fire (measure's rule), whatever
+    left the ring on the way and whatever of the held packets lies past the fire."""
+    from fieldrig.live.bus import Delivery
+    from fieldrig.measure.extract import hot_pixels
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    settings = RigSettings(shots_dir=tmp_path, ring_margin_ms=30.0, live_max_age_s=60.0)
+    live = LiveExtractor(station, machine, PacketBus(), settings)  # not started: this test drives it
+    sim = SimRig(station, SimConfig(**{**SCENE, "hot_pixels": 400, "hot_pixel_hz": 2000.0}))
+    sim.detonate(FIRE_US)
+    machine.begin("s1", ShotWindow(post_trigger_ms=20), "test", "armed")
+    live._sync_shot()
+    held = []
+    for t0 in range(FIRE_US - 100_000, FIRE_US + 3000, 1000):  # 100 ms armed: most leave the ring
+        events, triggers = sim.window("middle", t0, t0 + 1000)
+        live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000), 0))
+        held.append(events)
+    machine.fire_time_us = FIRE_US
+    machine.transition(ShotState.TRIGGERED, "controller", "fire")
+    live._sync_shot()
+    kept = live.ring_margin_us // 1000  # the ring holds the 1 ms packets ending within its span
+    before = np.concatenate(held[-kept:])
+    before = before[before["t"] < FIRE_US]
+    want = hot_pixels(before, live.polars["middle"], live.config)
+    got = live._track.census["middle"].hot
+    assert 50 < np.count_nonzero(want) and np.count_nonzero(want) < 1000
+    np.testing.assert_array_equal(got, want)
 
 
 def test_what_is_held_for_the_revisit_is_bounded_and_the_rest_counted(station, tmp_path):

@@ -153,3 +153,20 @@ def test_binned_track_matches_the_reference(n, span_us):
     want_t, want_r = naive_binned_track(t, r, 250.0)
     np.testing.assert_allclose(got_t, want_t, rtol=0, atol=1e-6)
     np.testing.assert_array_equal(got_r, want_r)
+
+
+@pytest.mark.parametrize("step", [1, -1])
+def test_count_pixel_events_matches_the_reference_and_skips_out_of_frame(step):
+    from fieldrig.events import EVENT_DTYPE
+    from fieldrig.live._kernels import count_pixel_events
+
+    rng = np.random.default_rng(7)
+    events = np.zeros(20_000, EVENT_DTYPE)
+    events["x"] = rng.integers(0, 70, events.size)  # some beyond the 64 x 48 frame
+    events["y"] = rng.integers(0, 52, events.size)
+    counts = np.full((48, 64), 5, np.int32)
+    count_pixel_events(counts, events["x"], events["y"], np.int32(step))  # strided fields
+    want = np.full((48, 64), 5, np.int32)
+    inside = (events["x"] < 64) & (events["y"] < 48)
+    np.add.at(want, (events["y"][inside], events["x"][inside]), step)
+    np.testing.assert_array_equal(counts, want)

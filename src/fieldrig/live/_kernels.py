@@ -117,6 +117,16 @@ def revisit_first_events(index: np.ndarray, seen: np.ndarray, sector_of_pixel: n
 
 
 @numba.njit(cache=True)
+def count_pixel_events(counts: np.ndarray, x: np.ndarray, y: np.ndarray, step: np.int32) -> None:
+    """``counts[y, x] += step`` for every event inside the (height, width) frame (measure's
+    pixel census counts only those)."""
+    height, width = counts.shape
+    for i in range(x.shape[0]):
+        if x[i] < width and y[i] < height:
+            counts[y[i], x[i]] += step
+
+
+@numba.njit(cache=True)
 def binned_track(t: np.ndarray, r: np.ndarray, bin_us: float) -> tuple[np.ndarray, np.ndarray]:
     """A sector's front points (``t`` in time order, radius ``r``) as one point per bin of
     ``bin_us`` from ``t[0]``: the bin's mean time and the lower median of its radii."""

@@ -41,10 +41,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from fieldrig import physics
-from fieldrig.events import EVENT_DTYPE, Packet
+from fieldrig.events import EVENT_DTYPE, Packet, empty_triggers
 from fieldrig.live._kernels import (
     binned_track,
     collect_first_events,
+    count_pixel_events,
     revisit_first_events,
     time_cuts,
 )
@@ -159,6 +160,37 @@ class _RevisitStore:
     def clear(self) -> None:
         """The revisit is done: the buffer is free for the next shot."""
         self.used = 0
+
+
+class _HeldCounts:
+    """Per camera, events per pixel of what the held pre-trigger ring holds, kept as its
+    packets come and go while armed: at the fire the hot pixels are then a comparison,
+    not a pass over the held data (28 ms of CPU at the flash for 200 ms of it at 3 x 14 M
+    events/s, 90 ms of wall time on a loaded machine, which every first slice waited)."""
+
+    def __init__(self, polars: dict[str, PolarMap]) -> None:
+        self.counts = {name: np.zeros(polar.sector.shape, np.int32) for name, polar in polars.items()}
+
+    def clear(self) -> None:
+        for counts in self.counts.values():
+            counts.fill(0)
+
+    def add(self, packet: Packet, step: int = 1) -> None:
+        """Count the packet's events (``step`` -1: it left the ring)."""
+        counts = self.counts.get(packet.camera)
+        if counts is not None:
+            count_pixel_events(counts, packet.events["x"], packet.events["y"], np.int32(step))
+
+    def hot_before(self, name: str, held: list[Delivery], fire_us: int, hot_events: int
+                   ) -> np.ndarray:
+        """(height, width) bool: the pixels with more than ``hot_events`` held events before
+        ``fire_us`` (``held``: the camera's held deliveries that reach past it)."""
+        counts = self.counts[name].copy()
+        for delivery in held:
+            events = delivery.packet.events
+            after = events[int(time_cuts(events["t"], np.array([fire_us], np.int64))[0]):]
+            count_pixel_events(counts, after["x"], after["y"], np.int32(-1))
+        return counts > hot_events
 
 
 class _Census:
@@ -296,6 +328,8 @@ class LiveExtractor:
         self._held: PreTriggerRing[Delivery] | None = None
         """While armed, the newest packets (``ring_margin_ms``): the fire is known some time
         after the cameras streamed past it, and the hot pixels are counted over them."""
+        self._held_counts = _HeldCounts(self.polars)
+        """Events per pixel of what ``_held`` holds."""
         self._finished: dict[str, dict[str, Any]] = {}
         self._started: set[str] = set()
         self._synced_ns = 0
@@ -337,6 +371,10 @@ class LiveExtractor:
         track = _ShotTrack("warm-up", ShotWindow(post_trigger_ms=40), {name: polar})
         track.begin(0, 0)
         events = np.zeros(2, EVENT_DTYPE)
+        held = Delivery(Packet(name, events, empty_triggers(), 0, 1), 0)
+        self._held_counts.add(held.packet)
+        self._held_counts.hot_before(name, [held], 0, self.config.hot_pixel_events)
+        self._held_counts.clear()
         self._take(track, name, events[:1], keep_every=1)  # a one-event slice: contiguous
         self._take(track, name, events, keep_every=1)
         time_cuts(events["t"], np.zeros(1, np.int64))
@@ -416,7 +454,9 @@ class LiveExtractor:
                 (self._armed is None or self._armed.shot_id != shot_id):
             assert shot_id is not None
             self._armed = _ShotTrack(shot_id, window, self.polars)
-            self._held = PreTriggerRing(self.ring_margin_us, packet_of=lambda d: d.packet)
+            self._held_counts.clear()
+            self._held = PreTriggerRing(self.ring_margin_us, packet_of=lambda d: d.packet,
+                                        on_discard=lambda packet: self._held_counts.add(packet, -1))
             self._publish(self._armed)  # nothing of the last shot under the new one's id
         elif state == ShotState.IDLE:
             self._armed = self._held = None
@@ -445,20 +485,18 @@ class LiveExtractor:
             self.subscription.queued() == 0
 
     def _count_hot(self, track: _ShotTrack, held: PreTriggerRing[Delivery], fire_us: int) -> None:
-        """Hot pixels of each camera over the held pre-trigger data (measure's census rule)."""
-        from fieldrig.measure.extract import hot_pixels
-
-        for name, deliveries in held.since(-1).items():
-            if name not in track.census or not deliveries:
-                continue
-            events = np.concatenate([d.packet.events for d in deliveries])
-            events = events[events["t"] < fire_us]
-            track.census[name].hot = hot_pixels(events, self.polars[name], self.config)
+        """Hot pixels of each camera over the held pre-trigger data (measure's census rule:
+        more than ``hot_pixel_events`` events)."""
+        for name, deliveries in held.since(fire_us).items():
+            if name in track.census:
+                track.census[name].hot = self._held_counts.hot_before(
+                    name, deliveries, fire_us, self.config.hot_pixel_events)
 
     def _consume(self, delivery: Delivery) -> None:
         track, packet = self._track, delivery.packet
         if track is None or packet.camera not in track.census:
             if self._held is not None:  # armed: the fire may already be behind this packet
+                self._held_counts.add(packet)
                 self._held.push(delivery)
             return
         events, name = packet.events, packet.camera
