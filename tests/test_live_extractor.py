@@ -526,7 +526,7 @@ def test_the_hot_pixels_at_the_fire_are_those_of_the_held_pre_trigger_data(stati
     before = before[before["t"] < FIRE_US]
     want = hot_pixels(before, live.polars["middle"], live.config)
     got = live._track.census["middle"].hot
-    assert 50 < np.count_nonzero(want) and np.count_nonzero(want) < 1000
+    assert 50 < int(np.count_nonzero(want)) < 1000  # hot pixels both above and below the threshold
     np.testing.assert_array_equal(got, want)
 
 
