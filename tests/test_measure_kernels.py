@@ -499,3 +499,24 @@ def test_gradient_is_np_gradient():
         f = rng.normal(size=n)
         for grid in (x, np.arange(n) * 0.25, np.linspace(0.5, 14.0, n)):
             np.testing.assert_array_equal(_uncertainty_kernels.gradient(f, grid), naive.gradient(f, grid))
+
+
+def test_psi_radius_and_velocity_are_numpy_polyval_bit_for_bit():
+    """Psi is evaluated by a kernel (numpy.polynomial's Python costs 20 us a call, three
+    calls a sector in every live chain); the offline results must not move by a bit."""
+    from fieldrig.measure.fit import Psi
+
+    polynomial = np.polynomial.polynomial
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        c = tuple(rng.normal(0, 3, 6).tolist())
+        t_mid, t_scale = rng.uniform(1e5, 2e5), rng.uniform(1e3, 2e4)
+        psi = Psi(c, t_mid, t_scale, t_mid - t_scale, t_mid + t_scale, 0.0, 10)
+        t = rng.uniform(t_mid - t_scale, t_mid + t_scale, 300)
+        x = (t - t_mid) / t_scale
+        np.testing.assert_array_equal(psi.radius(t), polynomial.polyval(x, c))
+        np.testing.assert_array_equal(psi.velocity(t), polynomial.polyval(x, psi.derivative_array)
+                                      / t_scale * 1e6)
+        assert psi.radius(t.reshape(10, 30)).shape == (10, 30)
+        one = psi.radius(float(t[0]))
+        assert isinstance(one, np.float64) and one == polynomial.polyval(x[0], c)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fieldrig.measure.extract import first_at_or_after
+from fieldrig.measure._stats_kernels import first_at_or_after, kth_smallest_inplace
 
 
 @numba.njit(cache=True, nogil=True)
@@ -146,9 +146,8 @@ def binned_track(t: np.ndarray, r: np.ndarray, bin_us: float) -> tuple[np.ndarra
         for i in range(start, end):
             total += t[i]
             buffer[i - start] = r[i]
-        ordered = np.sort(buffer[:count])
         t_out[bins] = total / count
-        r_out[bins] = ordered[(count - 1) // 2]
+        r_out[bins] = kth_smallest_inplace(buffer[:count], (count - 1) // 2)
         bins += 1
         start = end
     return t_out[:bins], r_out[:bins]

@@ -452,6 +452,18 @@ def polyval(coefficients: np.ndarray, x: float) -> float:
 
 
 @numba.njit(cache=True)
+def scaled_polyval(coefficients: np.ndarray, t: np.ndarray, t_mid: float, t_scale: float,
+                   divisor: float, factor: float) -> np.ndarray:
+    """``polyval((t - t_mid) / t_scale, coefficients) / divisor * factor`` for each of ``t``
+    (Psi and its derivative at many times: one call instead of numpy.polynomial's Python,
+    with its rounding)."""
+    out = np.empty(t.shape[0])
+    for i in range(t.shape[0]):
+        out[i] = polyval(coefficients, (t[i] - t_mid) / t_scale) / divisor * factor
+    return out
+
+
+@numba.njit(cache=True)
 def _sign(value: float) -> float:
     return 1.0 if value > 0 else (-1.0 if value < 0 else value)
 

@@ -40,6 +40,12 @@ def _select(values: np.ndarray, k: int) -> float:
 
 
 @numba.njit(cache=True)
+def kth_smallest_inplace(values: np.ndarray, k: int) -> float:
+    """The k-th smallest of ``values`` (0-based) by selection; ``values`` is reordered."""
+    return _select(values, k)
+
+
+@numba.njit(cache=True)
 def _select_near(values: np.ndarray, k: int, guess: float) -> float:
     """:func:`_select` (the same k-th value, the same partition around it), first
     splitting ``values`` at ``guess``, a value expected near the answer: the selection

@@ -17,8 +17,6 @@ import numpy as np
 
 from fieldrig.measure import _fit_kernels
 
-P = np.polynomial.polynomial
-
 
 @dataclass(frozen=True)
 class Psi:
@@ -42,14 +40,19 @@ class Psi:
         """dPsi/dx's coefficients (x the scaled time), as float64."""
         return _derivative(self.coefficients)
 
-    def radius(self, t_us: np.ndarray) -> np.ndarray:
-        return P.polyval((np.asarray(t_us, float) - self.t_mid_us) / self.t_scale_us,
-                         self.coefficients)
+    def radius(self, t_us: np.ndarray | float) -> np.ndarray:
+        return self._at(self.coefficient_array, t_us, 1.0, 1.0)
 
-    def velocity(self, t_us: np.ndarray) -> np.ndarray:
+    def velocity(self, t_us: np.ndarray | float) -> np.ndarray:
         """dPsi/dt in m/s."""
-        return P.polyval((np.asarray(t_us, float) - self.t_mid_us) / self.t_scale_us,
-                         self.derivative_array) / self.t_scale_us * 1e6
+        return self._at(self.derivative_array, t_us, self.t_scale_us, 1e6)
+
+    def _at(self, coefficients: np.ndarray, t_us: np.ndarray | float, divisor: float,
+            factor: float) -> np.ndarray:
+        t = np.asarray(t_us, float)
+        values = _fit_kernels.scaled_polyval(coefficients, np.ascontiguousarray(t.ravel()),
+                                             self.t_mid_us, self.t_scale_us, divisor, factor)
+        return values.reshape(t.shape)[()]  # a scalar for a scalar time
 
     def time_at(self, radius_m: float) -> float | None:
         """The time in [t_lo, t_hi] at which Psi first reaches ``radius_m`` (None if it does not)."""
