@@ -524,8 +524,13 @@ def extract_fronts(d: np.ndarray, t: np.ndarray, offsets: np.ndarray, todo: np.n
     for s in range(n_sectors):
         if not todo[s]:
             continue
-        ds = d[offsets[s]:offsets[s + 1]]
-        ts = t[offsets[s]:offsets[s + 1]]
+        # Every window and the ROI lie within [d_start, d_end], and the ROI within [t1, t2]:
+        # the passes below go over the sector's events there only (in order, so the
+        # result is that of all of them; the census ahead of the front is most of a
+        # live chain's sector).
+        reach = _within(d, offsets[s], offsets[s + 1], d_start[s], d_end[s])
+        ds = d[reach]
+        ts = t[reach]
         w = window_width
         t1, d1 = _window_point(ds, ts, d_start[s], d_start[s] + w, bin_us, window_us)
         t2, d2 = _window_point(ds, ts, d_end[s] - w, d_end[s], bin_us, window_us)
@@ -534,6 +539,10 @@ def extract_fronts(d: np.ndarray, t: np.ndarray, offsets: np.ndarray, todo: np.n
         if np.isnan(t1) or np.isnan(t2) or np.isnan(tm) or not (t2 > tm > t1):
             status[s] = 1
             continue
+        span = _within(ts, 0, ts.size, t1, t2)
+        reach = reach[span]
+        ds = ds[span]
+        ts = ts[span]
         line_mid = d1 + (tm - t1) * (d2 - d1) / (t2 - t1)
         # epsilon starts from the measured sag of the (decelerating) front above its chord.
         epsilon = max(dm - line_mid, 0.0) + tolerance
@@ -568,5 +577,18 @@ def extract_fronts(d: np.ndarray, t: np.ndarray, offsets: np.ndarray, todo: np.n
         rois[s, 4], rois[s, 5] = band, epsilon
         if status[s] == 0:
             seeds[s] = seed
-            front[offsets[s]:offsets[s + 1]] = mine
+            for j in range(mine.size):
+                if mine[j]:
+                    front[reach[j]] = True
     return status, rois, seeds, front
+
+
+@numba.njit(cache=True)
+def _within(values: np.ndarray, start: int, stop: int, lo: float, hi: float) -> np.ndarray:
+    """The indices i in [start, stop) with lo <= values[i] <= hi, in order."""
+    out = np.empty(stop - start, np.int64)
+    n = 0
+    for i in range(start, stop):
+        out[n] = i
+        n += (values[i] >= lo) & (values[i] <= hi)
+    return out[:n]
