@@ -238,22 +238,19 @@ def sector_windows(polar: PolarMap, offsets: np.ndarray, config: MeasureConfig,
     clipped to its visible extent (and to ``outer_radius_m`` when given). Sector s has ``offsets[s + 1] - offsets[s]``
     events; the reasons say why a sector is not searched."""
     n = offsets.size - 1
-    todo = np.zeros(n, np.bool_)
-    d_start = np.zeros(n)
-    d_end = np.zeros(n)
-    reasons = [""] * n
-    for s in range(n):
-        if offsets[s + 1] - offsets[s] < config.min_front_events:
-            reasons[s] = "too few events"
-            continue
-        extent = polar.visible_extent_px(s) - 2.0
-        inner, outer = config.window_radius_m
-        if outer_radius_m is not None:
-            outer = min(outer, outer_radius_m)
-        start, far = polar.distance_at_radius(s, np.asarray((inner, outer)))
-        d_start[s], d_end[s] = float(start), min(float(far), extent)
-        if d_end[s] - d_start[s] < 4 * config.window_width_px:
-            reasons[s] = "sector too short in view"
-            continue
-        todo[s] = True
+    inner, outer = config.window_radius_m
+    if outer_radius_m is not None:
+        outer = min(outer, outer_radius_m)
+    sectors = np.arange(n)
+    # One kernel call for all the sectors' window ends (a live chain asks every 20 ms).
+    start = polar.distances_at_radii(sectors, np.full(n, float(inner)))
+    far = np.minimum(polar.distances_at_radii(sectors, np.full(n, float(outer))),
+                     polar.visible_extents_px() - 2.0)
+    few = np.diff(offsets) < config.min_front_events
+    short = ~few & (far - start < 4 * config.window_width_px)
+    todo = ~few & ~short
+    d_start = np.where(few, 0.0, start)
+    d_end = np.where(few, 0.0, far)
+    reasons = ["too few events" if few[s] else "sector too short in view" if short[s] else ""
+               for s in range(n)]
     return todo, d_start, d_end, reasons

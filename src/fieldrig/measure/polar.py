@@ -143,9 +143,9 @@ class PolarMap:
         xo, yo = self.camera.principal_px
         return limb_radius(x, y, *self.centre_px, xo, yo, self.camera.focal_px, self.zeta_m)
 
-    def visible_extent_px(self, sector: int) -> float:
-        """How far from B (pixels) the sector's centre line stays in frame and above ground."""
-        return self._centre_lines()["extent"][sector]
+    def visible_extents_px(self) -> np.ndarray:
+        """Per sector, how far from B (pixels) its centre line stays in frame and above ground."""
+        return self._centre_lines()["extent"]
 
     def distance_at_radius(self, sector: int, radius_m: np.ndarray) -> np.ndarray:
         """Image distance (pixels) at which the sector's centre line reaches ``radius_m``."""
@@ -195,7 +195,7 @@ class PolarMap:
         for row in ok:
             bad = np.flatnonzero(~row[1:])
             extent.append(float(step[bad[0]]) if bad.size else float(step[-1]))
-        lines = self._profiles["lines"] = {"d": d, "r": r, "extent": extent}
+        lines = self._profiles["lines"] = {"d": d, "r": r, "extent": np.array(extent)}
         return lines
 
 
