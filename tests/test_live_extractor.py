@@ -412,6 +412,27 @@ def test_at_the_close_what_came_is_published_before_the_revisit(station, tmp_pat
     assert seen == [{}]
 
 
+def test_the_latency_reports_the_wait_in_the_queue_as_its_own_part(station, tmp_path):
+    """A slice's latency is the wait to be read plus the wait for the chain; the queue's
+    part is reported on its own (events weighted), so a bench can tell the two apart."""
+    from fieldrig.live.bus import Delivery
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    now_ns = [time.monotonic_ns()]
+    live = LiveExtractor(station, machine, PacketBus(), RigSettings(shots_dir=tmp_path),
+                         clock_ns=lambda: now_ns[0])  # not started: this test drives it
+    sim = fire(live, machine)
+    for t0, waited_ms in ((FIRE_US + 8000, 30), (FIRE_US + 9000, 2)):
+        events, triggers = sim.window("middle", t0, t0 + 1000)
+        live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000),
+                               now_ns[0] - waited_ms * 1_000_000))
+    live._refit(force_chain=True)
+    stats = live.stats()
+    assert stats["latency_samples"] == 2
+    assert stats["latency_queue_p99_s"] == pytest.approx(0.030)  # the slice that waited longest
+    assert stats["latency_p99_s"] >= stats["latency_queue_p99_s"]
+
+
 def test_after_the_window_what_came_last_is_published_as_the_stream_goes_on(station, tmp_path):
     """After the window the cameras keep streaming, so the extractor is never idle until
     the shot closes: the packets it does not need still let the last slices' estimate out

@@ -123,7 +123,9 @@ def _sim_realtime(quick: bool) -> list[BenchResult]:
         BenchResult(NAME, "sim rig shot: live latency p99", (p99 or float("nan")) * 1000, "ms",
                     target=50.0, lower_is_better=True,
                     note="per event: its camera read returned -> an estimate including it "
-                         "is published; events skipped (queue full) are counted above"),
+                         "is published (of it, waiting in the extractor's queue: p99 "
+                         f"{(live.get('latency_queue_p99_s') or float('nan')) * 1000:.0f} ms); "
+                         "events skipped (queue full) are counted above"),
     ]
 
 
@@ -166,7 +168,7 @@ def _live_vs_offline(quick: bool) -> list[BenchResult]:
 
     runs = 2 if quick else 10
     station = load_station(default_station_path())
-    velocity, radius, radius_median, latency, result_s, within = [], [], [], [], [], 0
+    velocity, radius, radius_median, latency, queue_wait, result_s, within = [], [], [], [], [], [], 0
     skipped, thinned, refusals = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         settings = ServiceSettings(station=default_station_path(), shots_dir=Path(tmp), speed=1.0)
@@ -206,6 +208,7 @@ def _live_vs_offline(quick: bool) -> list[BenchResult]:
                 skipped.append(live.get("skipped_events", 0) / 1e6)
                 thinned.append(live.get("thinned_events", 0) / 1e6)
                 latency.append((live.get("latency_p99_s") or float("nan")) * 1000)
+                queue_wait.append((live.get("latency_queue_p99_s") or float("nan")) * 1000)
                 closed = datetime.fromisoformat(summary["closed_at"])
                 analysed = datetime.fromisoformat(summary["analysed_at"])
                 result_s.append((analysed - closed).total_seconds())
@@ -228,7 +231,8 @@ def _live_vs_offline(quick: bool) -> list[BenchResult]:
                          f"every sector both fitted); {load}"),
         BenchResult(NAME, "sim shot in real time: live latency p99, worst run",
                     _worst(latency), "ms", target=50.0, lower_is_better=True,
-                    note=f"per run: {spread(latency, 0)}; {load}"),
+                    note=f"per run: {spread(latency, 0)}; of it, waiting in the extractor's "
+                         f"queue, p99 per run: {spread(queue_wait, 0)}; {load}"),
         BenchResult(NAME, "sim shot: offline result on the stream after the shot file closed, worst",
                     _worst(result_s), "s", target=5.0, lower_is_better=True,
                     note=f"per run: {spread(result_s, 1)} (summary closed_at -> analysed_at; "

@@ -273,14 +273,14 @@ class _ShotTrack:
             census.newest_us = start_us
 
 
-def _event_percentile(samples: np.ndarray, q: float) -> float | None:
-    """Percentile over events of ``samples`` rows (latency, events): a slice of a million
-    events weighs a million times one of a single event."""
+def _event_percentile(samples: np.ndarray, q: float, column: int = 0) -> float | None:
+    """Percentile over events of ``samples[:, column]`` (rows: values..., events): a slice
+    of a million events weighs a million times one of a single event."""
     if not len(samples):
         return None
-    order = np.argsort(samples[:, 0])
-    cumulative = np.cumsum(samples[order, 1])
-    return float(samples[order[np.searchsorted(cumulative, q / 100 * cumulative[-1])], 0])
+    order = np.argsort(samples[:, column])
+    cumulative = np.cumsum(samples[order, -1])
+    return float(samples[order[np.searchsorted(cumulative, q / 100 * cumulative[-1])], column])
 
 
 def _binned_track(t: np.ndarray, r: np.ndarray, psi: Any
@@ -336,9 +336,11 @@ class LiveExtractor:
         self._lock = threading.Lock()
         self._latest: LiveEstimate | None = None
         self._tracks: LiveTracks | None = None
-        self._pending: dict[str, list[tuple[int, int]]] = {}
-        """Per camera, (arrival ns, events) of slices taken since its last published estimate."""
-        self._latency: deque[tuple[float, int]] = deque(maxlen=LATENCY_SAMPLES)
+        self._pending: dict[str, list[tuple[int, int, int]]] = {}
+        """Per camera, (arrival ns, ns it waited to be read, events) of slices taken since its
+        last published estimate."""
+        self._latency: deque[tuple[float, float, int]] = deque(maxlen=LATENCY_SAMPLES)
+        """(latency s, of it waiting to be read s, events) per published slice."""
         self._skipped_in_shot: dict[str, int] = {}
         """Per shot, the events of its window (after the flash) that the queue skipped."""
         self._skipped_total = 0
@@ -528,7 +530,8 @@ class LiveExtractor:
             if cut > start:
                 self._take(track, name, events[start:cut],
                            self.thinning.update(waited_ns, more_waiting, recording_behind))
-                self._pending.setdefault(name, []).append((delivery.arrived_ns, cut - start))
+                self._pending.setdefault(name, []).append((delivery.arrived_ns, waited_ns,
+                                                           cut - start))
             start = cut
             census.newest_us = max(census.newest_us, end)
             track.dirty.add(name)
@@ -681,7 +684,8 @@ class LiveExtractor:
         with self._lock:
             self._latest, self._tracks = estimate, tracks
             for slices in done:
-                self._latency.extend(((now - arrived) / 1e9, n) for arrived, n in slices)
+                self._latency.extend(((now - arrived) / 1e9, waited / 1e9, n)
+                                     for arrived, waited, n in slices)
 
     def _finish(self, track: _ShotTrack) -> None:
         """The window closed: the chain once more with the configured windows, and the
@@ -758,7 +762,7 @@ class LiveExtractor:
     def stats(self) -> dict[str, Any]:
         """:meth:`reading`, and skips per camera, queue depth and latency percentiles."""
         with self._lock:
-            samples = np.array(self._latency, float).reshape(-1, 2)
+            samples = np.array(self._latency, float).reshape(-1, 3)
             by_camera = dict(self._skipped_by_camera)
         sub = self.subscription.stats()
         return {"fits": self.fits, **self.reading().model_dump(),
@@ -766,6 +770,7 @@ class LiveExtractor:
                 "not_needed_events": max(0, sub.dropped_events - self._skipped_total),
                 "latency_p50_s": _event_percentile(samples, 50),
                 "latency_p99_s": _event_percentile(samples, 99),
+                "latency_queue_p99_s": _event_percentile(samples, 99, column=1),
                 "latency_samples": len(samples)}
 
     def shot_summary(self, shot_id: str, timeout_s: float = 30.0) -> dict[str, Any] | None:

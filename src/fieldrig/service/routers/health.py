@@ -115,6 +115,9 @@ def prometheus_text(rig: RigView) -> str:
                [({}, live.get("keep_every", 1))])
         metric("fieldrig_live_latency_p99_seconds", "gauge",
                "p99 over events of camera read to the first estimate including it.", [({}, live.get("latency_p99_s", 0.0))])
+        metric("fieldrig_live_latency_queue_p99_seconds", "gauge",
+               "p99 over events of camera read to the live extractor reading it (the queue's part).",
+               [({}, live.get("latency_queue_p99_s", 0.0))])
     return "\n".join(lines) + "\n"
 
 
