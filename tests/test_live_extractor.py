@@ -44,7 +44,8 @@ def extractor(station, tmp_path):
 
 def test_fed_the_whole_shot_the_live_result_is_the_offline_result(extractor, station):
     """One extraction: the live path runs measure's chain on the first events it gathered;
-    read in full (no thinning, nothing skipped), its result is the offline one."""
+    with nothing skipped and every slice it read thinned read again at the close (here,
+    those after the front, once the census stopped growing), its result is the offline one."""
     import numpy as np
 
     from fieldrig.measure.analysis import analyze
@@ -74,7 +75,7 @@ def test_fed_the_whole_shot_the_live_result_is_the_offline_result(extractor, sta
     rig.machine.transition(ShotState.RECORDING, "recorder", "recording")
     rig.machine.transition(ShotState.FINALIZING, "recorder", "window complete")
     result = live.shot_summary("s1")
-    assert result["thinned_events"] == 0 and result["skipped_events"] == 0
+    assert result["skipped_events"] == 0 and result["not_revisited_events"] == 0
     offline = analyze(station, {"middle": np.concatenate(parts)}, detonation_hint_us=FIRE_US,
                       motion_field=False).result
     for row, expected in zip(result["velocity_at"], offline.velocity_at, strict=True):
@@ -431,6 +432,41 @@ def test_the_latency_reports_the_wait_in_the_queue_as_its_own_part(station, tmp_
     assert stats["latency_samples"] == 2
     assert stats["latency_queue_p99_s"] == pytest.approx(0.030)  # the slice that waited longest
     assert stats["latency_p99_s"] >= stats["latency_queue_p99_s"]
+
+
+def test_a_camera_whose_census_stopped_growing_is_read_sparsely_until_it_grows(station, tmp_path):
+    """Once a camera's pixels have all fired, reading every later event of theirs finds
+    nothing (a 30 s window at 3 x 20 M events/s spent most of the extractor's CPU on
+    that): it reads the sparsest share until a slice brings new first events again."""
+    from fieldrig.events import EVENT_DTYPE, empty_triggers
+    from fieldrig.live.bus import Delivery
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    now_ns = [time.monotonic_ns()]
+    live = LiveExtractor(station, machine, PacketBus(), RigSettings(shots_dir=tmp_path),
+                         clock_ns=lambda: now_ns[0])  # not started: this test drives it
+    fire(live, machine)
+    census = live._track.census["middle"]
+    rng = np.random.default_rng(3)
+    seen = np.zeros(20_000, EVENT_DTYPE)  # the same 20 k pixels in every packet
+    seen["x"], seen["y"] = rng.integers(0, 1280, seen.size), rng.integers(0, 720, seen.size)
+    fresh = seen.copy()  # then 20 k pixels that have not fired yet
+    fresh["x"], fresh["y"] = rng.integers(0, 1280, seen.size), rng.integers(300, 420, seen.size)
+    thinned = []
+    for k, pixels in enumerate([seen, seen, seen, fresh, seen]):
+        t0 = FIRE_US + 8000 + k * 1000
+        events = pixels.copy()
+        events["t"] = np.sort(rng.integers(t0, t0 + 1000, events.size))
+        before = census.thinned
+        live._consume(Delivery(Packet("middle", events, empty_triggers(), t0, t0 + 1000),
+                               now_ns[0]))
+        thinned.append(census.thinned - before)
+    full, sparse = 0, seen.size - seen.size // live.thinning.max_keep_every
+    # Read in full while it grows; the sparsest share once a slice added nothing; in full
+    # again after a sparse read found new pixels.
+    assert thinned[0] == full and thinned[1] == full
+    assert thinned[2] == pytest.approx(sparse, rel=0.05) and thinned[3] == pytest.approx(sparse, rel=0.05)
+    assert thinned[4] == full
 
 
 def test_after_the_window_what_came_last_is_published_as_the_stream_goes_on(station, tmp_path):

@@ -17,12 +17,14 @@ in its output:
 - while the front runs, the outer monitoring window sits where the front has surely
   passed: at ``REACH_FRACTION`` of the nominal charge's radius at the newest time
   (``outer_window_m`` per camera); at the close it is the configured one;
-- behind, the extractor reads a sample of each packet (:class:`Thinning`, ``keep_every``,
-  ``thinned_events``), and while the recorder's rings fill (``RECORDING_BEHIND_FILL``:
-  the recording comes first); what it passed over is read again in full at the close
-  (``revisited_events``), so the shot's result is that of
-  reading everything, as far as ``RigSettings.live_max_revisit_events`` allows holding
-  them (``not_revisited_events`` past it). Packets older than ``RigSettings.live_max_age_s``
+- the extractor reads a sample of each packet (:class:`Thinning`, ``keep_every``,
+  ``thinned_events``) while behind, while the recorder's rings fill
+  (``RECORDING_BEHIND_FILL``: the recording comes first), and for a camera whose census
+  has stopped growing (``CENSUS_IDLE_GROWTH``: its pixels have fired, as once the front
+  has crossed the view); what it passed over is read again in full at the close
+  (``revisited_events``), so the shot's result is that of reading everything, as far as
+  ``RigSettings.live_max_revisit_events`` allows holding them (``not_revisited_events``
+  past it). Packets older than ``RigSettings.live_max_age_s``
   are skipped (``skipped_events``): those are lost to the live pass;
 - hot pixels are counted over the pre-trigger data held since the arm (offline: over
   the whole recording); the flash is taken at the fire (offline: found in the rate).
@@ -104,6 +106,12 @@ THIN_BEHIND_S = 0.05
 """A slice that waited longer than this, with more waiting, halves what is read."""
 THIN_CAUGHT_UP_S = 0.02
 """A slice that waited less than this doubles it (up to everything)."""
+CENSUS_IDLE_GROWTH = 1e-3
+"""A camera whose census gained fewer first events than this per event read (in a slice of
+at least ``CENSUS_IDLE_MIN_READ`` events) is read at the sparsest share until a slice
+gains more (per ``CENSUS_IDLE_MIN_READ`` events at least): its pixels have fired, and
+reading every later event of theirs finds nothing."""
+CENSUS_IDLE_MIN_READ = 1000
 
 
 class Thinning:
@@ -218,6 +226,8 @@ class _Census:
         """``n`` at the last chain run (-1: none yet)."""
         self.chained_outer_m = 0.0
         """The outer monitoring window of the last chain run."""
+        self.idle = False
+        """The last slice read added (almost) no first event (``CENSUS_IDLE_GROWTH``)."""
 
     def revisit(self, sector_of_pixel: np.ndarray, t0: int, t_end: int) -> int:
         """Read the deferred slices again in full (kernel ``revisit_first_events``), then put
@@ -528,8 +538,9 @@ class LiveExtractor:
                 census.newest_us = max(census.newest_us, packet.t_end)
                 break
             if cut > start:
+                keep_every = self.thinning.update(waited_ns, more_waiting, recording_behind)
                 self._take(track, name, events[start:cut],
-                           self.thinning.update(waited_ns, more_waiting, recording_behind))
+                           self.thinning.max_keep_every if census.idle else keep_every)
                 self._pending.setdefault(name, []).append((delivery.arrived_ns, waited_ns,
                                                            cut - start))
             start = cut
@@ -547,10 +558,16 @@ class LiveExtractor:
 
     def _take(self, track: _ShotTrack, name: str, events: np.ndarray, keep_every: int) -> None:
         census = track.census[name]
+        before = census.n
         census.n, passed_over = collect_first_events(
             census.seen, self.polars[name].sector, events["x"], events["y"], events["t"],
             np.int64(track.start_us), np.int64(track.end_us), np.int64(keep_every),
             np.int64(THIN_BLOCK), census.pixel, census.t, census.sector, np.int64(census.n))
+        read = len(events) - passed_over
+        if census.n - before >= CENSUS_IDLE_GROWTH * max(read, CENSUS_IDLE_MIN_READ):
+            census.idle = False  # growing (a sparse read of a few hundred events may say so)
+        elif read >= CENSUS_IDLE_MIN_READ:
+            census.idle = True
         census.thinned += passed_over
         self._thinned += passed_over
         if passed_over:
