@@ -281,6 +281,10 @@ class _Synthetic:
     def stop(self) -> None: ...
     def close(self) -> None: ...
 
+    def behind_packets(self) -> int:
+        """How many packets it is behind its schedule now."""
+        return int((time.monotonic() - self.started_at) * 1e6 / PACKET_US) - self.k
+
     def read(self, timeout_s: float) -> Packet | None:
         due = self.started_at + (self.k + 1) * PACKET_US / 1e6
         delay = due - time.monotonic()
@@ -288,8 +292,7 @@ class _Synthetic:
             time.sleep(min(delay, timeout_s))
             if time.monotonic() < due:
                 return None
-        behind = int((time.monotonic() - self.started_at) * 1e6 / PACKET_US) - self.k
-        self.behind_max = max(self.behind_max, behind)
+        self.behind_max = max(self.behind_max, self.behind_packets())
         events = self.template_raw.copy().view(EVENT_DTYPE)
         local_to_master_inplace(events["t"], float(self.k * PACKET_US), 0.0, 0.0)  # nogil
         t0 = self.k * PACKET_US
@@ -355,6 +358,9 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
     at_risk: dict[str, float] = {n: 0.0 for n in sources}
     try:
         _wait(lambda: all(w.stats.packets for w in rig.workers.values()), 30)
+        # The start-up (settle's full collection among it) puts the sources some 50 ms
+        # behind: the shot starts once they are back on schedule, its load alone measured.
+        _wait(lambda: all(s.behind_packets() <= 2 for s in sources.values()), 30)
         shot_id = rig.arm(ShotWindow(label=f"rate{rate_ev_s / 1e6:g}", pre_trigger_ms=20,
                                      post_trigger_ms=seconds * 1000), "bench")
         cameras = [w._thread for w in rig.workers.values()]
