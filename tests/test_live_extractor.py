@@ -561,7 +561,8 @@ def test_the_hot_pixels_at_the_fire_are_those_of_the_held_pre_trigger_data(stati
     ``hot_pixel_events`` events of what was held before the fire (measure's rule), whatever
     left the ring on the way and whatever of the held packets lies past the fire."""
     from fieldrig.live.bus import Delivery
-    from fieldrig.measure.extract import hot_pixels
+    from fieldrig.measure._extract_kernels import pixel_census
+    from fieldrig.measure.extract import census_state_dtype
 
     machine = ShotMachine(tmp_path / "audit.jsonl")
     settings = RigSettings(shots_dir=tmp_path, ring_margin_ms=30.0, live_max_age_s=60.0)
@@ -581,7 +582,10 @@ def test_the_hot_pixels_at_the_fire_are_those_of_the_held_pre_trigger_data(stati
     kept = live.ring_margin_us // 1000  # the ring holds the 1 ms packets ending within its span
     before = np.concatenate(held[-kept:])
     before = before[before["t"] < FIRE_US]
-    want = hot_pixels(before, live.polars["middle"], live.config)
+    polar, config = live.polars["middle"], live.config  # the offline census's own count
+    state = np.empty(polar.sector.size, census_state_dtype(config.sector_count))
+    want, *_ = pixel_census(before["x"], before["y"], before["t"], polar.sector, state,
+                            before.size, 0, config.hot_pixel_events)
     got = live._track.census["middle"].hot
     assert 50 < int(np.count_nonzero(want)) < 1000  # hot pixels both above and below the threshold
     np.testing.assert_array_equal(got, want)

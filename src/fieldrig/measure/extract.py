@@ -215,15 +215,6 @@ def _search_sectors(result: CameraFronts, offsets: np.ndarray, index: np.ndarray
     return result
 
 
-def hot_pixels(events: np.ndarray, polar: PolarMap, config: MeasureConfig) -> np.ndarray:
-    """(height, width) bool: the pixels with more than ``config.hot_pixel_events`` of
-    ``events``, as :func:`extract_camera` counts them (the live path: over the pre-trigger data)."""
-    state = np.empty(polar.sector.size, census_state_dtype(config.sector_count))
-    hot, *_ = _extract_kernels.pixel_census(events["x"], events["y"], events["t"], polar.sector,
-                                            state, events.size, 0, config.hot_pixel_events)
-    return hot
-
-
 def census_state_dtype(n_sectors: int) -> type[np.unsignedinteger]:
     """The narrowest word that holds :func:`_extract_kernels.pixel_census`'s per-pixel state
     (sector + 1 above the count bits) for ``n_sectors`` sectors."""
