@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from types import SimpleNamespace
 
@@ -413,6 +414,42 @@ def test_at_the_close_what_came_is_published_before_the_revisit(station, tmp_pat
     assert seen == [{}]
 
 
+def test_the_close_revisit_runs_at_a_lower_priority_than_the_extractor(station, tmp_path,
+                                                                        monkeypatch):
+    """At the close the cameras go on streaming and the recorder writes its last chunks:
+    the revisit (up to a second of a core) must not take their CPU, so it runs on a thread
+    of its own, niced, while the extractor's thread keeps its priority."""
+    import os
+
+    from fieldrig.live import extractor
+    from fieldrig.live.bus import Delivery
+
+    machine = ShotMachine(tmp_path / "audit.jsonl")
+    live = LiveExtractor(station, machine, PacketBus(), RigSettings(shots_dir=tmp_path))
+    live.thinning.update = lambda waited_ns, more_waiting, recording_behind: 16
+    sim = fire(live, machine)
+    for t0 in range(FIRE_US + 8000, FIRE_US + 12_000, 1000):
+        events, triggers = sim.window("middle", t0, t0 + 1000)
+        live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000),
+                               time.monotonic_ns()))
+    assert live._track.census["middle"].deferred
+    ran = []
+    revisit = extractor._Census.revisit
+
+    def watched(census, *args):
+        ran.append((threading.get_native_id(), os.getpriority(os.PRIO_PROCESS, 0)))
+        return revisit(census, *args)
+
+    monkeypatch.setattr(extractor._Census, "revisit", watched)
+    mine = os.getpriority(os.PRIO_PROCESS, 0)
+    live._finish(live._track)
+    assert os.getpriority(os.PRIO_PROCESS, 0) == mine
+    assert ran and all(tid != threading.get_native_id() for tid, _ in ran)
+    assert {nice for _, nice in ran} == {min(19, mine + extractor.REVISIT_NICE)}
+    assert live._finished["s1"]["revisited_events"] > 0
+    live.stop()
+
+
 def test_the_latency_reports_the_wait_in_the_queue_as_its_own_part(station, tmp_path):
     """A slice's latency is the wait to be read plus the wait for the chain; the queue's
     part is reported on its own (events weighted), so a bench can tell the two apart."""
@@ -614,7 +651,8 @@ def test_what_is_held_for_the_revisit_is_bounded_and_the_rest_counted(station, t
         held.append(live._track.census["middle"].deferred_events)
     assert max(held) <= bound and held[-1] > 0
     # Copies in the extractor's own buffer: the packets' memory is free for new packets.
-    deferred = live._track.census["middle"].deferred
+    deferred = [live._revisit_store.events()[start:stop]
+                for start, stop in live._track.census["middle"].deferred]
     assert not any(np.shares_memory(d, e) for d in deferred for e in packets)
     everything = np.concatenate(packets).tobytes()
     assert all(d.tobytes() in everything for d in deferred)

@@ -103,33 +103,48 @@ def test_collect_first_events_matches_the_reference_across_calls(keep_every, blo
     assert (passed_total > 0) == (keep_every > 1)
 
 
-def test_revisiting_thinned_slices_gives_the_census_of_reading_everything():
+def naive_census(sector_lut: np.ndarray, x, y, t, t0: int, t_end: int) -> list[tuple]:
+    """(pixel, first time, sector) of every in-sector pixel with an event in [t0, t_end)."""
+    inside = (t >= t0) & (t < t_end) & (sector_lut[y, x] >= 0)
+    pixel = y[inside].astype(np.int64) * sector_lut.shape[1] + x[inside]
+    first = {}
+    for p, ti in zip(pixel.tolist(), t[inside].tolist(), strict=True):
+        first[p] = min(ti, first.get(p, ti))
+    return sorted((p, ti, int(sector_lut.flat[p])) for p, ti in first.items())
+
+
+@pytest.mark.parametrize("slices,order", [(1, "time"), (7, "time"), (7, "reversed"),
+                                          (13, "shuffled")])
+def test_revisiting_thinned_slices_gives_the_census_of_reading_everything(slices, order):
     from fieldrig.live._kernels import collect_first_events, revisit_first_events
 
-    rng = np.random.default_rng(7)
-    height, width = 20, 150
+    rng = np.random.default_rng(7 + slices)
+    height, width = 6, 70  # crowded: a pixel's events often one microsecond apart
     sector_lut = rng.integers(-1, 5, (height, width)).astype(np.int16)
     n = 8000
     x = rng.integers(0, width, n).astype(np.uint16)
     y = rng.integers(0, height, n).astype(np.uint16)
-    t = np.sort(rng.integers(0, 10_000, n)).astype(np.int64)
-    t0, t_end, size = 1500, 9000, height * width + 1
-
-    def census(keep_every):
-        seen = np.zeros((height, -(-width // 64)), np.uint64)
-        out = np.zeros(size, np.int32), np.zeros(size, np.int64), np.zeros(size, np.int16)
-        count, _ = collect_first_events(seen, sector_lut, x, y, t, t0, t_end, keep_every, 3,
-                                        *out, 0)
-        return seen, out, count
-
-    _, full, n_full = census(1)
-    seen, thin, n_thin = census(8)
-    assert n_thin < n_full
+    t = np.sort(rng.integers(0, 1500, n)).astype(np.int64)  # many equal times
+    t0, t_end, size = 200, 1300, height * width + 1
+    seen = np.zeros((height, -(-width // 64)), np.uint64)
+    out = np.zeros(size, np.int32), np.zeros(size, np.int64), np.zeros(size, np.int16)
+    n_thin, _ = collect_first_events(seen, sector_lut, x, y, t, t0, t_end, 8, 3, *out, 0)
+    assert 0 < n_thin < len(naive_census(sector_lut, x, y, t, t0, t_end))
     index = np.full(height * width, -1, np.int64)
-    index[thin[0][:n_thin]] = np.arange(n_thin)
-    n_after = revisit_first_events(index, seen, sector_lut, x, y, t, t0, t_end, *thin, n_thin)
-    got = sorted(zip(*(a[:n_after].tolist() for a in thin), strict=True))
-    assert got == sorted(zip(*(a[:n_full].tolist() for a in full), strict=True))
+    index[out[0][:n_thin]] = np.arange(n_thin)
+    settled = np.zeros_like(seen)
+    by_time = np.argsort(out[1][:n_thin], kind="stable")
+    cuts = np.linspace(0, n, slices + 1).astype(np.int64)
+    spans = np.stack([cuts[:-1], cuts[1:]], axis=1)
+    if order == "reversed":
+        spans = spans[::-1].copy()
+    elif order == "shuffled":
+        rng.shuffle(spans)
+    n_after = revisit_first_events(settled, index, seen, sector_lut, by_time, x, y, t, spans,
+                                   t0, t_end, *out, n_thin)
+    got = sorted(zip(*(a[:n_after].tolist() for a in out), strict=True))
+    assert got == naive_census(sector_lut, x, y, t, t0, t_end)
+    assert (index[out[0][:n_after]] == np.arange(n_after)).all()
 
 
 def naive_binned_track(t: np.ndarray, r: np.ndarray, bin_us: float) -> tuple[np.ndarray, np.ndarray]:

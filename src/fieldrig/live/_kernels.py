@@ -84,35 +84,60 @@ def collect_first_events(seen: np.ndarray, sector_of_pixel: np.ndarray, x: np.nd
 
 
 @numba.njit(cache=True, nogil=True)
-def revisit_first_events(index: np.ndarray, seen: np.ndarray, sector_of_pixel: np.ndarray,
-                         x: np.ndarray, y: np.ndarray, t: np.ndarray, t0: np.int64,
+def revisit_first_events(settled: np.ndarray, index: np.ndarray, seen: np.ndarray,
+                         sector_of_pixel: np.ndarray, by_time: np.ndarray, x: np.ndarray,
+                         y: np.ndarray, t: np.ndarray, spans: np.ndarray, t0: np.int64,
                          t_end: np.int64, out_pixel: np.ndarray, out_t: np.ndarray,
                          out_sector: np.ndarray, n: np.int64) -> int:
-    """Read again, in full, events that :func:`collect_first_events` read thinned: a pixel
-    not taken yet is appended (from position ``n``); one taken from a later event gets this
+    """Read again, in full, the slices that :func:`collect_first_events` read thinned
+    (``spans``: rows of [start, stop) into ``x``, ``y``, ``t``, in time order): a pixel not
+    taken yet is appended (from position ``n``); one taken from a later event gets this
     earlier time. ``index[y * width + x]`` is the pixel's position in ``out_*`` (-1: none),
-    kept up to date. Afterwards ``out_*`` is the census of reading everything, except for its
-    order: sort it by time. Returns the new ``n``."""
+    kept up to date. Afterwards ``out_*`` is the census of reading everything, except for
+    its order: sort it by time. Returns the new ``n``.
+
+    Most events cannot change anything: their pixel is outside every sector, or its first
+    event is already at or before them. ``settled`` (zeros, a bit per pixel as ``seen``)
+    marks such pixels, so the event costs one test in a map that stays in cache instead of
+    two lookups in frame-sized tables: a pixel is settled once its census time is at most
+    the newest time read (``by_time``: the census positions before the revisit in time
+    order, marked as the reading passes them). An event older than the newest read
+    (slices out of order) takes the full path, so the result does not depend on the order.
+    """
     width = sector_of_pixel.shape[1]
-    lo = first_at_or_after(t, t0)
-    for i in range(lo, t.shape[0]):
-        if t[i] >= t_end:
-            break
-        xi, yi = x[i], y[i]
-        sector = sector_of_pixel[yi, xi]
-        if sector < 0:
-            continue
-        p = np.int64(yi) * width + xi
-        k = index[p]
-        if k < 0:
-            index[p] = n
-            seen[yi, xi >> 6] |= np.uint64(1) << np.uint64(xi & 63)
-            out_pixel[n] = p
-            out_t[n] = t[i]
-            out_sector[n] = sector
-            n += 1
-        elif t[i] < out_t[k]:
-            out_t[k] = t[i]
+    ahead = 0
+    newest = np.iinfo(np.int64).min
+    for j in range(spans.shape[0]):
+        start, stop = spans[j, 0], spans[j, 1]
+        for i in range(start + first_at_or_after(t[start:stop], t0), stop):
+            ti = t[i]
+            if ti >= t_end:
+                break
+            if ti > newest:
+                newest = ti
+                while ahead < by_time.shape[0] and out_t[by_time[ahead]] <= ti:
+                    p = out_pixel[by_time[ahead]]
+                    px = p % width
+                    settled[p // width, px >> 6] |= np.uint64(1) << np.uint64(px & 63)
+                    ahead += 1
+            xi, yi = x[i], y[i]
+            bit = np.uint64(1) << np.uint64(xi & 63)
+            if settled[yi, xi >> 6] & bit and ti >= newest:
+                continue
+            sector = sector_of_pixel[yi, xi]
+            if sector >= 0:
+                p = np.int64(yi) * width + xi
+                k = index[p]
+                if k < 0:
+                    index[p] = n
+                    seen[yi, xi >> 6] |= bit
+                    out_pixel[n] = p
+                    out_t[n] = ti
+                    out_sector[n] = sector
+                    n += 1
+                elif ti < out_t[k]:
+                    out_t[k] = ti
+            settled[yi, xi >> 6] |= bit  # its census time is now at most this event's
     return n
 
 

@@ -33,10 +33,12 @@ in its output:
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from statistics import median
 from typing import TYPE_CHECKING, Any
 
@@ -112,6 +114,19 @@ at least ``CENSUS_IDLE_MIN_READ`` events) is read at the sparsest share until a 
 gains more (per ``CENSUS_IDLE_MIN_READ`` events at least): its pixels have fired, and
 reading every later event of theirs finds nothing."""
 CENSUS_IDLE_MIN_READ = 1000
+REVISIT_NICE = 10
+"""The close's revisit runs on a thread of its own at this much lower priority (ADR 0017):
+up to a second of a core, at a moment when the cameras go on streaming and the recorder
+writes its last chunks; they come first. Its kernel holds no GIL, so the lower priority
+cannot hold the camera threads behind it."""
+
+
+def _lower_priority() -> None:
+    """(A worker's initializer) lower the calling thread's priority by ``REVISIT_NICE``."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), REVISIT_NICE)
+    except OSError as error:  # the revisit still runs, at the rig's priority
+        log.warning("cannot lower the revisit thread's priority: %s", error)
 
 
 class Thinning:
@@ -155,15 +170,24 @@ class _RevisitStore:
         fault_in(self._raw)
         self.used = 0
 
-    def hold(self, events: np.ndarray) -> np.ndarray | None:
-        """A copy of ``events`` in the buffer, valid until :meth:`clear`; None when full."""
+    def hold(self, events: np.ndarray) -> tuple[int, int] | None:
+        """Copy ``events`` in; where they are ([start, stop) of :meth:`events`, valid until
+        :meth:`clear`); None when full."""
         n = len(events)
         if self.used + n > len(self._raw):
             return None
-        held = self._raw[self.used:self.used + n]
-        held[:] = np.ascontiguousarray(events).view(held.dtype)
+        start = self.used
+        self._raw[start:start + n] = np.ascontiguousarray(events).view(self._raw.dtype)
         self.used += n
-        return held.view(EVENT_DTYPE)
+        return start, self.used
+
+    @property
+    def capacity(self) -> int:
+        return len(self._raw)
+
+    def events(self) -> np.ndarray:
+        """The buffer as events (only the spans :meth:`hold` gave hold any)."""
+        return self._raw.view(EVENT_DTYPE)
 
     def clear(self) -> None:
         """The revisit is done: the buffer is free for the next shot."""
@@ -215,8 +239,9 @@ class _Census:
         self.n = 0
         self.hot = np.zeros((height, width), np.bool_)
         self.thinned = 0
-        self.deferred: list[np.ndarray] = []
-        """Slices read thinned, to be read again in full at the close."""
+        self.deferred: list[tuple[int, int]] = []
+        """Slices read thinned, to be read again in full at the close: where they are in
+        the revisit store."""
         self.deferred_events = 0
         self.not_revisited = 0
         """Events passed over by thinning in slices not held (the revisit bound was reached)."""
@@ -229,20 +254,21 @@ class _Census:
         self.idle = False
         """The last slice read added (almost) no first event (``CENSUS_IDLE_GROWTH``)."""
 
-    def revisit(self, sector_of_pixel: np.ndarray, t0: int, t_end: int) -> int:
-        """Read the deferred slices again in full (kernel ``revisit_first_events``), then put
-        the census back in time order; the events read again."""
+    def revisit(self, sector_of_pixel: np.ndarray, held: np.ndarray, t0: int, t_end: int) -> int:
+        """Read the deferred slices (in ``held``, the revisit store's events) again in full
+        (kernel ``revisit_first_events``), then put the census back in time order; the
+        events read again."""
         if not self.deferred:
             return 0
         n = self.n
         index = np.full(sector_of_pixel.size, -1, np.int64)
         index[self.pixel[:n]] = np.arange(n)
-        count = 0
-        for events in self.deferred:
-            n = revisit_first_events(index, self.seen, sector_of_pixel, events["x"], events["y"],
-                                     events["t"], np.int64(t0), np.int64(t_end), self.pixel,
-                                     self.t, self.sector, np.int64(n))
-            count += len(events)
+        by_time = np.argsort(self.t[:n], kind="stable")  # the census is in time order already
+        spans = np.array(self.deferred, np.int64)
+        n = revisit_first_events(np.zeros_like(self.seen), index, self.seen, sector_of_pixel,
+                                 by_time, held["x"], held["y"], held["t"], spans, np.int64(t0),
+                                 np.int64(t_end), self.pixel, self.t, self.sector, np.int64(n))
+        count = int((spans[:, 1] - spans[:, 0]).sum())
         self.deferred = []
         self.deferred_events = 0
         order = np.argsort(self.t[:n], kind="stable")
@@ -358,6 +384,8 @@ class LiveExtractor:
         self.subscription.on_drop = self._count_skipped
         self.thinning = Thinning(settings.live_max_keep_every)
         self._revisit_store = _RevisitStore(settings.live_max_revisit_events)
+        self._revisit_worker = ThreadPoolExecutor(1, thread_name_prefix="live-revisit",
+                                                  initializer=_lower_priority)
         self._thinned = 0
         """Events of shot windows passed over by thinning, since start."""
         self._thinned_by_camera: dict[str, int] = {}
@@ -399,7 +427,8 @@ class LiveExtractor:
         front.sort(order="t")
         self._take(track, name, front, keep_every=1)
         track.census[name].newest_us = int(front["t"][-1])
-        track.census[name].deferred.append(front)  # as if read thinned: the revisit compiles too
+        # As if read thinned (as much as may be held): the revisit compiles too.
+        track.census[name].deferred.append(self._revisit_store.hold(front[:self._revisit_store.capacity]))
         self._finish(track)
         self._finished.clear()
         self._latest = self._tracks = None
@@ -410,7 +439,9 @@ class LiveExtractor:
     def stop(self) -> None:
         self._stop.set()
         self.subscription.close()
-        self._thread.join(5.0)
+        if self._thread.ident is not None:  # started
+            self._thread.join(5.0)
+        self._revisit_worker.shutdown(wait=False, cancel_futures=True)
 
     def _count_skipped(self, packet: Any) -> None:
         """(On a drop, in the producer's or this thread) count the packet's events inside the
@@ -550,9 +581,14 @@ class LiveExtractor:
 
     def _revisit(self, track: _ShotTrack) -> None:
         """At the close: every slice read thinned (and held) is read again in full, so the
-        shot's census (and result) is that of reading everything."""
-        for name, census in track.census.items():
-            if census.revisit(self.polars[name].sector, track.start_us, track.end_us):
+        shot's census (and result) is that of reading everything. On the revisit thread:
+        the cameras and the recording first (``REVISIT_NICE``)."""
+        held = self._revisit_store.events()
+        jobs = {name: self._revisit_worker.submit(census.revisit, self.polars[name].sector, held,
+                                                  track.start_us, track.end_us)
+                for name, census in track.census.items()}
+        for name, job in jobs.items():
+            if job.result():
                 track.dirty.add(name)
         self._revisit_store.clear()
 
