@@ -394,7 +394,7 @@ def test_the_camera_whose_slices_waited_longest_is_chained_first(station, tmp_pa
 
 
 def test_at_the_close_what_came_is_published_before_the_revisit(station, tmp_path):
-    """The close's revisit and final fits take a second or so: slices taken since their
+    """The close's revisit and final fits take tenths of a second: slices taken since their
     camera's last estimate are not kept waiting for them."""
     from fieldrig.live.bus import Delivery
 

@@ -273,6 +273,8 @@ class _Synthetic:
         self.k = 0
         self.started_at = 0.0
         self.behind_max = 0
+        self.behind_max_at = 0.0
+        """When (``time.monotonic``) it was ``behind_max`` packets behind."""
 
     def open(self) -> None: ...
     def configure(self, settings) -> None: ...
@@ -280,6 +282,10 @@ class _Synthetic:
         self.started_at = time.monotonic()
     def stop(self) -> None: ...
     def close(self) -> None: ...
+
+    def reset_behind(self) -> None:
+        """Count how far behind it falls from now on."""
+        self.behind_max, self.behind_max_at = 0, time.monotonic()
 
     def behind_packets(self) -> int:
         """How many packets it is behind its schedule now."""
@@ -292,7 +298,9 @@ class _Synthetic:
             time.sleep(min(delay, timeout_s))
             if time.monotonic() < due:
                 return None
-        self.behind_max = max(self.behind_max, self.behind_packets())
+        behind = self.behind_packets()
+        if behind > self.behind_max:
+            self.behind_max, self.behind_max_at = behind, time.monotonic()
         events = self.template_raw.copy().view(EVENT_DTYPE)
         local_to_master_inplace(events["t"], float(self.k * PACKET_US), 0.0, 0.0)  # nogil
         t0 = self.k * PACKET_US
@@ -323,7 +331,7 @@ def _synthetic_rig(rate_ev_s: float, shots_dir: Path):
         def close(self): ...
         def fire(self):
             for source in sources.values():  # on schedule from the fire on (start-up pauses aside)
-                source.behind_max = 0
+                source.reset_behind()
             self.listener(sources[station.master.name].k * PACKET_US)
         def set_fire_listener(self, listener): self.listener = listener
         def status(self): return ControllerStatus(connected=True, can_fire=True, detail="bench")
@@ -371,10 +379,13 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
         extracted0 = rig.extractor.subscription.stats().delivered_events
         rig.fire("bench")
         for source in sources.values():  # the shot's schedule, not the rig's start-up
-            source.behind_max = 0
+            source.reset_behind()
         started = time.monotonic()
         deadline = started + seconds * 20 + 60
+        closed = None
         while rig.shot_summary(shot_id) is None and time.monotonic() < deadline:
+            if closed is None and rig.machine.state.value in ("finalizing", "idle"):
+                closed = time.monotonic() - started
             for name, row in rig.recorder.status().cameras.items():
                 if row.at_risk_ms is not None:
                     at_risk[name] = max(at_risk[name], row.at_risk_ms)
@@ -396,6 +407,8 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
             "events": events, "wall": wall, "skipped": shot_live.get("skipped_events", 0),
             "thinned": shot_live.get("thinned_events", 0),
             "behind_ms": max(s.behind_max for s in sources.values()) * PACKET_US / 1000,
+            "behind_at_s": max(sources.values(), key=lambda s: s.behind_max).behind_max_at - started,
+            "closed_s": closed,
             "p99": live["latency_p99_s"], "at_risk_ms": max(at_risk.values()),
             "ns_camera_threads": (sum(cpu1[0]) - sum(cpu0[0])) / max(1, published) * 1e9,
             "ns_extractor": (cpu1[1] - cpu0[1]) / max(1, extracted) * 1e9,
@@ -469,7 +482,9 @@ def _throughput(quick: bool) -> list[BenchResult]:
                                  f"{run['ended_by']}; {load}"),
                 BenchResult(NAME, f"{label}: sources behind schedule, largest", run["behind_ms"],
                             "ms", target=50.0, lower_is_better=True,
-                            note="from the fire to the shot's summary, in 1 ms packets"),
+                            note=f"from the fire to the shot's summary, in 1 ms packets; the "
+                                 f"largest {run['behind_at_s']:.2f} s after the fire (the "
+                                 f"window closed at {_seconds(run['closed_s'])} s)"),
                 BenchResult(NAME, f"{label}: live latency p99", run["p99"] * 1000, "ms",
                             target=50.0, lower_is_better=True,
                             note=f"live skipped {run['skipped'] / 1e6:.1f} M, thinned "
@@ -498,6 +513,10 @@ def _throughput(quick: bool) -> list[BenchResult]:
                     note="its thread, per event it was handed (thinned ones included)"),
     ]
     return results
+
+
+def _seconds(value: float | None) -> str:
+    return "?" if value is None else f"{value:.2f}"
 
 
 def _load() -> str:

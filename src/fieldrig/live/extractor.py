@@ -748,7 +748,7 @@ class LiveExtractor:
 
         started = time.perf_counter()
         # What came since each camera's last estimate gets one now: the revisit and the
-        # final fits below take a second or so, and those slices would wait for them.
+        # final fits below take tenths of a second, and those slices would wait for them.
         for name in list(track.dirty):
             self._renew(track, name, chain=self._chain_would_change(track, name))
         self._revisit(track)
