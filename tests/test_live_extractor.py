@@ -450,6 +450,22 @@ def test_the_close_revisit_runs_at_a_lower_priority_than_the_extractor(station, 
     live.stop()
 
 
+def test_latency_samples_keep_the_newest_rows_as_a_bounded_deque_would():
+    from collections import deque
+
+    from fieldrig.live.extractor import _LatencySamples
+
+    rng = np.random.default_rng(3)
+    samples, reference = _LatencySamples(50), deque(maxlen=50)
+    for size in [0, 7, 30, 13, 1, 49, 50, 120, 3, 0, 44]:
+        rows = [tuple(row) for row in rng.random((size, 3))]
+        samples.extend(rows)
+        reference.extend(rows)
+        assert sorted(map(tuple, samples.array().tolist())) == sorted(reference)
+    samples.clear()
+    assert samples.array().shape == (0, 3)
+
+
 def test_the_latency_reports_the_wait_in_the_queue_as_its_own_part(station, tmp_path):
     """A slice's latency is the wait to be read plus the wait for the chain; the queue's
     part is reported on its own (events weighted), so a bench can tell the two apart."""

@@ -36,7 +36,6 @@ import logging
 import os
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from statistics import median
@@ -225,6 +224,37 @@ class _HeldCounts:
         return counts > hot_events
 
 
+class _LatencySamples:
+    """The newest rows of (latency s, of it the wait to be read s, events), one per
+    published slice, kept in an array: the status reads them as a copy. (Kept as tuples,
+    turning 20,000 of them into an array took 7 ms with the GIL at every status read.)"""
+
+    def __init__(self, capacity: int) -> None:
+        self._rows = np.zeros((capacity, 3))
+        self._next = 0
+        self._filled = 0
+
+    def extend(self, rows: list[tuple[float, float, int]]) -> None:
+        """Add ``rows``; past the capacity the oldest go."""
+        if not rows:
+            return
+        capacity = len(self._rows)
+        block = np.asarray(rows, float)[-capacity:]
+        n = len(block)
+        first = min(n, capacity - self._next)  # up to the end, the rest from the start
+        self._rows[self._next:self._next + first] = block[:first]
+        self._rows[:n - first] = block[first:]
+        self._next = (self._next + n) % capacity
+        self._filled = min(capacity, self._filled + n)
+
+    def clear(self) -> None:
+        self._next = self._filled = 0
+
+    def array(self) -> np.ndarray:
+        """A copy of the rows held (in no particular order)."""
+        return self._rows[:self._filled].copy()
+
+
 class _Census:
     """One camera's first events of one shot, as measure's pixel census gives them."""
 
@@ -375,7 +405,7 @@ class LiveExtractor:
         self._pending: dict[str, list[tuple[int, int, int]]] = {}
         """Per camera, (arrival ns, ns it waited to be read, events) of slices taken since its
         last published estimate."""
-        self._latency: deque[tuple[float, float, int]] = deque(maxlen=LATENCY_SAMPLES)
+        self._latency = _LatencySamples(LATENCY_SAMPLES)
         """(latency s, of it waiting to be read s, events) per published slice."""
         self._skipped_in_shot: dict[str, int] = {}
         """Per shot, the events of its window (after the flash) that the queue skipped."""
@@ -736,9 +766,8 @@ class LiveExtractor:
             self._pending = {}
         with self._lock:
             self._latest, self._tracks = estimate, tracks
-            for slices in done:
-                self._latency.extend(((now - arrived) / 1e9, waited / 1e9, n)
-                                     for arrived, waited, n in slices)
+            self._latency.extend([((now - arrived) / 1e9, waited / 1e9, n)
+                                  for slices in done for arrived, waited, n in slices])
 
     def _finish(self, track: _ShotTrack) -> None:
         """The window closed: the chain once more with the configured windows, and the
@@ -815,7 +844,7 @@ class LiveExtractor:
     def stats(self) -> dict[str, Any]:
         """:meth:`reading`, and skips per camera, queue depth and latency percentiles."""
         with self._lock:
-            samples = np.array(self._latency, float).reshape(-1, 3)
+            samples = self._latency.array()
             by_camera = dict(self._skipped_by_camera)
         sub = self.subscription.stats()
         return {"fits": self.fits, **self.reading().model_dump(),
