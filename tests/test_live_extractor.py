@@ -418,7 +418,8 @@ def test_the_close_revisit_runs_at_a_lower_priority_than_the_extractor(station, 
                                                                         monkeypatch):
     """At the close the cameras go on streaming and the recorder writes its last chunks:
     the revisit (up to a second of a core) must not take their CPU, so it runs on a thread
-    of its own, niced, while the extractor's thread keeps its priority."""
+    of its own, niced, while the extractor's thread keeps its priority. Only the kernel,
+    which holds no GIL: a niced thread holding it would keep the others waiting."""
     import os
 
     from fieldrig.live import extractor
@@ -434,13 +435,13 @@ def test_the_close_revisit_runs_at_a_lower_priority_than_the_extractor(station, 
                                time.monotonic_ns()))
     assert live._track.census["middle"].deferred
     ran = []
-    revisit = extractor._Census.revisit
+    kernel = extractor.revisit_first_events
 
-    def watched(census, *args):
+    def watched(*args):
         ran.append((threading.get_native_id(), os.getpriority(os.PRIO_PROCESS, 0)))
-        return revisit(census, *args)
+        return kernel(*args)
 
-    monkeypatch.setattr(extractor._Census, "revisit", watched)
+    monkeypatch.setattr(extractor, "revisit_first_events", watched)
     mine = os.getpriority(os.PRIO_PROCESS, 0)
     live._finish(live._track)
     assert os.getpriority(os.PRIO_PROCESS, 0) == mine

@@ -391,6 +391,9 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
                     at_risk[name] = max(at_risk[name], row.at_risk_ms)
             time.sleep(0.05)
         wall = time.monotonic() - started
+        # The span is the fire to the summary: not the rig's stop below.
+        slowest = max(sources.values(), key=lambda source: source.behind_max)
+        behind_ms, behind_at_s = slowest.behind_max * PACKET_US / 1000, slowest.behind_max_at - started
         cpu1 = ([_thread_cpu_s(t) for t in cameras], _thread_cpu_s(extractor),
                 _process_cpu_s(rig.recorder.process.pid))
         published = rig.bus.published_events - published0
@@ -406,9 +409,8 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
     return {"drops": sum(c["recorder_dropped"] for c in summary["cameras"].values()),
             "events": events, "wall": wall, "skipped": shot_live.get("skipped_events", 0),
             "thinned": shot_live.get("thinned_events", 0),
-            "behind_ms": max(s.behind_max for s in sources.values()) * PACKET_US / 1000,
-            "behind_at_s": max(sources.values(), key=lambda s: s.behind_max).behind_max_at - started,
-            "closed_s": closed,
+            "behind_ms": behind_ms, "behind_at_s": behind_at_s, "closed_s": closed,
+            "summary_s": wall,
             "p99": live["latency_p99_s"], "at_risk_ms": max(at_risk.values()),
             "ns_camera_threads": (sum(cpu1[0]) - sum(cpu0[0])) / max(1, published) * 1e9,
             "ns_extractor": (cpu1[1] - cpu0[1]) / max(1, extracted) * 1e9,
@@ -484,7 +486,8 @@ def _throughput(quick: bool) -> list[BenchResult]:
                             "ms", target=50.0, lower_is_better=True,
                             note=f"from the fire to the shot's summary, in 1 ms packets; the "
                                  f"largest {run['behind_at_s']:.2f} s after the fire (the "
-                                 f"window closed at {_seconds(run['closed_s'])} s)"),
+                                 f"window closed at {_seconds(run['closed_s'])} s, the summary "
+                                 f"came at {run['summary_s']:.2f} s)"),
                 BenchResult(NAME, f"{label}: live latency p99", run["p99"] * 1000, "ms",
                             target=50.0, lower_is_better=True,
                             note=f"live skipped {run['skipped'] / 1e6:.1f} M, thinned "

@@ -284,10 +284,12 @@ class _Census:
         self.idle = False
         """The last slice read added (almost) no first event (``CENSUS_IDLE_GROWTH``)."""
 
-    def revisit(self, sector_of_pixel: np.ndarray, held: np.ndarray, t0: int, t_end: int) -> int:
+    def revisit(self, sector_of_pixel: np.ndarray, held: np.ndarray, t0: int, t_end: int,
+                worker: ThreadPoolExecutor) -> int:
         """Read the deferred slices (in ``held``, the revisit store's events) again in full
-        (kernel ``revisit_first_events``), then put the census back in time order; the
-        events read again."""
+        (kernel ``revisit_first_events``, on ``worker``), then put the census back in time
+        order; the events read again. Only the kernel runs on the worker: it holds no GIL,
+        and a niced thread that held it would keep every other thread waiting for it."""
         if not self.deferred:
             return 0
         n = self.n
@@ -295,9 +297,10 @@ class _Census:
         index[self.pixel[:n]] = np.arange(n)
         by_time = np.argsort(self.t[:n], kind="stable")  # the census is in time order already
         spans = np.array(self.deferred, np.int64)
-        n = revisit_first_events(np.zeros_like(self.seen), index, self.seen, sector_of_pixel,
-                                 by_time, held["x"], held["y"], held["t"], spans, np.int64(t0),
-                                 np.int64(t_end), self.pixel, self.t, self.sector, np.int64(n))
+        n = worker.submit(revisit_first_events, np.zeros_like(self.seen), index, self.seen,
+                          sector_of_pixel, by_time, held["x"], held["y"], held["t"], spans,
+                          np.int64(t0), np.int64(t_end), self.pixel, self.t, self.sector,
+                          np.int64(n)).result()
         count = int((spans[:, 1] - spans[:, 0]).sum())
         self.deferred = []
         self.deferred_events = 0
@@ -614,11 +617,9 @@ class LiveExtractor:
         shot's census (and result) is that of reading everything. On the revisit thread:
         the cameras and the recording first (``REVISIT_NICE``)."""
         held = self._revisit_store.events()
-        jobs = {name: self._revisit_worker.submit(census.revisit, self.polars[name].sector, held,
-                                                  track.start_us, track.end_us)
-                for name, census in track.census.items()}
-        for name, job in jobs.items():
-            if job.result():
+        for name, census in track.census.items():
+            if census.revisit(self.polars[name].sector, held, track.start_us, track.end_us,
+                              self._revisit_worker):
                 track.dirty.add(name)
         self._revisit_store.clear()
 

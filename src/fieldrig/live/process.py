@@ -12,11 +12,19 @@
   56 MB array took 7 ms while huge pages were at hand, then 180-220 ms; with 4 kB
   pages 18-24 ms every time. During the simulated shot's burst that stall put the
   cameras 600-700 ms behind real time instead of 80-160 ms.
+- (:func:`keep_freed_memory`, also in the recorder process) glibc's malloc told to keep
+  what the process frees for reuse. Packets are allocated and freed by the thousand a
+  second; by default glibc hands freed memory back to the kernel and faults it in again
+  on the next allocation. When the live queue filled and drained at a shot's close, the
+  camera threads spent half a core each in page faults and the sources fell 60-130 ms
+  behind. This one is not restored on exit: glibc has no call that brings back its
+  adaptive default.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import gc
 import logging
 import mmap
@@ -26,6 +34,11 @@ from collections.abc import Callable, Iterator
 import numpy as np
 
 log = logging.getLogger(__name__)
+
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's malloc.h
+KEEP_ALLOCATIONS_BYTES = 32 << 20
+"""Allocations up to this size come from malloc's heaps (glibc's largest mmap threshold on
+64-bit), so freeing them keeps their pages for the next."""
 
 
 def _hugepage_setter() -> Callable[[bool], bool] | None:
@@ -38,6 +51,19 @@ def _hugepage_setter() -> Callable[[bool], bool] | None:
     return getattr(multiarray, "_set_madvise_hugepage", None)
 
 
+def keep_freed_memory() -> bool:
+    """Have glibc's malloc keep freed memory for reuse: allocations up to
+    ``KEEP_ALLOCATIONS_BYTES`` from its heaps, and the heaps never trimmed. The process's
+    memory stays at its high-water mark. False (nothing changed) without glibc."""
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, KEEP_ALLOCATIONS_BYTES)
+                and mallopt(_M_TRIM_THRESHOLD, 2**31 - 1))
+
+
 @contextlib.contextmanager
 def live_process(switch_interval_s: float) -> Iterator[None]:
     """Run the block with the live path's process settings."""
@@ -48,6 +74,9 @@ def live_process(switch_interval_s: float) -> Iterator[None]:
         advised = None
     else:
         advised = set_hugepages(False)
+    if not keep_freed_memory():
+        log.warning("no glibc malloc to tune: freed packets go back to the kernel and fault "
+                    "in again")
     sys.setswitchinterval(switch_interval_s)
     try:
         yield

@@ -37,6 +37,7 @@ import numpy as np
 from fieldrig.clock import ClockModel
 from fieldrig.errors import FieldrigError
 from fieldrig.events import EVENT_DTYPE, TRIGGER_DTYPE, Packet
+from fieldrig.live.process import keep_freed_memory
 from fieldrig.live.ring import PreTriggerRing
 from fieldrig.live.shm_ring import NO_TIME, PacketRing, RingSpec, close_segment, create_segment
 from fieldrig.live.shot import ShotWindow
@@ -511,6 +512,7 @@ def host_main(conn: Connection, specs: list[RingSpec], progress_name: str, stati
               log_level: int) -> None:
     """The recorder process's entry point (spawned by fieldrig.live.recorder.Recorder)."""
     logging.basicConfig(level=log_level, format="%(levelname)s recorder[%(process)d] %(name)s: %(message)s")
+    keep_freed_memory()  # appends are allocated and freed by the thousand a second
     rings = {spec.camera: PacketRing.attach(spec) for spec in specs}
     progress = RecorderProgress.attach([spec.camera for spec in specs], progress_name)
     progress.table[0, PID] = os.getpid()
