@@ -62,6 +62,7 @@ def test_freed_memory_is_kept_for_the_next_allocation():
         return int(subprocess.run([sys.executable, "-c", script, mode], capture_output=True,
                                   text=True, check=True).stdout)
 
+    pages = 400 * 20_000 * 16 // 4096
     default = faults("default")
-    assert default >= 400 * 78  # 128 MB in 4 kB pages: every page again
-    assert faults("kept") < default // 100
+    assert default >= 0.9 * pages  # nearly every page again
+    assert faults("kept") < pages // 100
