@@ -614,8 +614,8 @@ class LiveExtractor:
 
     def _revisit(self, track: _ShotTrack) -> None:
         """At the close: every slice read thinned (and held) is read again in full, so the
-        shot's census (and result) is that of reading everything. On the revisit thread:
-        the cameras and the recording first (``REVISIT_NICE``)."""
+        shot's census (and result) is that of reading everything. Its kernel runs on the
+        revisit thread: the cameras and the recording first (``REVISIT_NICE``)."""
         held = self._revisit_store.events()
         for name, census in track.census.items():
             if census.revisit(self.polars[name].sector, held, track.start_us, track.end_us,

@@ -16,9 +16,8 @@
   what the process frees for reuse. Packets are allocated and freed by the thousand a
   second; by default glibc hands freed memory back to the kernel and faults it in again
   on the next allocation. When the live queue filled and drained at a shot's close, the
-  camera threads spent half a core each in page faults and the sources fell 60-130 ms
-  behind. This one is not restored on exit: glibc has no call that brings back its
-  adaptive default.
+  camera threads spent half a core each in page faults. This one is not restored on
+  exit: glibc has no call that brings back its adaptive default.
 """
 
 from __future__ import annotations
