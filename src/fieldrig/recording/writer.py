@@ -202,6 +202,9 @@ class _CameraStream:
 
     # -- writes ----------------------------------------------------------------------
     def write_index(self) -> None:
+        """The index rows taken since the last flush; only a flush calls this. A write of a
+        few rows rewrites the index's last chunk (read, checksum, write: about 0.4 ms): per
+        chunk of events, as it was, that cost 3 ns per event when appends are small."""
         if not self.pending_index:
             return
         block = np.concatenate(self.pending_index)
@@ -262,10 +265,9 @@ class _FilterStream(_CameraStream):
             self.buffered = rest
 
     def write_events(self, block: np.ndarray) -> None:
-        """Whole batches after ``stored``; the index rows they complete follow them."""
+        """Whole batches after ``stored``."""
         _write_rows(self.events, block, self.stored)
         self.stored += len(block)
-        self.write_index()
 
     def flush_events(self) -> None:
         """The buffer's whole chunks for good, its partial last chunk kept in the buffer
@@ -326,7 +328,6 @@ class _DirectStream(_CameraStream):
             if self.partial_stored:  # nothing is in flight: the flush wrote it all
                 _write_rows(self.events, self.slot.events, self.stored)
                 self.stored += self.chunk
-                self.write_index()
                 self.partial_stored = False
             else:
                 job = _bshuf.pool().submit(_bshuf.compress_chunk, self.slot.events, self.slot.out,
@@ -339,15 +340,11 @@ class _DirectStream(_CameraStream):
     def write_done(self, keep: int) -> None:
         """Store compressed chunks in order: every one done, and waiting for the oldest
         while more than ``keep`` are in flight (bounds memory when compression lags)."""
-        wrote = False
         while self.in_flight and (len(self.in_flight) > keep or self.in_flight[0][1].done()):
             slot, job = self.in_flight.popleft()
             _write_chunk(self.events, job.result(), self.stored, self.stored + self.chunk)
             self.stored += self.chunk
             self.free.append(slot)
-            wrote = True
-        if wrote:
-            self.write_index()
 
     def flush_events(self) -> None:
         """Every chunk in flight, then the partial last chunk (see the class doc)."""
