@@ -57,6 +57,7 @@ from fieldrig.recording.layout import (
     io_reason,
 )
 from fieldrig.recording.tree import write_tree
+from fieldrig.recording.writeback import KEEP_CACHED_BYTES, WriteBehind
 from fieldrig.station import Station
 
 log = logging.getLogger(__name__)
@@ -362,13 +363,16 @@ class ShotWriter:
 
     ``compression`` is a name from :data:`fieldrig.recording.layout.COMPRESSIONS`;
     readers need ``import hdf5plugin`` for any filter but ``none`` and ``gzip-4``.
+    Each :meth:`flush` leaves the newest ``keep_cached_bytes`` of the file in the page
+    cache and lets go of the rest once it is on disk (:mod:`fieldrig.recording.writeback`).
     """
 
     def __init__(self, path: str | Path, station: Station, shot_id: str, label: str = "",
                  truth: dict[str, Any] | None = None, compression: str = DEFAULT_COMPRESSION,
                  chunk_events: int = DEFAULT_CHUNK_EVENTS,
                  index_step_us: int = DEFAULT_INDEX_STEP_US,
-                 clocks: dict[str, ClockModel] | None = None) -> None:
+                 clocks: dict[str, ClockModel] | None = None,
+                 keep_cached_bytes: int = KEEP_CACHED_BYTES) -> None:
         if chunk_events <= 0 or index_step_us <= 0:
             raise RecordingError(f"{path}: chunk_events and index_step_us must be positive")
         self.path = Path(path)
@@ -391,6 +395,7 @@ class ShotWriter:
             self._file.swmr_mode = True
             self._flush_locked()
             self._hold = _hold_shared_lock(self.path)
+            self._write_behind = WriteBehind(self._file.id.get_vfd_handle(), keep_cached_bytes)
         except BaseException:
             self._file.close()
             raise
@@ -492,10 +497,16 @@ class ShotWriter:
             self._stream(camera).dropped += int(n)
 
     def flush(self) -> None:
-        """Make everything appended so far durable and visible to SWMR readers."""
+        """Make everything appended so far durable and visible to SWMR readers; start it
+        to disk and let go of the older part of the file from the page cache
+        (:mod:`fieldrig.recording.writeback`)."""
         with self._lock:
             self._usable()
             self._flush_locked()
+            try:
+                self._write_behind.advance()
+            except OSError as error:
+                raise self._fail(error, None, "writing to disk") from error
 
     def _flush_locked(self, complete: bool = False) -> None:
         camera = None
