@@ -1,5 +1,6 @@
 """Write-behind: flushed parts of a shot file go to disk and leave the page cache, the
-newest part stays, and the data read back is what was written."""
+newest part stays, and the data read back is what was written; errors the disk reports
+fail the writer."""
 
 from __future__ import annotations
 
@@ -71,6 +72,8 @@ def test_write_behind_keeps_only_the_newest_part_cached(disk_dir):
             f.write(data[start:start + step])
             f.flush()
             write_behind.advance()
+            assert write_behind.wait(timeout_s=60)
+        assert write_behind.close() is None
         assert write_behind.enabled
         assert write_behind.dropped_through == len(data) - keep
     # Without it the whole file stays cached: the bound below is the write-behind's doing.
@@ -81,13 +84,14 @@ def test_write_behind_keeps_only_the_newest_part_cached(disk_dir):
 
 def test_flushed_shot_file_leaves_the_cache_and_reads_back(disk_dir, station):
     path = disk_dir / "shot.h5"
-    events = synthetic_events(400_000, "random", seed=5, t_start=T_START)
+    events = synthetic_events(2_000_000, "random", seed=5, t_start=T_START)
     with ShotWriter(path, station, "wb", chunk_events=8192, keep_cached_bytes=0) as writer:
-        for start in range(0, len(events), 50_000):
-            writer.append("middle", events[start:start + 50_000])
+        for start in range(0, len(events), 100_000):
+            writer.append("middle", events[start:start + 100_000])
             writer.flush()
-            # HDF5 rewrites a little before the end (metadata, index, the partial chunk).
-            assert _cached_bytes(path) < path.stat().st_size // 4
+    # Cached still: what the close wrote, and what HDF5 rewrote before the end (metadata,
+    # the index, the partial chunk).
+    assert _cached_bytes(path) < path.stat().st_size // 4
     with ShotReader(path) as reader:
         np.testing.assert_array_equal(reader.events("middle"), events)
         window = reader.events("middle", T_START + 2_000, T_START + 3_000)
@@ -109,8 +113,11 @@ def test_disk_write_error_fails_the_writer_and_keeps_flushed_data(tmp_path, stat
     monkeypatch.setattr(WriteBehind, "_sync", failed_write)
     monkeypatch.setattr(writer._write_behind, "enabled", True)
     writer.append("middle", events[50_000:])
+    # The thread meets the error after this flush or the one before (it works behind the
+    # writer): the next call of the writer's that looks says so.
     with pytest.raises(RecordingError, match=r"eio.h5: writing to disk failed: .*Input/output"):
         writer.flush()
+        writer.close()
     writer.close()
     with ShotReader(path) as reader:
         assert not reader.complete
@@ -131,6 +138,8 @@ def test_unsupported_file_system_turns_write_behind_off(tmp_path, monkeypatch):
         f.flush()
         write_behind = WriteBehind(f.fileno(), keep_cached_bytes=0)
         write_behind.advance()
+        assert write_behind.wait(timeout_s=60)
         write_behind.advance()
+        assert write_behind.close() is None
     assert not write_behind.enabled
     assert len(calls) == 1

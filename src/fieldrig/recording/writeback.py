@@ -6,8 +6,9 @@ of it in the page cache and writes it back in bursts once a tenth of memory is d
 Measured on the 2-core machine (writing 3 x 8,000 compressed chunks): a chunk's write cost
 120-140 us of CPU while the cache grew into memory used before, then 370-570 us, and the
 recorder fell behind. With the written range started to disk at every flush and dropped
-from the cache a little later, it stayed at 170-185 us. On Linux only
-(``sync_file_range``); elsewhere :class:`WriteBehind` does nothing.
+from the cache a little later, it stayed at 170-185 us. The calls take 20-40 ms per flush at that rate, so they run on a
+thread of their own, not in the writer's. On Linux only (``sync_file_range``); elsewhere
+:class:`WriteBehind` does nothing.
 
 The newest ``keep_cached_bytes`` stay cached: what HDF5 rewrites near the end of the
 file (the partial last chunk, the index) and what an analysis right after a short shot
@@ -20,6 +21,7 @@ import ctypes
 import errno
 import logging
 import os
+import threading
 from collections.abc import Callable
 
 log = logging.getLogger(__name__)
@@ -45,7 +47,8 @@ _SYNC_FILE_RANGE = _sync_file_range() if hasattr(os, "posix_fadvise") else None
 
 
 class WriteBehind:
-    """Call :meth:`advance` after each flush of the file open at ``fd``."""
+    """Write-behind for the file open at ``fd``, on a thread of its own: call
+    :meth:`advance` after each flush, :meth:`close` before closing the file."""
 
     def __init__(self, fd: int, keep_cached_bytes: int = KEEP_CACHED_BYTES) -> None:
         if keep_cached_bytes < 0:
@@ -57,17 +60,72 @@ class WriteBehind:
         """Bytes before this offset have been given to the disk."""
         self.dropped_through = 0
         """Bytes before this offset are on disk and were let go from the cache."""
+        self._wanted = 0
+        self._done = 0
+        self._error: OSError | None = None
+        self._closing = False
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
 
     def advance(self) -> None:
-        """Start writing to disk what the file gained since the last call, then wait for
-        what lies more than ``keep_cached_bytes`` before its end to be on disk (started a
-        call earlier: normally done already) and drop it from the cache.
+        """Hand the thread the file's end now: it starts to disk what the file gained, waits
+        for what lies more than ``keep_cached_bytes`` before the end to be on disk (started
+        a call earlier: normally done already) and drops that from the cache.
 
-        Raises OSError if the disk reports a failed write (EIO, ENOSPC).
+        Raises the OSError the thread met since (a failed write the disk reported: EIO,
+        ENOSPC); the thread has stopped then.
         """
-        if not self.enabled:
-            return
-        end = os.fstat(self.fd).st_size
+        with self._cond:
+            if self._error is not None:
+                raise self._error
+            if not self.enabled or self._closing:
+                return
+            self._wanted = os.fstat(self.fd).st_size
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="shot-write-behind",
+                                                daemon=True)
+                self._thread.start()
+            self._cond.notify_all()
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Wait until the thread has done what it was handed (or stopped); False on timeout."""
+        with self._cond:
+            return self._cond.wait_for(
+                lambda: self._done >= self._wanted or self._error is not None or
+                not self.enabled, timeout_s)
+
+    def close(self) -> OSError | None:
+        """Finish what was handed, stop the thread; the error it met, if any."""
+        with self._cond:
+            self._closing = True
+            self._cond.notify_all()
+            thread = self._thread
+        if thread is not None:
+            thread.join()
+        return self._error
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._wanted > self._done or self._closing)
+                if self._wanted <= self._done:  # closing, nothing left
+                    return
+                end = self._wanted
+            try:
+                self._write_behind(end)
+            except OSError as error:
+                log.error("write-behind: %s", error)
+                with self._cond:
+                    self._error = error
+                    self._cond.notify_all()
+                return
+            with self._cond:
+                self._done = end
+                self._cond.notify_all()
+                if not self.enabled:
+                    return
+
+    def _write_behind(self, end: int) -> None:
         if end > self.started_through and not self._sync(self.started_through, end, _WRITE):
             return
         self.started_through = max(self.started_through, end)

@@ -497,9 +497,9 @@ class ShotWriter:
             self._stream(camera).dropped += int(n)
 
     def flush(self) -> None:
-        """Make everything appended so far durable and visible to SWMR readers; start it
-        to disk and let go of the older part of the file from the page cache
-        (:mod:`fieldrig.recording.writeback`)."""
+        """Make everything appended so far durable and visible to SWMR readers; the
+        write-behind thread then starts it to disk and lets go of the older part of the
+        file from the page cache (:mod:`fieldrig.recording.writeback`)."""
         with self._lock:
             self._usable()
             self._flush_locked()
@@ -534,6 +534,7 @@ class ShotWriter:
                 if not self._failed:
                     self._flush_locked(complete=True)
             finally:
+                behind = self._write_behind.close()  # its thread uses the file's descriptor
                 try:
                     self._file.close()
                 except (OSError, RuntimeError) as error:
@@ -541,6 +542,8 @@ class ShotWriter:
                                          f"{io_reason(error)}") from error
                 finally:
                     self._hold.close()  # before the reopen below, which locks the file
+            if behind is not None and not self._failed:
+                raise self._fail(behind, None, "writing to disk")
             if not self._failed:
                 self._write_final_attributes()
 
