@@ -48,10 +48,10 @@ log = logging.getLogger(__name__)
 TURN_EVENTS = 2_000_000
 """At most this many events (32 MB) of one camera per turn."""
 _IDLE_WAIT_S = 0.002
+"""With every ring empty, wait this long for a message before looking again."""
 _EARLY_SPAN_US = 1_200_000
 """Kept of what comes before the Arm message (the longest pre-trigger window and margin):
 the daemon puts packets in the rings only once a shot is armed."""
-"""With every ring empty, wait this long for a message before looking again."""
 
 
 class ShotFileWriter(Protocol):
