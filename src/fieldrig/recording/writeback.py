@@ -3,12 +3,12 @@ page cache once they are there.
 
 A shot at 3 x 20 M events/s writes about 190 MB/s. Left to itself, the kernel keeps all
 of it in the page cache and writes it back in bursts once a tenth of memory is dirty.
-Measured on the 2-core machine (writing 3 x 8,000 compressed chunks): a chunk's write cost
-120-140 us of CPU while the cache grew into memory used before, then 370-570 us, and the
-recorder fell behind. With the written range started to disk at every flush and dropped
-from the cache a little later, it stayed at 170-185 us. The calls take 20-40 ms per flush at that rate, so they run on a
-thread of their own, not in the writer's. On Linux only (``sync_file_range``); elsewhere
-:class:`WriteBehind` does nothing.
+Measured on the 2-core machine (3 x 8,000 compressed chunks into one file): a chunk's
+write cost 120-140 us of CPU for the first 2-4 GB, then 370-570 us, and the recorder
+fell behind. With the written range started to disk at every flush and dropped from the
+cache a little later, it stayed at 170-185 us. The calls take 20-40 ms per flush at that
+rate, so they run on a thread of their own, not in the writer's. On Linux only
+(``sync_file_range``); elsewhere :class:`WriteBehind` does nothing.
 
 The newest ``keep_cached_bytes`` stay cached: what HDF5 rewrites near the end of the
 file (the partial last chunk, the index) and what an analysis right after a short shot
