@@ -204,8 +204,8 @@ class _CameraStream:
     # -- writes ----------------------------------------------------------------------
     def write_index(self) -> None:
         """The index rows taken since the last flush; only a flush calls this. A write of a
-        few rows rewrites the index's last chunk (read, checksum, write: about 0.4 ms): per
-        chunk of events, as it was, that cost 3 ns per event when appends are small."""
+        few rows rewrites the index's last chunk (read, checksum, write: about 0.4 ms);
+        after every chunk of events that would cost 3 ns per event when appends are small."""
         if not self.pending_index:
             return
         block = np.concatenate(self.pending_index)
