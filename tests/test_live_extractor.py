@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fieldrig import physics
-from fieldrig.events import Packet
+from fieldrig.events import EVENT_DTYPE, TRIGGER_DTYPE, Packet
 from fieldrig.live.bus import PacketBus
 from fieldrig.live.extractor import LiveExtractor
 from fieldrig.live.rig import RigSettings
@@ -93,7 +93,7 @@ def test_fed_the_whole_shot_the_live_result_is_the_offline_result(extractor, sta
 def test_a_shot_counts_only_the_skipped_events_of_its_window(station, tmp_path):
     import numpy as np
 
-    from fieldrig.events import EVENT_DTYPE, empty_triggers
+    from fieldrig.events import empty_triggers
 
     machine = ShotMachine(tmp_path / "audit.jsonl")
     rig = SimpleNamespace(station=station, bus=PacketBus(), machine=machine,
@@ -250,32 +250,42 @@ def test_thinning_reads_less_while_behind_and_everything_once_caught_up():
 def test_while_the_recording_is_behind_the_extractor_reads_thinned(station, tmp_path):
     """On 2 cores the CPU the live pass saves is the recorder's: while a lossless consumer
     (the recorder's rings) is fuller than RECORDING_BEHIND_FILL, fresh packets are read
-    thinned too; what was passed over is read again at the close."""
+    thinned too; what was passed over is read again at the close. The fill is looked up
+    once per FILL_LOOKUP_PERIOD_S, not per packet."""
     import numpy as np
 
     from fieldrig.live.bus import Delivery
-    from fieldrig.live.extractor import RECORDING_BEHIND_FILL
+    from fieldrig.live.extractor import FILL_LOOKUP_PERIOD_S, RECORDING_BEHIND_FILL
 
     machine = ShotMachine(tmp_path / "audit.jsonl")
     bus = PacketBus()
     recording = bus.subscribe("recorder", 1_000_000, lossless=True)
     rig = SimpleNamespace(station=station, bus=bus, machine=machine,
                           settings=RigSettings(shots_dir=tmp_path))
-    live = LiveExtractor(rig.station, rig.machine, rig.bus, rig.settings)  # not started: this test drives it
+    now_ns = [time.monotonic_ns()]
+    live = LiveExtractor(rig.station, rig.machine, rig.bus, rig.settings,
+                         clock_ns=lambda: now_ns[0])  # not started: this test drives it
     sim = fire(live, machine)
     t0 = FIRE_US + 8000
-    events, triggers = sim.window("middle", t0, t0 + 1000)
-    backlog = np.zeros(int(1_000_000 * RECORDING_BEHIND_FILL) + 1, events.dtype)
-    recording.put(Packet("middle", backlog, triggers[:0], 0, 1))
+
+    def consume(k: int) -> None:  # the k-th millisecond after t0, fresh
+        events, triggers = sim.window("middle", t0 + 1000 * k, t0 + 1000 * (k + 1))
+        live._consume(Delivery(Packet("middle", events, triggers, t0 + 1000 * k,
+                                      t0 + 1000 * (k + 1)), now_ns[0]))
+
+    backlog = np.zeros(int(1_000_000 * RECORDING_BEHIND_FILL) + 1, EVENT_DTYPE)
+    recording.put(Packet("middle", backlog, np.zeros(0, TRIGGER_DTYPE), 0, 1))
     assert bus.lossless_fill() > RECORDING_BEHIND_FILL
-    live._consume(Delivery(Packet("middle", events, triggers, t0, t0 + 1000),
-                           time.monotonic_ns()))
+    consume(0)
     assert live.stats()["keep_every"] == 2 and live.stats()["thinned_events"] > 0
     recording.drain()
     assert bus.lossless_fill() == 0.0
-    later, _ = sim.window("middle", t0 + 1000, t0 + 2000)
-    live._consume(Delivery(Packet("middle", later, triggers[:0], t0 + 1000, t0 + 2000),
-                           time.monotonic_ns()))
+    consume(1)  # within the lookup period: still read as if behind
+    assert live.stats()["keep_every"] == 4
+    now_ns[0] += int(FILL_LOOKUP_PERIOD_S * 1e9)
+    consume(2)
+    assert live.stats()["keep_every"] == 2  # caught up: halved towards reading everything
+    consume(3)
     assert live.stats()["keep_every"] == 1
 
 

@@ -103,6 +103,8 @@ RECORDING_BEHIND_FILL = 0.05
 """While the recorder's rings are fuller than this (5 % of 1 GiB: about 60 ms at 3 x 20 M
 events/s), the extractor reads thinned whatever its own queue: the recording comes first,
 and on 2 cores the CPU the extractor saves is the recorder's."""
+FILL_LOOKUP_PERIOD_S = 0.005
+"""How often the extractor looks up how full the recorder's rings are."""
 THIN_BEHIND_S = 0.05
 """A slice that waited longer than this, with more waiting, halves what is read."""
 THIN_CAUGHT_UP_S = 0.02
@@ -416,6 +418,9 @@ class LiveExtractor:
         self._skipped_by_camera: dict[str, int] = {}
         self.subscription.on_drop = self._count_skipped
         self.thinning = Thinning(settings.live_max_keep_every)
+        self._behind = False
+        """The recording was behind at the last look (:meth:`_recording_behind`)."""
+        self._fill_looked_up_ns = -(1 << 62)
         self._revisit_store = _RevisitStore(settings.live_max_revisit_events)
         self._revisit_worker = ThreadPoolExecutor(1, thread_name_prefix="live-revisit",
                                                   initializer=_lower_priority)
@@ -585,11 +590,14 @@ class LiveExtractor:
             return
         t = events["t"]
         first = (int(t[0]) // SLICE_US + 1) * SLICE_US if len(t) else packet.t_end
-        ends = [*range(first, packet.t_end, SLICE_US), packet.t_end]
-        cuts = [*time_cuts(t, np.array(ends[:-1], np.int64)).tolist(), len(t)]
+        if first >= packet.t_end:  # one slice (the usual packet): no cut to search for
+            ends, cuts = [packet.t_end], [len(t)]
+        else:
+            ends = [*range(first, packet.t_end, SLICE_US), packet.t_end]
+            cuts = [*time_cuts(t, np.array(ends[:-1], np.int64)).tolist(), len(t)]
         start = 0
         max_age_ns = self.subscription.max_age_ns
-        recording_behind = self.bus.lossless_fill() > RECORDING_BEHIND_FILL
+        recording_behind = self._recording_behind()
         for end, cut in zip(ends, cuts, strict=True):
             waited_ns = self._clock_ns() - delivery.arrived_ns
             more_waiting = self.subscription.queued() > 0
@@ -611,6 +619,16 @@ class LiveExtractor:
             census.newest_us = max(census.newest_us, end)
             track.dirty.add(name)
         self._refit()
+
+    def _recording_behind(self) -> bool:
+        """Whether the recorder's rings are fuller than ``RECORDING_BEHIND_FILL``, looked up
+        at most every ``FILL_LOOKUP_PERIOD_S`` (a look reads every ring's header: per packet
+        it cost a tenth of the extractor's time at 3 x 20 M events/s)."""
+        now = self._clock_ns()
+        if now - self._fill_looked_up_ns >= FILL_LOOKUP_PERIOD_S * 1e9:
+            self._fill_looked_up_ns = now
+            self._behind = self.bus.lossless_fill() > RECORDING_BEHIND_FILL
+        return self._behind
 
     def _revisit(self, track: _ShotTrack) -> None:
         """At the close: every slice read thinned (and held) is read again in full, so the
