@@ -391,6 +391,50 @@ def test_direct_chunks_are_the_filter_s_chunks(tmp_path, station, monkeypatch, f
         np.testing.assert_array_equal(f["cameras/middle/events"][()], events)
 
 
+class _LazyPool:
+    """A compression pool that runs a job only once its result is asked for: whatever the
+    writer has not waited for when an append returns is still to run."""
+
+    def __init__(self, caller_events: np.ndarray) -> None:
+        self.caller_events = caller_events
+        self.borrowed = 0
+        """Jobs given a chunk of the caller's memory rather than a copy."""
+
+    def submit(self, fn, chunk, *args):
+        self.borrowed += np.shares_memory(chunk, self.caller_events)
+        class Job:
+            value = None
+
+            def done(self) -> bool:
+                return self.value is not None
+
+            def result(self):
+                if self.value is None:
+                    self.value = fn(chunk, *args)
+                return self.value
+
+        return Job()
+
+
+def test_whole_chunks_are_compressed_from_the_callers_memory_before_append_returns(
+        tmp_path, station, monkeypatch):
+    """An append's whole chunks are compressed where they lie (the recorder's shared ring),
+    not copied first; the append returns only once they are, so the caller may reuse
+    its memory at once (the ring gives it to a camera)."""
+    events = synthetic_events(5 * 8192 + 3000, "random", seed=3, t_start=T_START)
+    appended = events.copy()
+    head = 3000  # fills the slot's first part: the whole chunks after it are borrowed
+    pool = _LazyPool(events)
+    monkeypatch.setattr(_bshuf, "pool", lambda: pool)
+    with ShotWriter(tmp_path / "reuse.h5", station, "reuse", chunk_events=8192) as writer:
+        writer.append("middle", events[:head].copy())
+        writer.append("middle", events[head:])
+        events[:] = np.zeros(1, EVENT_DTYPE)  # the caller's memory, reused
+    assert pool.borrowed == 4  # 8192 - 3000 copied to fill the slot; four whole chunks; the rest copied
+    with ShotReader(tmp_path / "reuse.h5") as reader:
+        np.testing.assert_array_equal(reader.events("middle"), appended)
+
+
 def test_direct_flush_makes_the_partial_chunk_visible_and_rewrites_it(tmp_path, station):
     """After each flush the file holds exactly what was appended, the partial last chunk
     included; appends after it fill that chunk and it is stored again."""

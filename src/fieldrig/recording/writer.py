@@ -20,7 +20,7 @@ import logging
 import threading
 import time
 from collections import deque
-from concurrent.futures import Future
+from concurrent.futures import Future, wait
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
@@ -295,7 +295,9 @@ class _Slot:
 class _DirectStream(_CameraStream):
     """Bitshuffle + LZ4 done by the writer (docs/adr/0005): each chunk, once full, is
     compressed on the shared pool while appends go on, then stored in order with
-    ``write_direct_chunk``; the file is the same as with :class:`_FilterStream`.
+    ``write_direct_chunk``; the file is the same as with :class:`_FilterStream`. Whole
+    chunks of an append that start at a chunk boundary are compressed from the
+    caller's memory, and the append waits for them: the caller has it back on return.
 
     A flush stores the partial last chunk through HDF5's filter, and that chunk is
     stored through it again once full: a failed write that rewrites a stored chunk
@@ -319,24 +321,52 @@ class _DirectStream(_CameraStream):
 
     def store(self, events: np.ndarray) -> None:
         raw, taken = _raw(events), 0
-        while taken < len(raw):
-            n = min(self.chunk - self.filled, len(raw) - taken)
-            self.slot.raw[self.filled:self.filled + n] = raw[taken:taken + n]
-            self.filled += n
-            taken += n
-            if self.filled < self.chunk:
-                break
-            if self.partial_stored:  # nothing is in flight: the flush wrote it all
-                _write_rows(self.events, self.slot.events, self.stored)
-                self.stored += self.chunk
-                self.partial_stored = False
-            else:
-                job = _bshuf.pool().submit(_bshuf.compress_chunk, self.slot.events, self.slot.out,
-                                           self.checksum)
-                self.in_flight.append((self.slot, job))
-                self.slot = self.free.pop() if self.free else _Slot(self.chunk)
-            self.filled = 0
+        borrowed = False  # a chunk in flight is compressed from ``events``: wait before returning
+        contiguous = events.flags.c_contiguous
+        try:
+            while taken < len(raw):
+                if self.filled == 0 and contiguous and len(raw) - taken >= self.chunk:
+                    # A whole chunk of the caller's: compressed where it lies, not copied
+                    # first (the copy was a tenth of the recorder's CPU when behind).
+                    self._submit(self._next_slot(), events[taken:taken + self.chunk])
+                    borrowed = True
+                    taken += self.chunk
+                    self.write_done(MAX_CHUNKS_IN_FLIGHT)
+                    continue
+                taken = self._copy_in(raw, taken)
+            self.write_done(0 if borrowed else MAX_CHUNKS_IN_FLIGHT)
+        except BaseException:
+            if borrowed:  # no compression thread may read the caller's memory once it has it back
+                wait([job for _, job in self.in_flight])
+            raise
+
+    def _copy_in(self, raw: np.ndarray, taken: int) -> int:
+        """Copy events of ``raw`` from ``taken`` into the slot, up to its end; a full slot
+        goes to be compressed. Returns how far ``raw`` is taken."""
+        n = min(self.chunk - self.filled, len(raw) - taken)
+        self.slot.raw[self.filled:self.filled + n] = raw[taken:taken + n]
+        self.filled += n
+        taken += n
+        if self.filled < self.chunk:
+            return taken
+        if self.partial_stored:  # nothing is in flight: the flush wrote it all
+            _write_rows(self.events, self.slot.events, self.stored)
+            self.stored += self.chunk
+            self.partial_stored = False
+        else:
+            self._submit(self.slot, self.slot.events)
+            self.slot = self._next_slot()
+        self.filled = 0
         self.write_done(MAX_CHUNKS_IN_FLIGHT)
+        return taken
+
+    def _next_slot(self) -> _Slot:
+        return self.free.pop() if self.free else _Slot(self.chunk)
+
+    def _submit(self, slot: _Slot, chunk: np.ndarray) -> None:
+        """Compress ``chunk`` (contiguous, whole) into ``slot``'s output on the pool."""
+        job = _bshuf.pool().submit(_bshuf.compress_chunk, chunk, slot.out, self.checksum)
+        self.in_flight.append((slot, job))
 
     def write_done(self, keep: int) -> None:
         """Store compressed chunks in order: every one done, and waiting for the oldest
