@@ -467,38 +467,74 @@ def _decode_cost_ns() -> float:
         return (time.thread_time() - start) / (3 * len(events)) * 1e9
 
 
+RUNS_AT_TARGET = 3
+"""Shots at the target rate in a full run: on a shared 2-core machine one 30 s shot can
+meet every target and the next miss one, so the rows give the worst run and every run."""
+
+
+def _per_run(runs: list[dict], key: str, scale: float = 1.0, digits: int = 0) -> str:
+    return ", ".join(f"{run[key] * scale:.{digits}f}" for run in runs)
+
+
+def _meets_every_target(run: dict) -> bool:
+    return (run["drops"] == 0 and run["behind_ms"] <= 50.0 and run["p99"] * 1000 <= 50.0
+            and run["at_risk_ms"] <= 1000.0)
+
+
 def _throughput(quick: bool) -> list[BenchResult]:
     # The target is 3 x 20 M events/s for 30 s; 3 x 30 is the aim.
     seconds = 3.0 if quick else 30.0
-    rates = [20e6] if quick else [20e6, 30e6]
+    rates = [(20e6, 1 if quick else RUNS_AT_TARGET)] + ([] if quick else [(30e6, 1)])
     load = _load()
-    results, stages = [], None
+    results, stages = [], []
     with tempfile.TemporaryDirectory() as tmp:
-        for rate in rates:
-            run = _sustained(rate, seconds, Path(tmp))
+        for rate, repeats in rates:
+            runs = [_sustained(rate, seconds, Path(tmp)) for _ in range(repeats)]
             label = f"3 x {rate / 1e6:g} M events/s for {seconds:g} s"
+            worst = f"worst of {repeats} shots; per shot: " if repeats > 1 else ""
             results += [
-                BenchResult(NAME, f"{label}: recorder drops", float(run["drops"]), "events",
-                            target=0.0, lower_is_better=True,
-                            note=f"{run['events'] / 1e6:.0f} M events written, ended by "
-                                 f"{run['ended_by']}; {load}"),
-                BenchResult(NAME, f"{label}: sources behind schedule, largest", run["behind_ms"],
+                BenchResult(NAME, f"{label}: recorder drops", float(max(r["drops"] for r in runs)),
+                            "events", target=0.0, lower_is_better=True,
+                            note=f"{worst}{_per_run(runs, 'drops', 1e-6, 1)} M dropped of "
+                                 f"{_per_run(runs, 'events', 1e-6)} M written, ended by "
+                                 f"{runs[-1]['ended_by']}; {load}"),
+                BenchResult(NAME, f"{label}: sources behind schedule, largest",
+                            max(r["behind_ms"] for r in runs), "ms", target=50.0,
+                            lower_is_better=True,
+                            note=f"{worst}{_per_run(runs, 'behind_ms')} ms, at "
+                                 f"{_per_run(runs, 'behind_at_s', digits=2)} s after the fire; "
+                                 f"from the fire to the shot's summary, in 1 ms packets (the "
+                                 f"window closed at {_seconds(runs[-1]['closed_s'])} s, the "
+                                 f"summary came at {runs[-1]['summary_s']:.2f} s)"),
+                BenchResult(NAME, f"{label}: live latency p99", max(r["p99"] for r in runs) * 1000,
                             "ms", target=50.0, lower_is_better=True,
-                            note=f"from the fire to the shot's summary, in 1 ms packets; the "
-                                 f"largest {run['behind_at_s']:.2f} s after the fire (the "
-                                 f"window closed at {_seconds(run['closed_s'])} s, the summary "
-                                 f"came at {run['summary_s']:.2f} s)"),
-                BenchResult(NAME, f"{label}: live latency p99", run["p99"] * 1000, "ms",
-                            target=50.0, lower_is_better=True,
-                            note=f"live skipped {run['skipped'] / 1e6:.1f} M, thinned "
-                                 f"{run['thinned'] / 1e6:.1f} M (uniform random pixels, the "
-                                 "same in every packet)"),
-                BenchResult(NAME, f"{label}: data at risk, largest", run["at_risk_ms"], "ms",
-                            target=1000.0, lower_is_better=True,
-                            note="received by the daemon minus flushed to the file, per "
-                                 "camera, sampled every 50 ms"),
+                            note=f"{worst}{_per_run(runs, 'p99', 1000, 1)} ms; live skipped "
+                                 f"{runs[-1]['skipped'] / 1e6:.1f} M, thinned "
+                                 f"{runs[-1]['thinned'] / 1e6:.1f} M (uniform random pixels, "
+                                 "the same in every packet)"),
+                BenchResult(NAME, f"{label}: data at risk, largest",
+                            max(r["at_risk_ms"] for r in runs), "ms", target=1000.0,
+                            lower_is_better=True,
+                            note=f"{worst}{_per_run(runs, 'at_risk_ms')} ms; received by the "
+                                 "daemon minus flushed to the file, per camera, sampled every "
+                                 "50 ms"),
             ]
-            stages = stages or run
+            if repeats > 1:
+                results.append(BenchResult(
+                    NAME, f"{label}: shots that met every target",
+                    float(sum(_meets_every_target(r) for r in runs)), "shots",
+                    target=float(repeats),
+                    note="no drop, sources within 50 ms, live p99 within 50 ms, data at risk "
+                         "within 1 s"))
+            stages = stages or runs
+
+    def stage(key: str) -> float:
+        return float(np.median([run[key] for run in stages]))
+
+    def spread(key: str) -> str:
+        return f"median of {len(stages)} shots ({_per_run(stages, key, digits=1)})" \
+            if len(stages) > 1 else "one shot"
+
     results += [
         BenchResult(NAME, "CPU per event: decode (EVT3 clustered, 1 thread)", _decode_cost_ns(),
                     "ns/event", lower_is_better=True, note="not in the synthetic run's path"),
@@ -506,14 +542,17 @@ def _throughput(quick: bool) -> list[BenchResult]:
                     "ns/event", lower_is_better=True, note="publish of 1 ms packets at 20 M "
                     "events/s, one thread alone"),
         BenchResult(NAME, "CPU per event: camera threads in the 3 x 20 run",
-                    stages["ns_camera_threads"], "ns/event", lower_is_better=True,
-                    note="synthetic source copy + clock conversion + bus publish"),
+                    stage("ns_camera_threads"), "ns/event", lower_is_better=True,
+                    note=f"synthetic source copy + clock conversion + bus publish; "
+                         f"{spread('ns_camera_threads')}"),
         BenchResult(NAME, "CPU per event: recorder process in the 3 x 20 run",
-                    stages["ns_recorder"], "ns/event", lower_is_better=True,
-                    note="all its threads (compression pool included), per event written"),
+                    stage("ns_recorder"), "ns/event", lower_is_better=True,
+                    note=f"all its threads (compression pool included), per event written; "
+                         f"{spread('ns_recorder')}"),
         BenchResult(NAME, "CPU per event: live extractor in the 3 x 20 run",
-                    stages["ns_extractor"], "ns/event", lower_is_better=True,
-                    note="its thread, per event it was handed (thinned ones included)"),
+                    stage("ns_extractor"), "ns/event", lower_is_better=True,
+                    note=f"its thread, per event it was handed (thinned ones included); "
+                         f"{spread('ns_extractor')}"),
     ]
     return results
 
