@@ -124,6 +124,40 @@ def test_disk_write_error_fails_the_writer_and_keeps_flushed_data(tmp_path, stat
         np.testing.assert_array_equal(reader.events("middle"), events)
 
 
+def test_a_disk_error_met_at_the_close_leaves_the_file_incomplete(tmp_path, station,
+                                                                   monkeypatch):
+    """The thread works behind the writer: on a loaded machine it meets the last flush's
+    error only while the writer closes. The file must not say complete then."""
+    import threading
+
+    path = tmp_path / "late.h5"
+    events = synthetic_events(50_000, "random", seed=7, t_start=T_START)
+    writer = ShotWriter(path, station, "late", chunk_events=8192)
+    closing = threading.Event()
+
+    def write_failing_once_closing(self, start, stop, flags):
+        closing.wait()  # held back until the close has begun
+        raise OSError(errno.EIO, "writing to disk: Input/output error")
+
+    close_write_behind = WriteBehind.close
+
+    def close(self):
+        closing.set()
+        return close_write_behind(self)
+
+    monkeypatch.setattr(WriteBehind, "_sync", write_failing_once_closing)
+    monkeypatch.setattr(WriteBehind, "close", close)
+    monkeypatch.setattr(writer._write_behind, "enabled", True)
+    writer.append("middle", events)
+    writer.flush()  # hands the thread the file's end; it waits in its write
+    with pytest.raises(RecordingError, match=r"late.h5: writing to disk failed: .*Input/output"):
+        writer.close()
+    monkeypatch.undo()
+    with ShotReader(path) as reader:
+        assert not reader.complete
+        np.testing.assert_array_equal(reader.events("middle"), events)
+
+
 def test_unsupported_file_system_turns_write_behind_off(tmp_path, monkeypatch):
     calls = []
 

@@ -545,14 +545,17 @@ class ShotWriter:
                 camera = stream.name
                 stream.flush()
             camera = None
-            state = np.zeros(1, SHOT_STATE_DTYPE)
-            state["fire_time_us"] = NO_FIRE_TIME if self._fire_time_us is None else self._fire_time_us
-            state["complete"] = complete
-            state["flushed_unix"] = time.time()
-            self._state.write_direct(state)
-            self._file.flush()
+            self._write_shot_state(complete)
         except (OSError, RuntimeError) as error:
             raise self._fail(error, camera, "flush") from error
+
+    def _write_shot_state(self, complete: bool) -> None:
+        state = np.zeros(1, SHOT_STATE_DTYPE)
+        state["fire_time_us"] = NO_FIRE_TIME if self._fire_time_us is None else self._fire_time_us
+        state["complete"] = complete
+        state["flushed_unix"] = time.time()
+        self._state.write_direct(state)
+        self._file.flush()
 
     def close(self) -> None:
         """Flush, close, then mirror the final values into attributes (see module doc)."""
@@ -562,9 +565,19 @@ class ShotWriter:
             self._closed = True
             try:
                 if not self._failed:
-                    self._flush_locked(complete=True)
+                    self._flush_locked()  # everything; the state still says incomplete
+                # Complete only once the write-behind thread has done what it was handed
+                # without an error from the disk.
+                behind = self._write_behind.close()
+                if behind is not None and not self._failed:
+                    raise self._fail(behind, None, "writing to disk")
+                if not self._failed:
+                    try:
+                        self._write_shot_state(complete=True)
+                    except (OSError, RuntimeError) as error:
+                        raise self._fail(error, None, "flush") from error
             finally:
-                behind = self._write_behind.close()  # its thread uses the file's descriptor
+                self._write_behind.close()  # (again after a failed flush) it uses the descriptor
                 try:
                     self._file.close()
                 except (OSError, RuntimeError) as error:
@@ -572,8 +585,6 @@ class ShotWriter:
                                          f"{io_reason(error)}") from error
                 finally:
                     self._hold.close()  # before the reopen below, which locks the file
-            if behind is not None and not self._failed:
-                raise self._fail(behind, None, "writing to disk")
             if not self._failed:
                 self._write_final_attributes()
 
