@@ -536,8 +536,6 @@ def _throughput(quick: bool) -> list[BenchResult]:
             if len(stages) > 1 else "one shot"
 
     results += [
-        BenchResult(NAME, "CPU per event: decode (EVT3 clustered, 1 thread)", _decode_cost_ns(),
-                    "ns/event", lower_is_better=True, note="not in the synthetic run's path"),
         BenchResult(NAME, "CPU per event: bus (recorder ring + live queue)", _bus_cost_ns(20e6),
                     "ns/event", lower_is_better=True, note="publish of 1 ms packets at 20 M "
                     "events/s, one thread alone"),
@@ -734,7 +732,14 @@ def run(quick: bool) -> list[BenchResult]:
     from fieldrig.live.process import live_process
     from fieldrig.service.settings import ServiceSettings
 
+    # Decode as a command runs it: the daemon's settings below turn numpy's huge-page advice
+    # off, and fresh arrays then take 2.5 times as long to fill (6 -> 16 ns per event here);
+    # real cameras decode in their driver, replay files before the shot.
+    decode = BenchResult(NAME, "CPU per event: decode (EVT3 clustered, 1 thread)",
+                         _decode_cost_ns(), "ns/event", lower_is_better=True,
+                         note="not in the synthetic run's path; outside the daemon's process "
+                              "settings (huge pages advised)")
     # As the daemon runs (its lifespan applies the same settings to the HTTP rows too).
     with live_process(ServiceSettings().gil_switch_interval_s):
-        return (_throughput(quick) + _crash_drill(quick) + _arm_latency(quick)
-                + _sim_realtime(quick) + _live_vs_offline(quick))
+        return [decode, *_throughput(quick), *_crash_drill(quick), *_arm_latency(quick),
+                *_sim_realtime(quick), *_live_vs_offline(quick)]
