@@ -576,10 +576,13 @@ def drill_daemon(shots_dir: str, rate_ev_s: float) -> None:
 
     logging.basicConfig(level=logging.WARNING)
     with live_process(ServiceSettings().gil_switch_interval_s):
-        rig, _ = _synthetic_rig(rate_ev_s, Path(shots_dir))
+        rig, sources = _synthetic_rig(rate_ev_s, Path(shots_dir))
         rig.start()
         settle()
         _wait(lambda: all(w.stats.packets for w in rig.workers.values()), 30)
+        # As in the sustained shots: the shot starts once the sources are back on schedule
+        # after the daemon's start-up (a daemon streams for minutes before an arm).
+        _wait(lambda: all(s.behind_packets() <= 2 for s in sources.values()), 30)
         shot_id = rig.arm(ShotWindow(label="drill", pre_trigger_ms=20, post_trigger_ms=60_000),
                           "drill")
         rings = {name: ring.spec.name for name, ring in rig.recorder.sink.rings.items()}
