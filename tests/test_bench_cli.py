@@ -41,7 +41,7 @@ def test_the_live_throughput_rows_give_the_worst_shot_and_count_those_meeting_ev
         shot = next(shots)
         return {"events": 1_800_000_000, "behind_at_s": 1.0, "closed_s": 30.1, "summary_s": 30.3,
                 "skipped": 0, "thinned": 0, "ns_camera_threads": 8.0, "ns_extractor": 3.0,
-                "ended_by": "window complete", **shot}
+                "ended_by": "window complete", "probe_ns": 6.5, "steal_cores": 0.02, **shot}
 
     monkeypatch.setattr(live, "_sustained", sustained)
     monkeypatch.setattr(live, "_bus_cost_ns", lambda rate: 2.0)
@@ -51,6 +51,7 @@ def test_the_live_throughput_rows_give_the_worst_shot_and_count_those_meeting_ev
     assert rows[f"{at_target}: sources behind schedule, largest"].value == 140.0
     assert rows[f"{at_target}: data at risk, largest"].value == 1500.0
     assert "per shot: 400, 1500, 600 ms" in rows[f"{at_target}: data at risk, largest"].note
+    assert "compression 6.5, 6.5, 6.5 ns per event" in rows[f"{at_target}: recorder drops"].note
     met = rows[f"{at_target}: shots that met every target"]
     assert (met.value, met.target, met.meets_target) == (1.0, 3.0, False)
     assert rows["3 x 30 M events/s for 30 s: recorder drops"].value == 700_000_000

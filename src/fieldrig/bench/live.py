@@ -354,12 +354,40 @@ def _process_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _compression_probe_ns() -> float:
+    """The machine's speed now: CPU ns per event of the writer compressing one chunk of
+    random events (its transposition, LZ4 and checksum), median of 20, this thread alone.
+    On a shared machine the same code runs at different speeds from one minute to the
+    next: the shots' rows read against it tell the code from the machine."""
+    from fieldrig.bench.record import synthetic_events
+    from fieldrig.recording import _bshuf
+    from fieldrig.recording.layout import DEFAULT_CHUNK_EVENTS
+
+    chunk = synthetic_events(DEFAULT_CHUNK_EVENTS, "random", seed=3, t_start=1 << 30)
+    out = _bshuf.out_buffer(len(chunk), EVENT_DTYPE.itemsize)
+    _bshuf.compress_chunk(chunk, out)
+    spent = []
+    for _ in range(20):
+        start = time.thread_time_ns()
+        _bshuf.compress_chunk(chunk, out)
+        spent.append(time.thread_time_ns() - start)
+    return float(np.median(spent)) / len(chunk)
+
+
+def _steal_s() -> float:
+    """CPU seconds the hypervisor has taken from this machine since boot (/proc/stat)."""
+    with open("/proc/stat") as f:
+        fields = f.readline().split()
+    return int(fields[8]) / os.sysconf("SC_CLK_TCK") if len(fields) > 8 else 0.0
+
+
 def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
     """One shot of ``seconds`` at ``rate_ev_s`` per camera: drops, schedule, latency, the data
     at risk sampled every 50 ms, and the CPU each stage spent per event."""
     from fieldrig.live.process import settle
     from fieldrig.live.shot import ShotWindow
 
+    probe_ns = _compression_probe_ns()  # before the rig starts: the machine's own speed
     rig, sources = _synthetic_rig(rate_ev_s, tmp)
     rig.start()
     settle()
@@ -380,7 +408,7 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
         rig.fire("bench")
         for source in sources.values():  # the shot's schedule, not the rig's start-up
             source.reset_behind()
-        started = time.monotonic()
+        started, steal0 = time.monotonic(), _steal_s()
         deadline = started + seconds * 20 + 60
         closed = None
         while rig.shot_summary(shot_id) is None and time.monotonic() < deadline:
@@ -391,6 +419,7 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
                     at_risk[name] = max(at_risk[name], row.at_risk_ms)
             time.sleep(0.05)
         wall = time.monotonic() - started
+        steal_cores = (_steal_s() - steal0) / wall
         # The span is the fire to the summary: not the rig's stop below.
         slowest = max(sources.values(), key=lambda source: source.behind_max)
         behind_ms, behind_at_s = slowest.behind_max * PACKET_US / 1000, slowest.behind_max_at - started
@@ -415,7 +444,8 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
             "ns_camera_threads": (sum(cpu1[0]) - sum(cpu0[0])) / max(1, published) * 1e9,
             "ns_extractor": (cpu1[1] - cpu0[1]) / max(1, extracted) * 1e9,
             "ns_recorder": (cpu1[2] - cpu0[2]) / max(1, events) * 1e9,
-            "ended_by": summary.get("ended_by")}
+            "ended_by": summary.get("ended_by"), "probe_ns": probe_ns,
+            "steal_cores": steal_cores}
 
 
 def _bus_cost_ns(rate_ev_s: float) -> float:
@@ -497,7 +527,10 @@ def _throughput(quick: bool) -> list[BenchResult]:
                             "events", target=0.0, lower_is_better=True,
                             note=f"{worst}{_per_run(runs, 'drops', 1e-6, 1)} M dropped of "
                                  f"{_per_run(runs, 'events', 1e-6)} M written, ended by "
-                                 f"{runs[-1]['ended_by']}; {load}"),
+                                 f"{runs[-1]['ended_by']}; the machine before each shot: "
+                                 f"compression {_per_run(runs, 'probe_ns', digits=1)} ns per "
+                                 f"event alone; VM steal during each: "
+                                 f"{_per_run(runs, 'steal_cores', digits=2)} cores; {load}"),
                 BenchResult(NAME, f"{label}: sources behind schedule, largest",
                             max(r["behind_ms"] for r in runs), "ms", target=50.0,
                             lower_is_better=True,
