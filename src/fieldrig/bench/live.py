@@ -387,7 +387,10 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
     from fieldrig.live.process import settle
     from fieldrig.live.shot import ShotWindow
 
-    probe_ns = _compression_probe_ns()  # before the rig starts: the machine's own speed
+    # Before the rig starts: the machine without the rig's own load (with the cameras
+    # streaming it read 6.7-12.5 ns). Right after an earlier shot it read 11 ns against
+    # 6.5 before the first: what the machine still does for that shot is in it.
+    probe_ns = _compression_probe_ns()
     rig, sources = _synthetic_rig(rate_ev_s, tmp)
     rig.start()
     settle()
