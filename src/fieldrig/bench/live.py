@@ -771,9 +771,9 @@ def run(quick: bool) -> list[BenchResult]:
     from fieldrig.live.process import live_process
     from fieldrig.service.settings import ServiceSettings
 
-    # Decode as a command runs it: the daemon's settings below turn numpy's huge-page advice
-    # off, and fresh arrays then take 2.5 times as long to fill (6 -> 16 ns per event here);
-    # real cameras decode in their driver, replay files before the shot.
+    # Decode of a whole file, as a command runs it: the daemon's settings below turn numpy's
+    # huge-page advice off, and fresh arrays then take 2.5 times as long to fill (6 -> 16 ns
+    # per event here). Real cameras decode in their driver, into arrays that are not numpy's.
     decode = BenchResult(NAME, "CPU per event: decode (EVT3 clustered, 1 thread)",
                          _decode_cost_ns(), "ns/event", lower_is_better=True,
                          note="not in the synthetic run's path; outside the daemon's process "
