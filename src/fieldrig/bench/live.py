@@ -356,9 +356,9 @@ def _process_cpu_s(pid: int) -> float:
 
 def _compression_probe_ns() -> float:
     """The machine's speed now: CPU ns per event of the writer compressing one chunk of
-    random events (its transposition, LZ4 and checksum), median of 20, this thread alone.
-    On a shared machine the same code runs at different speeds from one minute to the
-    next: the shots' rows read against it tell the code from the machine."""
+    random events (its transposition, LZ4 and checksum), median of 20, this thread alone:
+    a hint of the machine's speed just before a shot. (In two runs it moved 6.5-11.2 ns
+    between shots without matching how the shots went: a hint, not a verdict.)"""
     from fieldrig.bench.record import synthetic_events
     from fieldrig.recording import _bshuf
     from fieldrig.recording.layout import DEFAULT_CHUNK_EVENTS
