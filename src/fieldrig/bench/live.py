@@ -355,10 +355,10 @@ def _process_cpu_s(pid: int) -> float:
 
 
 def _compression_probe_ns() -> float:
-    """The machine's speed now: CPU ns per event of the writer compressing one chunk of
-    random events (its transposition, LZ4 and checksum), median of 20, this thread alone:
-    a hint of the machine's speed just before a shot. (In two runs it moved 6.5-11.2 ns
-    between shots without matching how the shots went: a hint, not a verdict.)"""
+    """A hint of the machine's speed now: CPU ns per event of the writer compressing one
+    chunk of random events (its transposition, LZ4 and checksum), median of 20, this
+    thread alone. In two runs it moved 6.5-11.2 ns between shots without matching how the
+    shots went: a hint, not a verdict."""
     from fieldrig.bench.record import synthetic_events
     from fieldrig.recording import _bshuf
     from fieldrig.recording.layout import DEFAULT_CHUNK_EVENTS
@@ -387,9 +387,8 @@ def _sustained(rate_ev_s: float, seconds: float, tmp: Path) -> dict:
     from fieldrig.live.process import settle
     from fieldrig.live.shot import ShotWindow
 
-    # Before the rig starts: the machine without the rig's own load (with the cameras
-    # streaming it read 6.7-12.5 ns). Right after an earlier shot it read 11 ns against
-    # 6.5 before the first: what the machine still does for that shot is in it.
+    # Before the rig starts: without the rig's own load (with the cameras streaming it
+    # read 6.7-12.5 ns).
     probe_ns = _compression_probe_ns()
     rig, sources = _synthetic_rig(rate_ev_s, tmp)
     rig.start()

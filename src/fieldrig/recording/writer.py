@@ -331,10 +331,11 @@ class _DirectStream(_CameraStream):
                     self._submit(self._next_slot(), events[taken:taken + self.chunk])
                     borrowed = True
                     taken += self.chunk
-                    self.write_done(MAX_CHUNKS_IN_FLIGHT)
-                    continue
-                taken = self._copy_in(raw, taken)
-            self.write_done(0 if borrowed else MAX_CHUNKS_IN_FLIGHT)
+                else:
+                    taken = self._copy_in(raw, taken)
+                self.write_done(MAX_CHUNKS_IN_FLIGHT)
+            if borrowed:
+                self.write_done(0)
         except BaseException:
             if borrowed:  # no compression thread may read the caller's memory once it has it back
                 wait([job for _, job in self.in_flight])
@@ -357,7 +358,6 @@ class _DirectStream(_CameraStream):
             self._submit(self.slot, self.slot.events)
             self.slot = self._next_slot()
         self.filled = 0
-        self.write_done(MAX_CHUNKS_IN_FLIGHT)
         return taken
 
     def _next_slot(self) -> _Slot:
